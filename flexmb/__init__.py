@@ -1,0 +1,26 @@
+"""flexmb: differentiable order-N dynamics of multibody systems in tree topology (JAX).
+
+Pipeline (one module per idea): scene description (:mod:`._scene`) -> compiled level-ordered
+tree (:mod:`._model`) -> kinematics (:mod:`._kinematics`) -> energies (:mod:`._energy`) ->
+order-N dynamics (:mod:`._dynamics`) with the dense reference (:mod:`._dense`).
+"""
+
+from ._dense import dense_bias, dense_forward_dynamics, dense_mass_matrix
+from ._dynamics import (
+    Dynamics, Energy, Loads, energy, forward_dynamics, inverse_dynamics, points,
+)
+from ._kinematics import body_velocities, kinematics, position_derivative
+from ._model import Model, State, body_values, compile_scene, replace_body_param
+from ._scene import (
+    Body, CentralGravity, Fixed, Free, General, Joint, NoGravity, Prismatic, Revolute, Scene,
+    SceneError, Spherical, UniformGravity, Universal,
+)
+
+__all__ = [
+    "Body", "CentralGravity", "Dynamics", "Energy", "Fixed", "Free", "General", "Joint", "Loads",
+    "Model", "NoGravity", "Prismatic", "Revolute", "Scene", "SceneError", "Spherical", "State",
+    "UniformGravity", "Universal", "body_values", "body_velocities", "compile_scene",
+    "dense_bias", "dense_forward_dynamics", "dense_mass_matrix", "energy", "forward_dynamics",
+    "inverse_dynamics", "kinematics", "points", "position_derivative", "replace_body_param",
+]
+__version__ = "0.1.0"

@@ -1,0 +1,126 @@
+"""Dense reference: the O(N^3) route of the paper's introduction, as a first-class function.
+
+The whole-system Lagrangian ``L(x, xdot) = sum_j K_j - P`` is written in the full joint
+coordinates ``x`` (six per body) through the coordinate map ``x -> (D_j, T_j)`` alone — no
+transformed coordinates, no ``J``, no charts of ``q^t``, no elimination. Autodiff gives
+
+    M = d^2 L / dxdot^2,     F = (d^2 L / dxdot dx) xdot - dL/dx,
+
+and the constrained system ``M xddot + F = Q + C Lambda``, ``C^T xddot = a_c`` is solved either
+in the free coordinates by Cholesky (``method="cholesky"``) or as the full KKT system
+(``method="kkt"``). This validates the order-N path and is the baseline it must beat.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jax.scipy.linalg as jsl
+import numpy as np
+
+from ._dynamics import Dynamics, Loads, _effort_slots
+from ._energy import gravity_potential, kinetic_energy, spring_potential
+from ._kinematics import joint_coordinates, poses
+from ._model import NDOF, Model, SceneError, State
+from ._rotation import vee
+
+
+def _system(model: Model, state: State, t, loads):
+    topo = model.topo
+    c = joint_coordinates(model, state, t)
+    sb = topo.slot_of_body
+    N = topo.n_bodies
+    x0 = c.q[sb].reshape(-1)
+    xd0 = c.qd[sb].reshape(-1)
+    par = lambda a: a[sb]  # noqa: E731
+    m, com, I = par(model.mass), par(model.com), par(model.inertia)
+
+    def pose_fn(x):
+        T, D = poses(model, c.q.at[sb].set(x.reshape(N, NDOF)), c.quat)
+        return T[sb], D[sb]
+
+    def lagrangian(x, xd):
+        (T, D), (Td, Dd) = jax.jvp(pose_fn, (x,), (xd,))
+        K = jnp.sum(jax.vmap(kinetic_energy)(m, com, I, D, T, Dd, Td))
+        Pg = jnp.sum(jax.vmap(lambda *a: gravity_potential(model.gravity, *a))(m, com, I, D, T))
+        Ps = jnp.sum(jax.vmap(lambda s, q, qu: spring_potential(model, s, q, qu))(
+            jnp.asarray(sb), x.reshape(N, NDOF), c.quat[sb]))
+        return K - Pg - Ps
+
+    def twists(x, xd):
+        """Body origin velocities and inertial angular velocities, stacked [N*6]."""
+        (T, D), (Td, Dd) = jax.jvp(pose_fn, (x,), (xd,))
+        omega = vee(Td @ jnp.swapaxes(T, -1, -2))
+        return jnp.concatenate([Dd, omega], -1).reshape(-1), (T, D)
+
+    dL_dxd = jax.grad(lagrangian, argnums=1)
+    M = jax.jacfwd(dL_dxd, argnums=1)(x0, xd0)
+    F = jax.jvp(lambda x: dL_dxd(x, xd0), (x0,), (xd0,))[1] - jax.grad(lagrangian)(x0, xd0)
+
+    # generalized forces: dampers, efforts, external loads (by virtual power)
+    free = topo.free[sb].reshape(-1)
+    eslots, eff = _effort_slots(model, loads, x0.dtype)
+    Q = jnp.where(free, -model.damping[sb].reshape(-1) * xd0 + eslots[sb].reshape(-1), 0.0)
+    V = jax.jacfwd(lambda xd: twists(x0, xd)[0])(xd0)  # d(twists)/dxdot, [6N, 6N]
+    T, D = pose_fn(x0)
+    if loads is not None and (loads.point_force is not None or loads.body_torque is not None):
+        w = jnp.zeros((N, 6), x0.dtype)
+        if loads.point_force is not None:
+            f = jnp.asarray(loads.point_force, x0.dtype)
+            b = np.array([list(sb).index(s) for s in topo.point_slot], int)
+            arm = jnp.einsum("pij,pj->pi", T[b], model.points)
+            w = w.at[b, :3].add(f).at[b, 3:].add(jnp.cross(arm, f))
+        if loads.body_torque is not None:
+            w = w.at[:, 3:].add(jnp.asarray(loads.body_torque, x0.dtype))
+        Q = Q + V.T @ w.reshape(-1)
+    cons = topo.constrained[sb].reshape(-1)
+    a_c = c.qdd_prescribed[sb].reshape(-1)
+    return M, F, Q, V, cons, a_c, eff, (T, D)
+
+
+def dense_mass_matrix(model: Model, state: State, t=0.0):
+    """``M`` (full joint coordinates, six per body, scene body order) from the dense Lagrangian."""
+    return _system(model, state, t, None)[0]
+
+
+def dense_bias(model: Model, state: State, t=0.0):
+    """``F`` of ``M xddot + F = Q`` from the dense Lagrangian."""
+    return _system(model, state, t, None)[1]
+
+
+def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
+                           method: str = "cholesky") -> Dynamics:
+    """Reference forward dynamics by assembling ``M`` and ``F`` and solving densely."""
+    model.check_state(state)
+    topo = model.topo
+    M, F, Q, V, cons, a_c, eff, _ = _system(model, state, t, loads)
+    n = M.shape[0]
+    ci = np.nonzero(cons)[0]
+    fi = np.nonzero(~cons)[0]
+    if method == "cholesky":
+        rhs = (Q - F)[fi] - M[np.ix_(fi, ci)] @ a_c[ci]
+        chol = jsl.cho_factor(M[np.ix_(fi, fi)])
+        xdd = jnp.zeros(n, M.dtype).at[fi].set(jsl.cho_solve(chol, rhs)).at[ci].set(a_c[ci])
+        lam = jnp.zeros(n, M.dtype).at[ci].set((M @ xdd + F - Q)[ci])
+    elif method == "kkt":
+        C = np.zeros((n, len(ci)))
+        C[ci, np.arange(len(ci))] = 1.0
+        C = jnp.asarray(C, M.dtype)
+        K = jnp.block([[M, -C], [C.T, jnp.zeros((len(ci), len(ci)), M.dtype)]])
+        sol = jnp.linalg.solve(K, jnp.concatenate([Q - F, a_c[ci]]))
+        xdd = sol[:n]
+        lam = jnp.zeros(n, M.dtype).at[ci].set(sol[n:])
+    else:
+        raise SceneError(f"dense_forward_dynamics: unknown method '{method}' (cholesky or kkt)")
+    N = topo.n_bodies
+    # wrench on each body from its joint: Lambda_j = V_jj^T w_j (virtual power, parent held)
+    Vjj = jnp.stack([V[6 * j:6 * j + 6, 6 * j:6 * j + 6] for j in range(N)])
+    lam_b = lam.reshape(N, NDOF)
+    # Lambda_j = V_jj^T w_j (virtual power with the parent held): the constraint wrench
+    w = jnp.linalg.solve(jnp.swapaxes(Vjj, -1, -2), lam_b[..., None])[..., 0]
+    src = topo.v_source
+    sb_index = {int(s): i for i, s in enumerate(topo.slot_of_body)}
+    rows = np.array([sb_index[int(s)] * NDOF + int(k) for s, k in src], int)
+    udot = xdd[rows] if topo.nv else jnp.zeros(0, M.dtype)
+    return Dynamics(udot, xdd.reshape(N, NDOF), lam_b, w[:, :3], w[:, 3:], eff)
+

@@ -1,0 +1,316 @@
+"""Order-N forward and inverse dynamics (FORMULATION §4-5; Eqs. 21-22, 24-28).
+
+Equations of motion in the full joint coordinates (six per body):
+
+    M qddot + F = Q_q + C Lambda,     C^T qddot = a_c,
+    M = J^T M^t J,   F = J^T y,   y = Mdot^t qtdot + M^t (J-dot qdot) - d(K - P)/dq^t,
+
+where ``C`` selects the locked and prescribed coordinates, ``a_c`` their accelerations (zero,
+or the prescribed ones) and ``Lambda`` are the joint reactions (and actuator efforts of
+prescribed coordinates). With ``G_j = R_j^{-1}``, ``H_j = -R_j^{-1} R^n_j`` and
+``W_j = (M^t_j)^{-1}``, Eq. 22 gives ``J^{-1} = R^{-1}(U - R^n)``: ``(J^{-1} x)_j = G_j x_j +
+H_j x_p`` and ``(J^{-T} w)_j = G_j^T w_j + sum_children H_c^T w_c`` — one gather and one scatter,
+no recursion. The unconstrained accelerations are ``qddot_0 = J^{-1} W (J^{-T} Q_q + Q^t - y)``.
+
+Multipliers (Eqs. 26-28 organised by level). Write ``x = W J^{-T} C Lambda`` (the q^t-space
+acceleration the multipliers cause). Eliminating the deepest level first, a body's multipliers
+depend only on its parent's ``x_p``:
+
+    Lambda_j = Dhat_j^{-1} (rhat_j - C_j^T H_j x_p),
+    Dhat_j = C_j^T G_j What_j G_j^T C_j,   What_j = (M^t_j + K_j)^{-1},
+    rhat_j = a_c - C_j^T qddot_0j - C_j^T G_j What_j s_j,
+    K_p = sum_c H_c^T C_c Dhat_c^{-1} C_c^T H_c,   s_p = sum_c H_c^T C_c Dhat_c^{-1} rhat_c,
+
+and then ``x_j = What_j (G_j^T C_j Lambda_j + s_j)`` root to leaf. ``K_p`` is the sibling
+group's Schur complement folded into its parent (the Woodbury form of FORMULATION §5), so a
+level is eliminated with per-body work only: O(N) work, O(depth) sequential steps, no fill and
+no dense sibling blocks. Finally ``qddot = qddot_0 + J^{-1} x``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._energy import body_energy_terms, joint_generalized_forces, spring_energy
+from ._kinematics import Kinematics, kinematics, point_kinematics
+from ._model import NDOF, Model, SceneError, State
+
+
+class Loads(eqx.Module):
+    """Applied loads: joint efforts on the free coordinates (``u``-shaped), forces on named
+    points ``[P, 3]`` and torques on bodies ``[N, 3]``, both in the inertial frame."""
+
+    effort: jax.Array | None = None
+    point_force: jax.Array | None = None
+    body_torque: jax.Array | None = None
+
+
+class Dynamics(eqx.Module):
+    """Result of :func:`forward_dynamics` / :func:`inverse_dynamics`.
+
+    Attributes:
+        udot: accelerations of the free coordinates (``u``-shaped).
+        qddot: per-body six joint-coordinate accelerations ``[N, 6]``.
+        multipliers: ``Lambda`` per body ``[N, 6]`` (zero on free coordinates): the generalized
+            constraint forces on the locked and prescribed coordinates.
+        reaction_force, reaction_torque: the constraint wrench the parent (or the inertial frame)
+            exerts on each body through its joint, inertial frame, torque about the joint point
+            (the body frame's origin) ``[N, 3]``.
+        effort: joint efforts on the free coordinates (inverse dynamics; input for forward).
+    """
+
+    udot: jax.Array
+    qddot: jax.Array
+    multipliers: jax.Array
+    reaction_force: jax.Array
+    reaction_torque: jax.Array
+    effort: jax.Array
+
+    def actuator_effort(self, model: Model) -> dict:
+        """Efforts of prescribed coordinates: ``{(joint, coordinate): value}``."""
+        s_of_body = {int(s): i for i, s in enumerate(model.topo.slot_of_body)}
+        return {(j, c): self.multipliers[..., s_of_body[s], k]
+                for s, k, _, j, c in model.topo.prescribed}
+
+
+def _parent_index(topo):
+    return np.where(topo.parent < topo.S, topo.parent, topo.S)
+
+
+def apply_J_inv(topo, G, H, x):
+    """``(J^{-1} x)_j = G_j x_j + H_j x_p`` (Eq. 22: diagonal and parent blocks only)."""
+    xp = jnp.concatenate([x, jnp.zeros((1, x.shape[-1]), x.dtype)])[_parent_index(topo)]
+    return jnp.einsum("sij,sj->si", G, x) + jnp.einsum("sij,sj->si", H, xp)
+
+
+def apply_J_inv_T(topo, G, H, w):
+    """``(J^{-T} w)_j = G_j^T w_j + sum_children H_c^T w_c``."""
+    own = jnp.einsum("sji,sj->si", G, w)
+    up = jnp.einsum("sji,sj->si", H, w)
+    acc = jnp.zeros((topo.S + 1, w.shape[-1]), w.dtype).at[_parent_index(topo)].add(up)
+    return own + acc[:-1]
+
+
+def external_qt_forces(model: Model, kin: Kinematics, loads: Loads | None):
+    """Generalized forces in q^t space ``[S, 6]`` of point forces and body torques."""
+    topo = model.topo
+    dtype = kin.T.dtype
+    Qt = jnp.zeros((topo.S, NDOF), dtype)
+    if loads is None:
+        return Qt
+    if loads.point_force is not None:
+        f = jnp.asarray(loads.point_force, dtype)
+        if f.shape != (len(topo.point_names), 3):
+            raise SceneError(f"loads: field 'point_force' must have shape ({len(topo.point_names)}, 3), got {f.shape}")
+        s = topo.point_slot
+        fb = jnp.einsum("pji,pj->pi", kin.T[s], f)  # body-frame force
+        Qt = Qt.at[s].add(jnp.concatenate([f, jnp.cross(model.points, fb)], -1))
+    if loads.body_torque is not None:
+        tau = jnp.asarray(loads.body_torque, dtype)
+        if tau.shape != (topo.n_bodies, 3):
+            raise SceneError(f"loads: field 'body_torque' must have shape ({topo.n_bodies}, 3), got {tau.shape}")
+        s = topo.slot_of_body
+        tb = jnp.einsum("bji,bj->bi", kin.T[s], tau)
+        Qt = Qt.at[s, 3:].add(tb)
+    return Qt
+
+
+def _effort_slots(model: Model, loads: Loads | None, dtype):
+    topo = model.topo
+    e = jnp.zeros((topo.S, NDOF), dtype)
+    if loads is None or loads.effort is None:
+        return e, jnp.zeros(topo.nv, dtype)
+    eff = jnp.asarray(loads.effort, dtype)
+    if eff.shape != (topo.nv,):
+        raise SceneError(f"loads: field 'effort' must have shape ({topo.nv},), got {eff.shape}")
+    src = topo.v_source
+    if topo.nv:
+        e = e.at[src[:, 0], src[:, 1]].set(eff)
+    return e, eff
+
+
+def _check_euler(model: Model, kin: Kinematics, out, tol):
+    """Raise (at run time, inside jit too) if an Euler-angle joint is at gimbal lock."""
+    for s, jname in model.topo.euler_joints:
+        c = jnp.abs(jnp.cos(kin.coords.q[s, 4]))
+        out = eqx.error_if(
+            out, c < tol,
+            f"joint '{jname}': Euler-angle attitude is singular (middle angle at +-90 degrees, "
+            "gimbal lock); use the default quaternion rotation",
+        )
+    return out
+
+
+class _Terms(eqx.Module):
+    kin: Kinematics
+    Mt: jax.Array
+    y: jax.Array
+    G: jax.Array
+    H: jax.Array
+    z: jax.Array  # J^{-T} Q_q + Q^t - y
+
+
+def _terms(model: Model, state: State, t, loads) -> _Terms:
+    topo = model.topo
+    kin = kinematics(model, state, t)
+    dtype = kin.T.dtype
+    Mt, y, _, _ = jax.vmap(lambda s, T, D, v, a: body_energy_terms(model, s, T, D, v, a))(
+        jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a)
+    G = jnp.linalg.inv(kin.R)
+    H = -G @ kin.Rn
+    eslots, _ = _effort_slots(model, loads, dtype)
+    Qq = joint_generalized_forces(model, kin.coords, eslots)
+    z = apply_J_inv_T(topo, G, H, Qq) + external_qt_forces(model, kin, loads) - y
+    return _Terms(kin, Mt, y, G, H, z)
+
+
+def _eliminate(topo, Mt, G, H, r, m):
+    """Level-ordered elimination of the multipliers (see module docstring).
+
+    ``r`` [S,6] right-hand sides ``a_c - C^T qddot_0`` (zero off ``m``), ``m`` [S,6] the
+    constrained-coordinate mask. Returns ``Lambda`` [S,6] and ``x`` [S,6].
+    """
+    L, W = topo.L, topo.W
+    n = Mt.shape[-1]
+    dtype = Mt.dtype
+    pw = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
+    has_parent = (topo.parent < topo.S).reshape(L, W)
+    eye = jnp.eye(n, dtype=dtype)
+    lv = lambda a: a.reshape((L, W) + a.shape[1:])  # noqa: E731
+
+    def back(carry, xs):
+        Kc, sc = carry
+        Mt_l, G_l, H_l, r_l, m_l, pw_l, hp_l = xs
+        What = jnp.linalg.inv(Mt_l + Kc)
+        GW = G_l @ What
+        mm = m_l[:, :, None] * m_l[:, None, :]
+        Dhat = mm * (GW @ jnp.swapaxes(G_l, -1, -2)) + (1.0 - m_l)[:, :, None] * eye
+        Dinv = jnp.linalg.inv(Dhat) * mm
+        rhat = m_l * (r_l - jnp.einsum("wij,wj->wi", GW, sc))
+        HtD = jnp.swapaxes(H_l, -1, -2) @ Dinv
+        Kup = HtD @ H_l
+        sup = jnp.einsum("wij,wj->wi", HtD, rhat)
+        keep = hp_l[:, None, None]
+        Kp = jnp.zeros((W + 1, n, n), dtype).at[pw_l].add(jnp.where(keep, Kup, 0.0))[:W]
+        sp = jnp.zeros((W + 1, n), dtype).at[pw_l].add(jnp.where(keep[..., 0], sup, 0.0))[:W]
+        return (Kp, sp), (What, Dinv, rhat, sc)
+
+    init = (jnp.zeros((W, n, n), dtype), jnp.zeros((W, n), dtype))
+    _, (What, Dinv, rhat, sc) = jax.lax.scan(
+        back, init, (lv(Mt), lv(G), lv(H), lv(r), lv(m), pw, has_parent), reverse=True)
+
+    def fwd(xp_all, xs):
+        What_l, Dinv_l, rhat_l, sc_l, G_l, H_l, m_l, pw_l = xs
+        xp = jnp.concatenate([xp_all, jnp.zeros((1, n), dtype)])[pw_l]
+        lam = jnp.einsum("wij,wj->wi", Dinv_l, rhat_l - m_l * jnp.einsum("wij,wj->wi", H_l, xp))
+        x = jnp.einsum("wij,wj->wi", What_l, jnp.einsum("wji,wj->wi", G_l, lam) + sc_l)
+        return x, (lam, x)
+
+    _, (lam, x) = jax.lax.scan(
+        fwd, jnp.zeros((W, n), dtype), (What, Dinv, rhat, sc, lv(G), lv(H), lv(m), pw))
+    return lam.reshape(topo.S, n), x.reshape(topo.S, n)
+
+
+def _reactions(model, kin, G, lam):
+    """Constraint wrench on each body from its joint: ``G_j^T C_j Lambda_j`` in q^t space."""
+    w = jnp.einsum("sji,sj->si", G, lam)
+    s = model.topo.slot_of_body
+    return w[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], w[s, 3:])
+
+
+def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
+                     gimbal_tol: float = 1e-6) -> Dynamics:
+    """Order-N forward dynamics: accelerations of the free coordinates and joint reactions."""
+    model.check_state(state)
+    topo = model.topo
+    tm = _terms(model, state, t, loads)
+    W = jnp.linalg.inv(tm.Mt)
+    qdd0 = apply_J_inv(topo, tm.G, tm.H, jnp.einsum("sij,sj->si", W, tm.z))
+    m = jnp.asarray(topo.constrained, qdd0.dtype)
+    r = m * (tm.kin.coords.qdd_prescribed - qdd0)
+    lam, x = _eliminate(topo, tm.Mt, tm.G, tm.H, r, m)
+    qdd = qdd0 + apply_J_inv(topo, tm.G, tm.H, x)
+    src = topo.v_source
+    udot = qdd[src[:, 0], src[:, 1]] if topo.nv else jnp.zeros(0, qdd.dtype)
+    udot = _check_euler(model, tm.kin, udot, gimbal_tol)
+    f, tau = _reactions(model, tm.kin, tm.G, lam)
+    _, eff = _effort_slots(model, loads, qdd.dtype)
+    sb = topo.slot_of_body
+    return Dynamics(udot, qdd[sb], lam[sb], f, tau, eff)
+
+
+def apply_J_T(topo, Rn, R, w):
+    """``J^T w = R^T (U - R^n)^{-T} w``: leaf-to-root recursion ``z_j = w_j + sum_c R^n_c^T z_c``."""
+    L, W = topo.L, topo.W
+    n = w.shape[-1]
+    pw = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
+    lv = lambda a: a.reshape((L, W) + a.shape[1:])  # noqa: E731
+
+    def back(acc, xs):
+        Rn_l, w_l, pw_l = xs
+        z = w_l + acc
+        up = jnp.einsum("wji,wj->wi", Rn_l, z)
+        acc_p = jnp.zeros((W + 1, n), w.dtype).at[pw_l].add(up)[:W]
+        return acc_p, z
+
+    _, z = jax.lax.scan(back, jnp.zeros((W, n), w.dtype), (lv(Rn), lv(w), pw), reverse=True)
+    return jnp.einsum("sji,sj->si", R, z.reshape(topo.S, n))
+
+
+def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | None = None) -> Dynamics:
+    """Order-N inverse dynamics: joint efforts on the free coordinates for given accelerations,
+    and the reactions. ``tau = J^T (M^t J qddot + y - Q^t) - Q_q`` per coordinate; on free
+    coordinates it is the effort to apply, on constrained ones the multiplier."""
+    from ._kinematics import linear_sweep
+
+    model.check_state(state)
+    topo = model.topo
+    udot = jnp.asarray(udot, state.u.dtype)
+    if udot.shape != (topo.nv,):
+        raise SceneError(f"inverse_dynamics: 'udot' must have shape ({topo.nv},), got {udot.shape}")
+    tm = _terms(model, state, t, loads)
+    qdd = tm.kin.coords.qdd_prescribed
+    src = topo.v_source
+    if topo.nv:
+        qdd = qdd.at[src[:, 0], src[:, 1]].set(udot)
+    Jqdd = linear_sweep(topo, tm.kin.Rn, jnp.einsum("sij,sj->si", tm.kin.R, qdd))
+    eslots, eff_in = _effort_slots(model, loads, qdd.dtype)
+    Qq = joint_generalized_forces(model, tm.kin.coords, eslots)
+    ext = external_qt_forces(model, tm.kin, loads)
+    tau = apply_J_T(topo, tm.kin.Rn, tm.kin.R, jnp.einsum("sij,sj->si", tm.Mt, Jqdd) + tm.y - ext) - Qq
+    m = jnp.asarray(topo.constrained, tau.dtype)
+    lam = m * tau
+    effort = (tau[src[:, 0], src[:, 1]] if topo.nv else jnp.zeros(0, tau.dtype)) + eff_in
+    f, torque = _reactions(model, tm.kin, tm.G, lam)
+    sb = topo.slot_of_body
+    return Dynamics(udot, qdd[sb], lam[sb], f, torque, effort)
+
+
+class Energy(eqx.Module):
+    kinetic: jax.Array
+    potential: jax.Array
+
+    @property
+    def total(self):
+        return self.kinetic + self.potential
+
+
+def energy(model: Model, state: State, t=0.0) -> Energy:
+    """Kinetic and potential (gravity + joint springs) energy of the system."""
+    model.check_state(state)
+    topo = model.topo
+    kin = kinematics(model, state, t)
+    _, _, K, P = jax.vmap(lambda s, T, D, v, a: body_energy_terms(model, s, T, D, v, a))(
+        jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a)
+    mask = jnp.asarray(topo.mask)
+    return Energy(jnp.sum(jnp.where(mask, K, 0.0)),
+                  jnp.sum(jnp.where(mask, P, 0.0)) + spring_energy(model, kin.coords))
+
+
+def points(model: Model, state: State, t=0.0):
+    """Inertial positions and velocities of the named points, ``([P,3], [P,3])``."""
+    model.check_state(state)
+    return point_kinematics(model, kinematics(model, state, t))

@@ -1,0 +1,229 @@
+"""Kinematics by level sweeps (FORMULATION §2).
+
+Transformed coordinates of body j are ``q^t_j = (D_j, psi_j)``: the position of its frame's
+origin and its attitude in the local chart ``T_j = T_j0 expm2([psi_j])`` centred at the current
+attitude (``psi_j = 0``; rates are body-frame angular velocities). Every ``q^t_j`` is a function
+of the parent's ``q^t_p`` and the joint coordinates ``q_j`` alone (Eqs. 1-2):
+
+    D_j = D_p + T_p (p_J + R_J A_t t_j),      T_j = T_p R_J Rel(eta_j),
+
+so ``J = dq^t/dq = (U - R^n)^{-1} R`` (Eqs. 9, 12) with per-body blocks ``R^n_j = d phi_j /
+d q^t_p`` and ``R_j = d phi_j / d q_j`` obtained by ``jax.jacfwd`` of ``phi_j``. The recursive
+parts are linear sweeps over levels (``lax.scan``; ``vmap`` within a level):
+
+    v_j = R^n_j v_p + R_j qdot_j                          (q^t-dot = J qdot)
+    a_j = R^n_j a_p + d^2/ds^2 phi_j(q^t_p + s v_p, q_j + s qdot_j)   (J-dot qdot)
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._model import Model, State
+from ._rotation import axis_rotation, chart_of, expm2, quat_to_matrix
+
+
+class JointCoordinates(eqx.Module):
+    """Per-slot full joint coordinates ``[S, 6]`` (locked ones zero), their rates, the
+    prescribed accelerations, and the base quaternion of quaternion joints ``[S, 4]``."""
+
+    q: jax.Array
+    qd: jax.Array
+    qdd_prescribed: jax.Array
+    quat: jax.Array
+
+
+def joint_coordinates(model: Model, state: State, t=0.0) -> JointCoordinates:
+    """Scatter the free state into per-slot six-vectors; evaluate prescribed motions at ``t``."""
+    topo = model.topo
+    dtype = state.u.dtype
+    qx = jnp.concatenate([state.q, jnp.zeros(1, dtype)])
+    ux = jnp.concatenate([state.u, jnp.zeros(1, dtype)])
+    qs = np.where(topo.q_slot >= 0, topo.q_slot, topo.nq)
+    vs = np.where(topo.v_slot >= 0, topo.v_slot, topo.nv)
+    qj = qx[qs]
+    qdj = ux[vs]
+    # quaternion joints: translation from q, rotation chart at zero, base quaternion from q
+    qslot = np.where(topo.quat_slot >= 0, topo.quat_slot, 0)
+    quat = state.q[qslot[:, None] + np.arange(4)] if topo.nq >= 4 else jnp.zeros((topo.S, 4), dtype)
+    quat = jnp.where(topo.is_quat[:, None], quat, jnp.array([1.0, 0, 0, 0], dtype))
+    qj = jnp.where(topo.is_quat[:, None] & (np.arange(6) >= 3), 0.0, qj)
+    qddp = jnp.zeros_like(qj)
+    t = jnp.asarray(t, dtype)
+    for s, k, fn, _, _ in topo.prescribed:
+        val = lambda tt, fn=fn: jnp.asarray(fn(tt), dtype)  # noqa: E731
+        rate = lambda tt, val=val: jax.jvp(val, (tt,), (jnp.ones_like(tt),))[1]  # noqa: E731
+        v, r = jax.jvp(val, (t,), (jnp.ones_like(t),))
+        acc = jax.jvp(rate, (t,), (jnp.ones_like(t),))[1]
+        qj, qdj, qddp = qj.at[s, k].set(v), qdj.at[s, k].set(r), qddp.at[s, k].set(acc)
+    return JointCoordinates(qj, qdj, qddp, quat)
+
+
+def relative_transform(model: Model, s, qj, quat):
+    """Pose of child frame F_j in its parent frame for slot ``s``: translation ``d`` and rotation.
+
+    Rotations: quaternion joints use ``R(quat) expm2([eta])`` (local chart, eta = 0); the others
+    ``Rot(b1, eta_1) Rot(b2, eta_2) Rot(b3, eta_3)`` about the columns of ``rot_axes``.
+    """
+    A_t, A_r = model.trans_axes[s], model.rot_axes[s]
+    R_J = model.joint_orientation[s]
+    d = model.joint_position[s] + R_J @ (A_t @ qj[:3])
+    eta = qj[3:6]
+    R_seq = (axis_rotation(A_r[:, 0], eta[0]) @ axis_rotation(A_r[:, 1], eta[1])
+             @ axis_rotation(A_r[:, 2], eta[2]))
+    R_quat = quat_to_matrix(quat) @ expm2(eta)
+    is_quat = jnp.asarray(model.topo.is_quat)[s]
+    return d, R_J @ jnp.where(is_quat, R_quat, R_seq)
+
+
+def _gather_parent(topo, x, identity):
+    """Values of each slot's parent (``identity`` for roots); x is ``[S, ...]``."""
+    ext = jnp.concatenate([x, identity[None]], 0)
+    return ext[topo.parent]
+
+
+class Kinematics(eqx.Module):
+    """Everything the order-N dynamics needs from kinematics, per slot ``[S, ...]``.
+
+    Attributes:
+        T, D: body attitude (F_j -> F_I) and origin position.
+        T_parent, D_parent: the same of the parent (inertial frame for roots).
+        Rn, R: the blocks ``R^n_j`` and ``R_j`` (6x6).
+        v: ``q^t``-dot (``[Ddot, omega_body]``); a: the ``J-dot qdot`` term.
+        coords: the joint coordinates used.
+    """
+
+    T: jax.Array
+    D: jax.Array
+    T_parent: jax.Array
+    D_parent: jax.Array
+    Rn: jax.Array
+    R: jax.Array
+    v: jax.Array
+    a: jax.Array
+    coords: JointCoordinates
+
+
+def poses(model: Model, qj, quat):
+    """Root-to-leaf sweep of body poses: ``lax.scan`` over levels, ``vmap`` within a level."""
+    topo = model.topo
+    L, W = topo.L, topo.W
+    dtype = qj.dtype
+    slots = np.arange(topo.S).reshape(L, W)
+    par_w = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
+
+    rel = jax.vmap(lambda s, q, qu: relative_transform(model, s, q, qu))
+    d, Rrel = rel(jnp.arange(topo.S), qj, quat)
+    d, Rrel = d.reshape(L, W, 3), Rrel.reshape(L, W, 3, 3)
+
+    def step(carry, xs):
+        Tp_all, Dp_all = carry
+        d_l, R_l, pw = xs
+        Tp = jnp.concatenate([Tp_all, jnp.eye(3, dtype=dtype)[None]], 0)[pw]
+        Dp = jnp.concatenate([Dp_all, jnp.zeros((1, 3), dtype)], 0)[pw]
+        T = Tp @ R_l
+        D = Dp + jnp.einsum("wij,wj->wi", Tp, d_l)
+        return (T, D), (T, D)
+
+    init = (jnp.tile(jnp.eye(3, dtype=dtype), (W, 1, 1)), jnp.zeros((W, 3), dtype))
+    _, (T, D) = jax.lax.scan(step, init, (d, Rrel, par_w))
+    del slots
+    return T.reshape(topo.S, 3, 3), D.reshape(topo.S, 3)
+
+
+def _phi(model, s, T0, Tp0, qtp, qj, quat):
+    """The coordinate map ``q^t_j = phi_j(q^t_p, q_j)`` in the local charts."""
+    d, Rrel = relative_transform(model, s, qj, quat)
+    Tp = Tp0 @ expm2(qtp[3:6])
+    D = qtp[:3] + Tp @ d
+    psi = chart_of(T0, Tp @ Rrel)
+    return jnp.concatenate([D, psi])
+
+
+def linear_sweep(topo, B, x, reverse=False):
+    """Root-to-leaf recursion ``y_j = B_j y_p + x_j`` (``B`` [S,6,6], ``x`` [S,6])."""
+    L, W = topo.L, topo.W
+    par_w = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
+    n = x.shape[-1]
+
+    def step(yp_all, xs):
+        B_l, x_l, pw = xs
+        yp = jnp.concatenate([yp_all, jnp.zeros((1, n), x.dtype)], 0)[pw]
+        y = jnp.einsum("wij,wj->wi", B_l, yp) + x_l
+        return y, y
+
+    _, y = jax.lax.scan(step, jnp.zeros((W, n), x.dtype),
+                        (B.reshape(L, W, n, -1), x.reshape(L, W, n), par_w))
+    return y.reshape(topo.S, n)
+
+
+def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
+    """Poses, ``R^n``, ``R``, ``q^t``-dot ``= J qdot`` and ``J-dot qdot`` for every slot."""
+    topo = model.topo
+    c = joint_coordinates(model, state, t)
+    T, D = poses(model, c.q, c.quat)
+    dtype = T.dtype
+    Tp = _gather_parent(topo, T, jnp.eye(3, dtype=dtype))
+    Dp = _gather_parent(topo, D, jnp.zeros(3, dtype))
+    zero6 = jnp.zeros(6, dtype)
+
+    def blocks(s, T0, Tp0, Dp0, qj, quat):
+        f = lambda qtp, q: _phi(model, s, T0, Tp0, qtp, q, quat)  # noqa: E731
+        qtp0 = jnp.concatenate([Dp0, zero6[:3]])
+        Rn, R = jax.jacfwd(f, argnums=(0, 1))(qtp0, qj)
+        return Rn, R
+
+    S = jnp.arange(topo.S)
+    Rn, R = jax.vmap(blocks)(S, T, Tp, Dp, c.q, c.quat)
+    root = topo.parent >= topo.S
+    Rn = jnp.where(root[:, None, None], 0.0, Rn)
+    v = linear_sweep(topo, Rn, jnp.einsum("sij,sj->si", R, c.qd))
+    vp = _gather_parent(topo, v, zero6)
+
+    def second(s, T0, Tp0, Dp0, qj, quat, vp, qd):
+        f = lambda qtp, q: _phi(model, s, T0, Tp0, qtp, q, quat)  # noqa: E731
+        qtp0 = jnp.concatenate([Dp0, zero6[:3]])
+        g = lambda e: jax.jvp(f, (qtp0 + e * vp, qj + e * qd), (vp, qd))[1]  # noqa: E731
+        return jax.jvp(g, (jnp.zeros((), dtype),), (jnp.ones((), dtype),))[1]
+
+    b = jax.vmap(second)(S, T, Tp, Dp, c.q, c.quat, vp, c.qd)
+    a = linear_sweep(topo, Rn, b)
+    return Kinematics(T, D, Tp, Dp, Rn, R, v, a, c)
+
+
+def point_kinematics(model: Model, kin: Kinematics):
+    """Inertial position and velocity of every named point, ``[P, 3]`` each."""
+    topo = model.topo
+    s = topo.point_slot
+    T, D, v = kin.T[s], kin.D[s], kin.v[s]
+    r = model.points
+    pos = D + jnp.einsum("pij,pj->pi", T, r)
+    vel = v[:, :3] + jnp.einsum("pij,pj->pi", T, jnp.cross(v[:, 3:], r))
+    return pos, vel
+
+
+def body_velocities(model: Model, kin: Kinematics):
+    """Per body (scene order): origin velocity and angular velocity, both in the inertial frame."""
+    s = model.topo.slot_of_body
+    return kin.v[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], kin.v[s, 3:])
+
+
+def position_derivative(model: Model, state: State):
+    """``dq/dt`` of the free coordinates: rates, and ``quat * (0, omega) / 2`` for quaternions."""
+    from ._rotation import quat_rate
+
+    topo = model.topo
+    qdot = jnp.zeros_like(state.q)
+    scalar_q = [i for (key, (i, n)) in topo.q_index.items() if n == 1]
+    scalar_v = [topo.v_index[key][0] for (key, (i, n)) in topo.q_index.items() if n == 1]
+    if scalar_q:
+        qdot = qdot.at[np.array(scalar_q)].set(state.u[np.array(scalar_v)])
+    quats = [(i, topo.v_index[key][0]) for (key, (i, n)) in topo.q_index.items() if n == 4]
+    if quats:
+        qi = np.array([i for i, _ in quats])[:, None] + np.arange(4)
+        vi = np.array([v for _, v in quats])[:, None] + np.arange(3)
+        qdot = qdot.at[qi].set(quat_rate(state.q[qi], state.u[vi]))
+    return qdot

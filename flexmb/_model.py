@@ -1,0 +1,371 @@
+"""The compiled model: a scene laid out in padded, level-ordered arrays (FORMULATION §1).
+
+Every per-body array has leading axes ``[L, W]`` (L tree levels, W the widest level), flattened
+here to one slot axis ``S = L * W`` (slot ``s = l * W + w``) so that non-recursive work is one
+``vmap`` over slots and the recursive sweeps are a ``lax.scan`` over ``reshape(L, W, ...)``.
+A slot knows its body (or is padding), its parent's slot (in level ``l - 1``) and its joint.
+
+Topology (indices, masks, names) is static; physical parameters (masses, centres of mass,
+inertias, joint frames, spring and damper constants, point positions, gravity) are array leaves,
+so ``jax.grad`` with respect to them works and changing their values does not recompile.
+
+Per-slot coordinates are the six rigid joint coordinates of FORMULATION §2, ``q_j =
+(t_1, t_2, t_3, eta_1, eta_2, eta_3)``: translations along ``trans_axes`` and rotations about
+``rot_axes`` (or the local quaternion chart). Modal coordinates extend this vector (flexible
+bodies) without changing the sweeps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._rotation import matrix_to_quat
+from ._scene import CentralGravity, NoGravity, Scene, SceneError, UniformGravity
+
+NDOF = 6  # rigid coordinates per body; modal coordinates would follow these
+
+
+class Topology:
+    """Static structure of a compiled model (hashed by identity: one per compiled scene)."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+
+    def __hash__(self):
+        return id(self)
+
+    def __eq__(self, other):
+        return self is other
+
+
+class Gravity(eqx.Module):
+    """Gravity model as data: ``kind`` is ``"none"``, ``"uniform"`` or ``"central"``."""
+
+    kind: str = eqx.field(static=True)
+    g: jax.Array
+    mu: jax.Array
+    center: jax.Array
+
+
+class State(eqx.Module):
+    """The free coordinates ``q`` (quaternions take four entries) and their rates ``u``
+    (a quaternion rotation's rate is the body-frame angular velocity, three entries)."""
+
+    q: jax.Array
+    u: jax.Array
+
+
+class Model(eqx.Module):
+    """A compiled scene. Build one with :func:`compile_scene`.
+
+    Array leaves (slot axis ``S = L * W`` first; padding slots hold harmless values):
+        mass [S], com [S,3], inertia [S,3,3] (about the centre of mass), joint_position [S,3],
+        joint_orientation [S,3,3], trans_axes [S,3,3], rot_axes [S,3,3], stiffness [S,6],
+        damping [S,6], rest [S,6], rest_quat [S,4], points [P,3], gravity.
+    """
+
+    mass: jax.Array
+    com: jax.Array
+    inertia: jax.Array
+    joint_position: jax.Array
+    joint_orientation: jax.Array
+    trans_axes: jax.Array
+    rot_axes: jax.Array
+    stiffness: jax.Array
+    damping: jax.Array
+    rest: jax.Array
+    rest_quat: jax.Array
+    points: jax.Array
+    gravity: Gravity
+    topo: Topology = eqx.field(static=True)
+
+    # ---- sizes and names -------------------------------------------------------------------
+    @property
+    def n_bodies(self) -> int:
+        return self.topo.n_bodies
+
+    @property
+    def body_names(self) -> tuple[str, ...]:
+        return self.topo.body_names
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.topo.joint_names
+
+    @property
+    def point_names(self) -> tuple[str, ...]:
+        return self.topo.point_names
+
+    @property
+    def nq(self) -> int:
+        return self.topo.nq
+
+    @property
+    def nv(self) -> int:
+        return self.topo.nv
+
+    @property
+    def levels(self) -> tuple[int, int]:
+        """``(L, W)``: number of levels and padded width."""
+        return self.topo.L, self.topo.W
+
+    # ---- states ----------------------------------------------------------------------------
+    def coordinate_names(self) -> tuple[tuple[str, str], ...]:
+        """``(joint, coordinate)`` of each entry of ``state.u``."""
+        return self.topo.v_names
+
+    def state(self, q=None, u=None, dtype=None) -> State:
+        """Build a :class:`State` from ``{joint: {coordinate: value}}`` mappings (or flat arrays).
+
+        Unnamed coordinates are zero (quaternions: identity). A quaternion coordinate takes
+        ``(w, x, y, z)`` or a 3x3 rotation matrix; its rate is the body-frame angular velocity.
+        """
+        dtype = dtype or jnp.result_type(float)
+        topo = self.topo
+        qv = np.array(topo.q_default, dtype=float)
+        uv = np.zeros(topo.nv)
+        for vals, target, index, size in ((q, qv, topo.q_index, "q"), (u, uv, topo.v_index, "u")):
+            if vals is None:
+                continue
+            if not isinstance(vals, dict):
+                arr = np.asarray(vals, float)
+                if arr.shape != target.shape:
+                    raise SceneError(f"state: field '{size}' must have shape {target.shape}, got {arr.shape}")
+                target[:] = arr
+                continue
+            for jname, coords in vals.items():
+                if jname not in topo.joint_names:
+                    raise SceneError(f"state: unknown joint '{jname}'")
+                if not isinstance(coords, dict):
+                    raise SceneError(f"state: joint '{jname}': give {{coordinate: value}}")
+                for cname, val in coords.items():
+                    key = (jname, cname)
+                    if key not in index:
+                        avail = [c for (j, c) in index if j == jname]
+                        raise SceneError(
+                            f"state: joint '{jname}' has no free coordinate '{cname}' (has {avail})"
+                        )
+                    i0, n = index[key]
+                    val = np.asarray(val, float)
+                    if size == "q" and n == 4 and val.shape == (3, 3):
+                        val = matrix_to_quat(val)
+                    val = val.reshape(-1)
+                    if val.shape != (n,):
+                        raise SceneError(
+                            f"state: joint '{jname}' coordinate '{cname}' ({size}) needs {n} values, got {val.shape[0]}"
+                        )
+                    if not np.all(np.isfinite(val)):
+                        raise SceneError(f"state: joint '{jname}' coordinate '{cname}' is not finite")
+                    if size == "q" and n == 4:
+                        val = val / np.linalg.norm(val)
+                    target[i0:i0 + n] = val
+        return State(jnp.asarray(qv, dtype), jnp.asarray(uv, dtype))
+
+    def check_state(self, state: State) -> None:
+        """Raise a :class:`SceneError` naming the field if ``state`` has the wrong shape."""
+        if not isinstance(state, State):
+            raise SceneError(f"expected a flexmb.State, got {type(state).__name__}")
+        for field, n in (("q", self.nq), ("u", self.nv)):
+            shape = jnp.shape(getattr(state, field))
+            if shape[-1:] != (n,):
+                raise SceneError(f"state: field '{field}' must have trailing shape ({n},), got {shape}")
+        if jnp.shape(state.q)[:-1] != jnp.shape(state.u)[:-1]:
+            raise SceneError(
+                f"state: fields 'q' and 'u' have different batch shapes {jnp.shape(state.q)} / {jnp.shape(state.u)}"
+            )
+
+    def named(self, u_like) -> dict:
+        """Split a ``u``-shaped vector (rates, efforts, accelerations) by joint and coordinate."""
+        out = {}
+        for (j, c), (i0, n) in self.topo.v_index.items():
+            out.setdefault(j, {})[c] = u_like[..., i0] if n == 1 else u_like[..., i0:i0 + n]
+        return out
+
+    def effort(self, values: dict, dtype=None):
+        """A ``u``-shaped joint effort vector from ``{joint: {coordinate: value}}``."""
+        e = np.zeros(self.nv)
+        for jname, coords in values.items():
+            for cname, val in coords.items():
+                key = (jname, cname)
+                if key not in self.topo.v_index:
+                    raise SceneError(f"effort: joint '{jname}' has no free coordinate '{cname}'")
+                i0, n = self.topo.v_index[key]
+                e[i0:i0 + n] = np.asarray(val, float).reshape(n)
+        return jnp.asarray(e, dtype or jnp.result_type(float))
+
+    def point_index(self, name: str) -> int:
+        try:
+            return self.topo.point_names.index(name)
+        except ValueError:
+            raise SceneError(f"unknown point '{name}' (points: {list(self.topo.point_names)})") from None
+
+    def body_index(self, name: str) -> int:
+        try:
+            return self.topo.body_names.index(name)
+        except ValueError:
+            raise SceneError(f"unknown body '{name}' (bodies: {list(self.topo.body_names)})") from None
+
+
+def compile_scene(scene: Scene, dtype=None) -> Model:
+    """Validate ``scene`` and lay it out in level-ordered padded arrays (FORMULATION §1)."""
+    scene = scene.validated()
+    dtype = dtype or jnp.result_type(float)
+    bodies = {b.name: b for b in scene.bodies}
+    body_names = tuple(b.name for b in scene.bodies)
+    joint_of = {j.child: j for j in scene.joints}
+    children = {name: [] for name in body_names}
+    roots = []
+    for b in body_names:  # keep scene order among siblings
+        p = joint_of[b].parent
+        (roots if p is None else children[p]).append(b)
+    levels = [roots]
+    while True:
+        nxt = [c for b in levels[-1] for c in children[b]]
+        if not nxt:
+            break
+        levels.append(nxt)
+    L, W = len(levels), max(len(lv) for lv in levels)
+    S = L * W
+    slot_of = {}
+    for l, lv in enumerate(levels):
+        for w, b in enumerate(lv):
+            slot_of[b] = l * W + w
+
+    mask = np.zeros(S, bool)
+    parent = np.full(S, S, int)  # S = "no parent" (inertial frame)
+    body_of_slot = np.full(S, -1, int)
+    mass = np.ones(S)
+    com = np.zeros((S, 3))
+    inertia = np.tile(np.eye(3), (S, 1, 1))
+    jpos = np.zeros((S, 3))
+    jrot = np.tile(np.eye(3), (S, 1, 1))
+    taxes = np.tile(np.eye(3), (S, 1, 1))
+    raxes = np.tile(np.eye(3), (S, 1, 1))
+    stiff = np.zeros((S, 6))
+    damp = np.zeros((S, 6))
+    rest = np.zeros((S, 6))
+    rest_quat = np.tile([1.0, 0, 0, 0], (S, 1))
+    free = np.zeros((S, 6), bool)
+    presc = np.zeros((S, 6), bool)
+    is_quat = np.zeros(S, bool)
+    is_euler3 = np.zeros(S, bool)
+    q_slot = np.full((S, 6), -1, int)
+    v_slot = np.full((S, 6), -1, int)
+    quat_slot = np.full(S, -1, int)
+    q_default, v_names, q_index, v_index = [], [], {}, {}
+    v_source = []  # for each u entry: (slot, k)
+    prescribed = []  # (slot, k, fn, joint, coord)
+    joint_names = []
+    slot_of_joint = []
+
+    for b in body_names:  # state layout follows the scene's body order
+        j = joint_of[b]
+        s = slot_of[b]
+        joint_names.append(j.name)
+        slot_of_joint.append(s)
+        body = bodies[b]
+        mask[s] = True
+        body_of_slot[s] = body_names.index(b)
+        if j.parent is not None:
+            parent[s] = slot_of[j.parent]
+        mass[s], com[s], inertia[s] = body.mass, body.com, body.inertia
+        jpos[s], jrot[s] = j.position, j.orientation
+        taxes[s], raxes[s] = np.asarray(j.trans_axes, float), np.asarray(j.rot_axes, float)
+        is_quat[s] = j.uses_quaternion
+        is_euler3[s] = (not j.uses_quaternion) and j.n_free_rot == 3
+        for k in range(6):
+            name = j.names[k]
+            if not j.free[k]:
+                continue
+            if name in j.prescribed:
+                presc[s, k] = True
+                prescribed.append((s, k, j.prescribed[name], j.name, name))
+                continue
+            free[s, k] = True
+            stiff[s, k] = j.stiffness.get(name, 0.0)
+            damp[s, k] = j.damping.get(name, 0.0)
+            rest[s, k] = j.rest.get(name, 0.0) if name != "rotation" else 0.0
+        # state entries
+        for k in range(6):
+            if not free[s, k] or (is_quat[s] and k >= 3):
+                continue
+            q_index[(j.name, j.names[k])] = (len(q_default), 1)
+            q_slot[s, k] = len(q_default)
+            q_default.append(0.0)
+            v_index[(j.name, j.names[k])] = (len(v_source), 1)
+            v_slot[s, k] = len(v_source)
+            v_names.append((j.name, j.names[k]))
+            v_source.append((s, k))
+        if is_quat[s]:
+            q_index[(j.name, "rotation")] = (len(q_default), 4)
+            quat_slot[s] = len(q_default)
+            q_default += [1.0, 0.0, 0.0, 0.0]
+            v_index[(j.name, "rotation")] = (len(v_source), 3)
+            for k in range(3, 6):
+                v_slot[s, k] = len(v_source)
+                v_names.append((j.name, "rotation"))
+                v_source.append((s, k))
+            if "rotation" in j.rest:
+                rest_quat[s] = np.asarray(j.rest["rotation"], float) if np.ndim(j.rest["rotation"]) == 1 \
+                    else matrix_to_quat(j.rest["rotation"])
+                rest_quat[s] /= np.linalg.norm(rest_quat[s])
+        # Note: a quaternion joint's rest (key "rotation") may be a quaternion or a matrix;
+        # scalar rests are for scalar coordinates.
+        # reorder u entries so that each joint's coordinates are contiguous (already are)
+
+    point_names, point_slot, point_pos = [], [], []
+    for b in body_names:
+        for pname, p in bodies[b].points.items():
+            point_names.append(pname)
+            point_slot.append(slot_of[b])
+            point_pos.append(p)
+
+    g = scene.gravity
+    if isinstance(g, UniformGravity):
+        grav = Gravity("uniform", jnp.asarray(g.g, dtype), jnp.asarray(0.0, dtype), jnp.zeros(3, dtype))
+    elif isinstance(g, CentralGravity):
+        grav = Gravity("central", jnp.zeros(3, dtype), jnp.asarray(g.mu, dtype), jnp.asarray(g.center, dtype))
+    else:
+        assert isinstance(g, NoGravity)
+        grav = Gravity("none", jnp.zeros(3, dtype), jnp.asarray(0.0, dtype), jnp.zeros(3, dtype))
+
+    constrained = mask[:, None] & ~free  # locked or prescribed coordinates carry multipliers
+    topo = Topology(
+        L=L, W=W, S=S, n_bodies=len(body_names), nq=len(q_default), nv=len(v_source),
+        body_names=body_names, joint_names=tuple(joint_names), point_names=tuple(point_names),
+        mask=mask, parent=parent, body_of_slot=body_of_slot,
+        slot_of_body=np.array([slot_of[b] for b in body_names], int),
+        free=free, prescribed_mask=presc, constrained=constrained,
+        is_quat=is_quat, is_euler3=is_euler3, q_slot=q_slot, v_slot=v_slot, quat_slot=quat_slot,
+        q_default=np.array(q_default), q_index=q_index, v_index=v_index, v_names=tuple(v_names),
+        v_source=np.array(v_source, int).reshape(-1, 2), prescribed=tuple(prescribed),
+        point_slot=np.array(point_slot, int), joint_slot=np.array(slot_of_joint, int),
+        euler_joints=tuple((s, joint_names[body_of_slot[s]]) for s in np.nonzero(is_euler3)[0]),
+    )
+    f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
+    return Model(
+        mass=f(mass), com=f(com), inertia=f(inertia), joint_position=f(jpos),
+        joint_orientation=f(jrot), trans_axes=f(taxes), rot_axes=f(raxes), stiffness=f(stiff),
+        damping=f(damp), rest=f(rest), rest_quat=f(rest_quat),
+        points=f(np.array(point_pos).reshape(-1, 3)), gravity=grav, topo=topo,
+    )
+
+
+def body_values(model: Model, slot_values):
+    """Gather a slot-major array ``[S, ...]`` into scene body order ``[N, ...]``."""
+    return slot_values[model.topo.slot_of_body]
+
+
+def replace_body_param(model: Model, field: str, body: str, value) -> Model:
+    """Return ``model`` with one body's (or its joint's) parameter replaced, e.g.
+    ``replace_body_param(model, "mass", "link2", 2.0)``; differentiable in ``value``."""
+    s = int(model.topo.slot_of_body[model.body_index(body)])
+    return eqx.tree_at(lambda m: getattr(m, field), model, getattr(model, field).at[s].set(value))
+
+
+_ = dataclasses

@@ -1,0 +1,120 @@
+"""Rotation helpers: skew matrices, elementary rotations, quaternions and the local chart.
+
+Conventions
+-----------
+* Quaternions are scalar-first unit quaternions ``(w, x, y, z)``; ``quat_to_matrix(q)`` maps
+  body-frame vectors to the reference frame.
+* The *local chart* of FORMULATION §7: a 3-DOF rotation is stored as a unit quaternion ``q0``
+  and evaluated as ``R(psi) = R(q0) expm2([psi]x)`` with ``psi = 0`` at the current attitude,
+  where ``expm2(S) = I + S + S^2/2`` is the matrix exponential truncated after second order.
+  The formulation only ever evaluates the chart at ``psi = 0`` and differentiates it at most
+  twice there, so the truncation is exact for everything used: value, first and second
+  derivatives. ``psi``-rates are then body-frame angular velocities and the second-order
+  kinematic term of the chart vanishes.
+* ``chart_of(R0, R)`` is the inverse chart ``vee(skew(R0^T R))``; it agrees with the matrix
+  logarithm to second order at ``R = R0`` (the difference is O(|psi|^3)), which again is all
+  that is differentiated.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def skew(v):
+    """Cross-product matrix ``[v]x`` with ``[v]x w = v x w``."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    o = jnp.zeros_like(x)
+    return jnp.stack(
+        [jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2
+    )
+
+
+def vee(S):
+    """Inverse of :func:`skew` applied to the skew-symmetric part of ``S``."""
+    return 0.5 * jnp.stack(
+        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]], -1
+    )
+
+
+def expm2(psi):
+    """Second-order exponential ``I + [psi] + [psi]^2 / 2`` (exact to 2nd order at psi = 0)."""
+    S = skew(psi)
+    return jnp.eye(3, dtype=psi.dtype) + S + 0.5 * S @ S
+
+
+def chart_of(R0, R):
+    """Local rotation-vector coordinates of ``R`` about ``R0`` (to second order)."""
+    return vee(jnp.swapaxes(R0, -1, -2) @ R)
+
+
+def axis_rotation(axis, angle):
+    """Rodrigues rotation about a unit ``axis`` by ``angle`` (smooth in the angle)."""
+    K = skew(axis)
+    return jnp.eye(3, dtype=K.dtype) + jnp.sin(angle) * K + (1.0 - jnp.cos(angle)) * (K @ K)
+
+
+def quat_to_matrix(q):
+    """Rotation matrix of a quaternion (normalised first, so drift never skews the matrix)."""
+    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+def quat_multiply(p, q):
+    """Hamilton product ``p * q``."""
+    pw, pv = p[..., :1], p[..., 1:]
+    qw, qv = q[..., :1], q[..., 1:]
+    w = pw * qw - jnp.sum(pv * qv, -1, keepdims=True)
+    v = pw * qv + qw * pv + jnp.cross(pv, qv)
+    return jnp.concatenate([w, v], -1)
+
+
+def quat_rate(q, omega_body):
+    """``dq/dt = q * (0, omega) / 2`` for a body-frame angular velocity ``omega``."""
+    zero = jnp.zeros_like(omega_body[..., :1])
+    return 0.5 * quat_multiply(q, jnp.concatenate([zero, omega_body], -1))
+
+
+def matrix_to_quat(R):
+    """Quaternion of a rotation matrix (numpy-side helper for building states)."""
+    import numpy as np
+
+    R = np.asarray(R, dtype=float)
+    t = np.trace(R)
+    if t > 0:
+        s = 2.0 * np.sqrt(t + 1.0)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[i, i] - R[j, j] - R[k, k])
+        q = [0.0, 0.0, 0.0, 0.0]
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q = np.asarray(q)
+    return q / np.linalg.norm(q)
+
+
+def complete_triad(a, b=None):
+    """Orthonormal right-handed triad whose first column is ``a`` (and second ``b`` if given)."""
+    import numpy as np
+
+    a = np.asarray(a, float)
+    a = a / np.linalg.norm(a)
+    if b is None:
+        trial = np.eye(3)[int(np.argmin(np.abs(a)))]
+        b = trial - a * (trial @ a)
+    b = np.asarray(b, float)
+    b = b - a * (a @ b)
+    b = b / np.linalg.norm(b)
+    return np.stack([a, b, np.cross(a, b)], axis=1)

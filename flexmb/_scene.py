@@ -1,0 +1,462 @@
+"""Scene description: bodies, joints and gravity, referred to by name, and their validation.
+
+A scene is plain Python data. Nothing here is traced by JAX; :func:`flexmb.compile_scene`
+turns a validated scene into the padded level-ordered :class:`flexmb.Model`.
+
+Every joint connects a *child* body to a *parent* (another body, or ``None`` for the inertial
+frame) at a joint frame given on the parent (``position`` and ``orientation`` in the parent's
+body frame). The child's body frame coincides with the joint frame when all joint coordinates
+are zero. Each joint exposes the six rigid coordinates of FORMULATION §2: three translations of
+the child frame along ``trans_axes`` (columns, in the joint frame) and three rotations about
+``rot_axes``; the joint type says which are free (integrated), locked (held at zero; their
+Lagrange multipliers are the reactions) or prescribed (given as a function of time; the
+multiplier is the actuator effort).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from ._rotation import complete_triad
+
+
+class SceneError(ValueError):
+    """Raised for an invalid scene; the message names the body, joint or field."""
+
+
+def _finite_array(value, shape, what):
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise SceneError(f"{what}: expected numbers of shape {shape}, got {value!r}") from exc
+    if shape is not None and a.shape != shape:
+        raise SceneError(f"{what}: expected shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise SceneError(f"{what}: contains NaN or inf ({a.tolist()})")
+    return a
+
+
+# --------------------------------------------------------------------------------------------
+# Bodies
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Body:
+    """A rigid body.
+
+    Args:
+        name: unique name.
+        mass: mass ``m > 0``.
+        com: centre of mass in the body frame (the body frame's origin is the joint).
+        inertia: 3x3 inertia tensor about the centre of mass, in body-frame axes; symmetric,
+            positive definite and satisfying the triangle inequality ``I_a + I_b >= I_c`` of its
+            principal moments.
+        points: named points (e.g. ``{"tip": [1, 0, 0]}``) in the body frame.
+    """
+
+    name: str
+    mass: float
+    com: Sequence[float] = (0.0, 0.0, 0.0)
+    inertia: Sequence[Sequence[float]] | float = ((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))
+    points: Mapping[str, Sequence[float]] = dataclasses.field(default_factory=dict)
+
+    def validated(self) -> "Body":
+        if not isinstance(self.name, str) or not self.name:
+            raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
+        where = f"body '{self.name}'"
+        m = float(_finite_array(self.mass, (), f"{where}: field 'mass'"))
+        if m <= 0:
+            raise SceneError(f"{where}: field 'mass' must be positive, got {m}")
+        com = _finite_array(self.com, (3,), f"{where}: field 'com'")
+        inertia = self.inertia
+        if np.ndim(inertia) == 0:
+            inertia = float(inertia) * np.eye(3)
+        J = _finite_array(inertia, (3, 3), f"{where}: field 'inertia'")
+        if not np.allclose(J, J.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(J).max())):
+            raise SceneError(f"{where}: field 'inertia' is not symmetric: {J.tolist()}")
+        ev = np.linalg.eigvalsh(0.5 * (J + J.T))
+        if ev[0] <= 0:
+            raise SceneError(
+                f"{where}: field 'inertia' is not positive definite (principal moments {ev.tolist()})"
+            )
+        tol = 1e-9 * ev[-1]
+        if ev[0] + ev[1] < ev[2] - tol:
+            raise SceneError(
+                f"{where}: field 'inertia' violates the triangle inequality: principal moments "
+                f"{ev.tolist()} have I1 + I2 < I3, which no mass distribution gives"
+            )
+        pts = {}
+        for pname, p in dict(self.points).items():
+            if not isinstance(pname, str) or not pname:
+                raise SceneError(f"{where}: point names must be non-empty strings, got {pname!r}")
+            pts[pname] = _finite_array(p, (3,), f"{where}: point '{pname}'")
+        return dataclasses.replace(self, mass=m, com=com, inertia=0.5 * (J + J.T), points=pts)
+
+
+# --------------------------------------------------------------------------------------------
+# Joints
+# --------------------------------------------------------------------------------------------
+
+FREE, LOCKED, PRESCRIBED = "free", "locked", "prescribed"
+
+
+@dataclasses.dataclass(frozen=True)
+class Joint:
+    """A joint in its general form (FORMULATION §2, §5): six rigid coordinates, each free or locked.
+
+    Use the constructors (:func:`Revolute`, :func:`Prismatic`, ...) rather than this class.
+
+    Args:
+        name: unique joint name.
+        parent: parent body name, or ``None`` for the inertial frame.
+        child: child body name.
+        position, orientation: the joint frame on the parent (parent body frame; orientation a
+            3x3 rotation matrix taking joint-frame vectors to parent-frame vectors).
+        trans_axes, rot_axes: 3x3 orthonormal matrices whose columns are the translation and
+            rotation axes of coordinate slots 0-2 and 3-5, in the joint frame.
+        free: six booleans, which rigid coordinates move.
+        names: six coordinate names (``None`` for locked slots).
+        quaternion: the three rotations are free and stored as a unit quaternion (the default
+            for 3-DOF rotations: no singular attitude). If False with three free rotations they
+            are Euler angles about ``rot_axes`` in sequence, singular where the middle angle is
+            +-90 degrees (detected and reported).
+        stiffness, damping, rest: joint springs ``P = k (q - q_rest)^2 / 2`` and dampers
+            ``Q = -c qdot`` per coordinate name. For a quaternion rotation one isotropic
+            ``k``: ``P = 2 k |vec(q_rest^* q)|^2`` (``= k theta^2 / 2`` for small angles).
+        prescribed: coordinate name -> function of time giving its value; the coordinate is
+            then not integrated and its multiplier is the actuator effort.
+    """
+
+    name: str
+    parent: str | None
+    child: str
+    position: Sequence[float] = (0.0, 0.0, 0.0)
+    orientation: Sequence[Sequence[float]] = ((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))
+    trans_axes: Sequence[Sequence[float]] = ((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))
+    rot_axes: Sequence[Sequence[float]] = ((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))
+    free: tuple[bool, ...] = (False,) * 6
+    names: tuple[str | None, ...] = (None,) * 6
+    quaternion: bool = True
+    stiffness: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    damping: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    rest: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    prescribed: Mapping[str, Callable] = dataclasses.field(default_factory=dict)
+    kind: str = "general"
+
+    @property
+    def n_free_rot(self) -> int:
+        return sum(self.free[3:])
+
+    @property
+    def uses_quaternion(self) -> bool:
+        return self.quaternion and self.n_free_rot == 3
+
+    def coordinates(self) -> list[str]:
+        """Names of the joint's free or prescribed coordinates, in slot order."""
+        out = [n for n, f in zip(self.names[:3], self.free[:3]) if f]
+        if self.uses_quaternion:
+            out.append("rotation")
+        else:
+            out += [n for n, f in zip(self.names[3:], self.free[3:]) if f]
+        return out
+
+    def validated(self) -> "Joint":
+        if not isinstance(self.name, str) or not self.name:
+            raise SceneError(f"joint name must be a non-empty string, got {self.name!r}")
+        where = f"joint '{self.name}'"
+        pos = _finite_array(self.position, (3,), f"{where}: field 'position'")
+        R = _finite_array(self.orientation, (3, 3), f"{where}: field 'orientation'")
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+            raise SceneError(f"{where}: field 'orientation' is not a rotation matrix")
+        for field in ("trans_axes", "rot_axes"):
+            A = _finite_array(getattr(self, field), (3, 3), f"{where}: field '{field}'")
+            if not np.allclose(A.T @ A, np.eye(3), atol=1e-9):
+                raise SceneError(f"{where}: field '{field}' is not orthonormal")
+        coords = set(self.coordinates())
+        for field in ("stiffness", "damping", "rest", "prescribed"):
+            for key, val in dict(getattr(self, field)).items():
+                if key not in coords:
+                    raise SceneError(
+                        f"{where}: field '{field}' names coordinate '{key}', but the joint's "
+                        f"coordinates are {sorted(coords)}"
+                    )
+                if field == "prescribed":
+                    if not callable(val):
+                        raise SceneError(f"{where}: prescribed '{key}' must be a function of time")
+                    if key == "rotation":
+                        raise SceneError(
+                            f"{where}: a quaternion rotation cannot be prescribed; use a General "
+                            "joint with Euler angles or one- and two-axis joints"
+                        )
+                else:
+                    v = float(_finite_array(val, (), f"{where}: field '{field}' ['{key}']"))
+                    if field in ("stiffness", "damping") and v < 0:
+                        raise SceneError(f"{where}: field '{field}' ['{key}'] is negative ({v})")
+        return dataclasses.replace(self, position=pos, orientation=R)
+
+
+def _axis(a, what):
+    a = _finite_array(a, (3,), what)
+    n = np.linalg.norm(a)
+    if n < 1e-12:
+        raise SceneError(f"{what} has zero length")
+    return a / n
+
+
+def _frame_kw(position, orientation):
+    return dict(
+        position=position if position is not None else (0.0, 0.0, 0.0),
+        orientation=orientation if orientation is not None else np.eye(3),
+    )
+
+
+def Fixed(name, parent, child, *, position=None, orientation=None) -> Joint:
+    """Weld: all six coordinates locked; the reaction is the full wrench."""
+    return Joint(name, parent, child, kind="fixed", **_frame_kw(position, orientation))
+
+
+def Revolute(name, parent, child, axis=(0.0, 0.0, 1.0), *, position=None, orientation=None,
+             stiffness=None, damping=None, rest=None, prescribed=None) -> Joint:
+    """Hinge about ``axis`` (joint frame); coordinate ``"angle"``."""
+    A = complete_triad(_axis(axis, f"joint '{name}': field 'axis'"))
+    return Joint(
+        name, parent, child, rot_axes=A, free=(False,) * 3 + (True, False, False),
+        names=(None,) * 3 + ("angle", None, None), kind="revolute",
+        **_frame_kw(position, orientation), **_effects("angle", stiffness, damping, rest, prescribed),
+    )
+
+
+def Prismatic(name, parent, child, axis=(1.0, 0.0, 0.0), *, position=None, orientation=None,
+              stiffness=None, damping=None, rest=None, prescribed=None) -> Joint:
+    """Slider along ``axis`` (joint frame); coordinate ``"disp"``."""
+    A = complete_triad(_axis(axis, f"joint '{name}': field 'axis'"))
+    return Joint(
+        name, parent, child, trans_axes=A, free=(True, False, False) + (False,) * 3,
+        names=("disp", None, None) + (None,) * 3, kind="prismatic",
+        **_frame_kw(position, orientation), **_effects("disp", stiffness, damping, rest, prescribed),
+    )
+
+
+def Universal(name, parent, child, axis1=(1.0, 0.0, 0.0), axis2=(0.0, 1.0, 0.0), *,
+              position=None, orientation=None, stiffness=None, damping=None, rest=None) -> Joint:
+    """Hooke joint: ``"angle1"`` about ``axis1`` (on the parent), then ``"angle2"`` about
+    ``axis2`` (carried by the first rotation). The locked cross axis sits in the middle of the
+    rotation sequence, so the chart is never singular."""
+    a1 = _axis(axis1, f"joint '{name}': field 'axis1'")
+    a2 = _axis(axis2, f"joint '{name}': field 'axis2'")
+    if abs(a1 @ a2) > 1e-9:
+        raise SceneError(f"joint '{name}': fields 'axis1' and 'axis2' must be perpendicular")
+    A = np.stack([a1, np.cross(a2, a1), a2], axis=1)  # right-handed: a1, a2 x a1... (det +1)
+    if np.linalg.det(A) < 0:
+        A[:, 1] *= -1
+    return Joint(
+        name, parent, child, rot_axes=A, free=(False,) * 3 + (True, False, True),
+        names=(None,) * 3 + ("angle1", None, "angle2"), kind="universal",
+        **_frame_kw(position, orientation),
+        **_effects(("angle1", "angle2"), stiffness, damping, rest, None),
+    )
+
+
+def Spherical(name, parent, child, *, position=None, orientation=None, euler=False,
+              stiffness=None, damping=None, rest=None) -> Joint:
+    """Ball joint. Default: unit quaternion (coordinate ``"rotation"``, rates = body-frame
+    angular velocity). ``euler=True``: x-y-z Euler angles ``"rx", "ry", "rz"`` (the paper's
+    choice; singular at ry = +-90 degrees, detected and reported)."""
+    names = ("rx", "ry", "rz") if euler else ("rotation",) * 3
+    coords = ("rx", "ry", "rz") if euler else "rotation"
+    return Joint(
+        name, parent, child, free=(False,) * 3 + (True,) * 3, names=(None,) * 3 + names,
+        quaternion=not euler, kind="spherical", **_frame_kw(position, orientation),
+        **_effects(coords, stiffness, damping, rest, None),
+    )
+
+
+def Free(name, child, parent=None, *, position=None, orientation=None, euler=False,
+         stiffness=None, damping=None, rest=None) -> Joint:
+    """Six-DOF joint (floating base): translations ``"x", "y", "z"`` in the joint frame and a
+    rotation as in :func:`Spherical`."""
+    names = ("rx", "ry", "rz") if euler else ("rotation",) * 3
+    return Joint(
+        name, parent, child, free=(True,) * 6, names=("x", "y", "z") + names,
+        quaternion=not euler, kind="free", **_frame_kw(position, orientation),
+        stiffness=dict(stiffness or {}), damping=dict(damping or {}), rest=dict(rest or {}),
+    )
+
+
+def General(name, parent, child, *, translations: str = "", rotations: str = "",
+            position=None, orientation=None, euler=False, stiffness=None, damping=None,
+            rest=None, prescribed=None) -> Joint:
+    """The seed paper's general joint: any subset of translations along and rotations about the
+    joint-frame axes, e.g. ``translations="xy", rotations="z"`` (planar joint). Coordinates are
+    named ``"x", "y", "z"`` and ``"rx", "ry", "rz"``. With all three rotations free the default is
+    a quaternion (``"rotation"``); ``euler=True`` gives x-y-z Euler angles. With two free
+    rotations the locked axis is placed in the middle of the sequence, so the chart is regular."""
+    for s, what in ((translations, "translations"), (rotations, "rotations")):
+        if set(s) - set("xyz") or len(set(s)) != len(s):
+            raise SceneError(f"joint '{name}': field '{what}' must be a subset of 'xyz', got {s!r}")
+    ft = tuple(c in translations for c in "xyz")
+    fr = [c in rotations for c in "xyz"]
+    order = [i for i in range(3) if fr[i]]
+    locked = [i for i in range(3) if not fr[i]]
+    if len(order) == 2:
+        seq = [order[0], locked[0], order[1]]
+    else:
+        seq = order + locked
+    rot_axes = np.eye(3)[:, seq]
+    if np.linalg.det(rot_axes) < 0:
+        # keep the triad right-handed by flipping a locked axis (locked axes have no meaning)
+        lock_pos = [k for k, i in enumerate(seq) if not fr[i]]
+        rot_axes[:, lock_pos[0] if lock_pos else 2] *= -1
+    three = len(order) == 3
+    quat = three and not euler
+    rnames = tuple(("rotation" if quat else "r" + "xyz"[i]) if fr[i] else None for i in seq)
+    tnames = tuple(c if f else None for c, f in zip("xyz", ft))
+    return Joint(
+        name, parent, child, rot_axes=rot_axes, free=ft + tuple(fr[i] for i in seq),
+        names=tnames + rnames, quaternion=quat, kind="general",
+        **_frame_kw(position, orientation),
+        stiffness=dict(stiffness or {}), damping=dict(damping or {}), rest=dict(rest or {}),
+        prescribed=dict(prescribed or {}),
+    )
+
+
+def _effects(coords, stiffness, damping, rest, prescribed):
+    """Normalise scalar-or-mapping spring/damper/rest/prescribed arguments to mappings."""
+    coords = (coords,) if isinstance(coords, str) else tuple(coords)
+
+    def norm(v):
+        if v is None:
+            return {}
+        if isinstance(v, Mapping):
+            return dict(v)
+        if callable(v) or np.ndim(v) == 0:
+            return {c: v for c in coords}
+        v = list(v)
+        if len(v) != len(coords):
+            raise SceneError(f"expected {len(coords)} values for coordinates {coords}, got {v}")
+        return dict(zip(coords, v))
+
+    return dict(stiffness=norm(stiffness), damping=norm(damping), rest=norm(rest),
+                prescribed=norm(prescribed))
+
+
+# --------------------------------------------------------------------------------------------
+# Gravity
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class NoGravity:
+    """No gravity (free space)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class UniformGravity:
+    """Uniform field ``g`` (acceleration vector, inertial frame): ``P = -g . integral R dm``."""
+
+    g: Sequence[float] = (0.0, 0.0, -9.81)
+
+
+@dataclasses.dataclass(frozen=True)
+class CentralGravity:
+    """Central field (Eq. 17) of gravitational parameter ``mu`` about ``center``:
+    ``P = -mu integral dm / |R_dm - center|``, evaluated for a rigid body by its exact
+    second-order (MacCullagh) expansion, which includes the gravity-gradient torque."""
+
+    mu: float = 3.986004418e14
+    center: Sequence[float] = (0.0, 0.0, 0.0)
+
+
+# --------------------------------------------------------------------------------------------
+# Scene
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """Bodies, the joints that make them a tree (or forest), and gravity."""
+
+    bodies: Sequence[Body]
+    joints: Sequence[Joint]
+    gravity: NoGravity | UniformGravity | CentralGravity = dataclasses.field(default_factory=NoGravity)
+
+    def validated(self) -> "Scene":
+        """Check everything and return a normalised copy; raise :class:`SceneError` otherwise."""
+        bodies = [b.validated() for b in self.bodies]
+        joints = [j.validated() for j in self.joints]
+        seen = {}
+        for b in bodies:
+            if b.name in seen:
+                raise SceneError(f"duplicate body name '{b.name}'")
+            seen[b.name] = b
+        jseen = set()
+        for j in joints:
+            if j.name in jseen:
+                raise SceneError(f"duplicate joint name '{j.name}'")
+            jseen.add(j.name)
+        parent_of = {}
+        for j in joints:
+            if j.child not in seen:
+                raise SceneError(f"joint '{j.name}': unknown child body '{j.child}'")
+            if j.parent is not None and j.parent not in seen:
+                raise SceneError(f"joint '{j.name}': unknown parent body '{j.parent}'")
+            if j.parent == j.child:
+                raise SceneError(f"joint '{j.name}': body '{j.child}' cannot be its own parent")
+            if j.child in parent_of:
+                raise SceneError(
+                    f"body '{j.child}' is the child of two joints ('{parent_of[j.child].name}' and "
+                    f"'{j.name}'): a closed loop must be declared as a cut joint"
+                )
+            parent_of[j.child] = j
+        for b in bodies:
+            if b.name not in parent_of:
+                raise SceneError(
+                    f"body '{b.name}' has no joint: attach it to a parent or to the inertial frame "
+                    "(parent=None), e.g. with a Free joint"
+                )
+        for b in bodies:  # cycle check: walk to the inertial frame
+            path, cur = [b.name], b.name
+            while parent_of[cur].parent is not None:
+                cur = parent_of[cur].parent
+                if cur in path:
+                    cyc = path[path.index(cur):] + [cur]
+                    raise SceneError(
+                        "the joints form a cycle " + " -> ".join(cyc)
+                        + "; cut one joint and declare it as a cut joint (closed loops)"
+                    )
+                path.append(cur)
+        pnames = {}
+        for b in bodies:
+            for p in b.points:
+                if p in pnames:
+                    raise SceneError(
+                        f"duplicate point name '{p}' (bodies '{pnames[p]}' and '{b.name}')"
+                    )
+                pnames[p] = b.name
+        g = self.gravity
+        if isinstance(g, UniformGravity):
+            g = UniformGravity(_finite_array(g.g, (3,), "gravity: field 'g'"))
+        elif isinstance(g, CentralGravity):
+            mu = float(_finite_array(g.mu, (), "gravity: field 'mu'"))
+            if mu <= 0:
+                raise SceneError(f"gravity: field 'mu' must be positive, got {mu}")
+            g = CentralGravity(mu, _finite_array(g.center, (3,), "gravity: field 'center'"))
+        elif not isinstance(g, NoGravity):
+            raise SceneError(f"gravity: unknown model {g!r}")
+        return Scene(bodies, joints, g)
+
+
+def principal_moments(inertia) -> np.ndarray:
+    return np.linalg.eigvalsh(np.asarray(inertia, float))
+
+
+__all__ = [
+    "Body", "Joint", "Fixed", "Revolute", "Prismatic", "Universal", "Spherical", "Free",
+    "General", "NoGravity", "UniformGravity", "CentralGravity", "Scene", "SceneError",
+]
+_ = math
