@@ -1,0 +1,149 @@
+"""Ready-made scenes: chains, balanced binary trees, stars and random trees.
+
+Used by the demo, the benchmarks and the tests; each returns a :class:`flexmb.Scene`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._scene import (
+    Body, Fixed, Free, General, Prismatic, Revolute, Scene, Spherical, UniformGravity, Universal,
+    NoGravity,
+)
+
+JOINT_TYPES = ("revolute", "prismatic", "universal", "spherical", "general", "fixed", "free")
+
+
+def _link(name, length=1.0, mass=1.0, radius=0.05):
+    """A slender uniform rod along local -z from the joint (a hanging link)."""
+    Ixx = mass * (3 * radius**2 + length**2) / 12
+    Izz = mass * radius**2 / 2
+    return Body(name, mass, com=(0.0, 0.0, -length / 2), inertia=np.diag([Ixx, Ixx, Izz]),
+                points={f"{name}_tip": (0.0, 0.0, -length)})
+
+
+def chain(n: int, length=1.0, mass=1.0, axis=(0.0, 1.0, 0.0), gravity=9.81, damping=0.0) -> Scene:
+    """``n`` identical rods hanging from hinges about ``axis`` (a planar n-pendulum)."""
+    bodies = [_link(f"link{i}", length, mass) for i in range(n)]
+    joints = [Revolute(f"hinge{i}", None if i == 0 else f"link{i-1}", f"link{i}", axis,
+                       position=(0.0, 0.0, 0.0 if i == 0 else -length),
+                       damping=damping or None)
+              for i in range(n)]
+    g = UniformGravity((0.0, 0.0, -gravity)) if gravity else NoGravity()
+    return Scene(bodies, joints, g)
+
+
+def binary_tree(n: int, length=1.0, mass=1.0, gravity=9.81) -> Scene:
+    """A balanced binary tree of ``n`` rods: body ``i``'s parent is ``(i - 1) // 2``; children
+    hang from the parent's tip on hinges about alternating axes."""
+    bodies = [_link(f"b{i}", length, mass) for i in range(n)]
+    joints = []
+    for i in range(n):
+        if i == 0:
+            joints.append(Revolute("j0", None, "b0", (0.0, 1.0, 0.0)))
+        else:
+            p = (i - 1) // 2
+            side = 1.0 if i % 2 else -1.0
+            joints.append(Revolute(f"j{i}", f"b{p}", f"b{i}", (0.0, 1.0, 0.0) if i % 2 else (1.0, 0.0, 0.0),
+                                   position=(0.1 * side, 0.0, -length)))
+    return Scene(bodies, joints, UniformGravity((0.0, 0.0, -gravity)) if gravity else NoGravity())
+
+
+def star(n: int, gravity=0.0) -> Scene:
+    """A free-floating hub with ``n - 1`` hinged arms around it (a wide, shallow tree)."""
+    hub = Body("hub", 10.0, inertia=np.diag([5.0, 5.0, 8.0]))
+    bodies, joints = [hub], [Free("base", "hub")]
+    for i in range(n - 1):
+        ang = 2 * np.pi * i / max(n - 1, 1)
+        pos = (np.cos(ang), np.sin(ang), 0.0)
+        bodies.append(_link(f"arm{i}", 1.0, 0.5))
+        joints.append(Revolute(f"h{i}", "hub", f"arm{i}", (-np.sin(ang), np.cos(ang), 0.0), position=pos))
+    return Scene(bodies, joints, UniformGravity((0.0, 0.0, -gravity)) if gravity else NoGravity())
+
+
+def random_rotation(rng):
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def random_body(name, rng) -> Body:
+    """A body with random mass, centre of mass and a physically valid, non-diagonal inertia."""
+    pts = rng.normal(size=(6, 3)) * rng.uniform(0.1, 0.6, size=3)
+    w = rng.uniform(0.2, 1.0, size=6)
+    m = float(w.sum())
+    c = (w[:, None] * pts).sum(0) / m
+    r = pts - c
+    I = sum(wi * ((ri @ ri) * np.eye(3) - np.outer(ri, ri)) for wi, ri in zip(w, r))
+    I = I + 0.01 * m * np.eye(3)  # finite-size points: strictly positive definite
+    offset = rng.normal(size=3) * 0.3
+    return Body(name, m, com=c + offset, inertia=I, points={f"{name}_p": rng.normal(size=3)})
+
+
+def random_joint(kind, name, parent, child, rng, spring=True):
+    pos = rng.normal(size=3) * 0.5
+    R = random_rotation(rng)
+    k = dict(stiffness=float(rng.uniform(0, 3)) if spring else None,
+             damping=float(rng.uniform(0, 0.5)) if spring else None)
+    if kind == "revolute":
+        return Revolute(name, parent, child, rng.normal(size=3), position=pos, orientation=R, **k)
+    if kind == "prismatic":
+        return Prismatic(name, parent, child, rng.normal(size=3), position=pos, orientation=R, **k)
+    if kind == "universal":
+        a1 = rng.normal(size=3)
+        a1 /= np.linalg.norm(a1)
+        a2 = np.cross(a1, rng.normal(size=3))
+        return Universal(name, parent, child, a1, a2, position=pos, orientation=R, **k)
+    if kind == "spherical":
+        return Spherical(name, parent, child, position=pos, orientation=R, **k)
+    if kind == "general":
+        tr = "".join(c for c in "xyz" if rng.uniform() < 0.4)
+        ro = "".join(c for c in "xyz" if rng.uniform() < 0.5)
+        return General(name, parent, child, translations=tr, rotations=ro, position=pos, orientation=R)
+    if kind == "fixed":
+        return Fixed(name, parent, child, position=pos, orientation=R)
+    if kind == "free":
+        return Free(name, child, parent, position=pos, orientation=R)
+    raise ValueError(kind)
+
+
+def random_tree(n: int, seed=0, topology="random", kinds=JOINT_TYPES, root="free",
+                gravity=(0.0, 0.0, -9.81)) -> Scene:
+    """A random tree of ``n`` random bodies; ``topology`` is "random", "chain", "binary" or
+    "star"; joints drawn from ``kinds``, the root joint of type ``root``."""
+    rng = np.random.default_rng(seed)
+    bodies, joints = [], []
+    for i in range(n):
+        bodies.append(random_body(f"b{i}", rng))
+        if i == 0:
+            parent = None
+        elif topology == "chain":
+            parent = f"b{i-1}"
+        elif topology == "binary":
+            parent = f"b{(i - 1) // 2}"
+        elif topology == "star":
+            parent = "b0"
+        else:
+            parent = f"b{int(rng.integers(0, i))}"
+        kind = root if i == 0 else kinds[int(rng.integers(0, len(kinds)))]
+        joints.append(random_joint(kind, f"j{i}", parent, f"b{i}", rng))
+    return Scene(bodies, joints, UniformGravity(gravity) if gravity is not None else NoGravity())
+
+
+def random_state(model, seed=0, scale=1.0):
+    """Random coordinates and rates (quaternions random unit) for a compiled model."""
+    from ._model import State
+    import jax.numpy as jnp
+
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=model.nq) * scale
+    for (j, c), (i0, n) in model.topo.q_index.items():
+        if n == 4:
+            v = rng.normal(size=4)
+            q[i0:i0 + 4] = v / np.linalg.norm(v)
+    u = rng.normal(size=model.nv) * scale
+    return State(jnp.asarray(q), jnp.asarray(u))
