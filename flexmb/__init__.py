@@ -7,7 +7,8 @@ order-N dynamics (:mod:`._dynamics`) with the dense reference (:mod:`._dense`).
 
 from ._dense import dense_bias, dense_forward_dynamics, dense_mass_matrix
 from ._dynamics import (
-    Dynamics, Energy, Loads, energy, forward_dynamics, inverse_dynamics, points,
+    Dynamics, Energy, Loads, energy, forward_dynamics, inverse_dynamics, mass_matrix_t, points,
+    transformation_matrix,
 )
 from ._kinematics import body_velocities, kinematics, position_derivative
 from ._model import Model, State, body_values, compile_scene, replace_body_param
@@ -21,6 +22,6 @@ __all__ = [
     "Model", "NoGravity", "Prismatic", "Revolute", "Scene", "SceneError", "Spherical", "State",
     "UniformGravity", "Universal", "body_values", "body_velocities", "compile_scene",
     "dense_bias", "dense_forward_dynamics", "dense_mass_matrix", "energy", "forward_dynamics",
-    "inverse_dynamics", "kinematics", "points", "position_derivative", "replace_body_param",
+    "inverse_dynamics", "kinematics", "mass_matrix_t", "transformation_matrix", "points", "position_derivative", "replace_body_param",
 ]
 __version__ = "0.1.0"

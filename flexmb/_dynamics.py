@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._energy import body_energy_terms, joint_generalized_forces, spring_energy
-from ._kinematics import Kinematics, kinematics, point_kinematics
+from ._kinematics import SCAN_UNROLL, Kinematics, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
 
 
@@ -74,6 +74,20 @@ class Dynamics(eqx.Module):
         s_of_body = {int(s): i for i, s in enumerate(model.topo.slot_of_body)}
         return {(j, c): self.multipliers[..., s_of_body[s], k]
                 for s, k, _, j, c in model.topo.prescribed}
+
+
+def spd_inverse(A):
+    """Inverse of a batch of small symmetric positive definite matrices by unrolled
+    Gauss-Jordan elimination (no pivoting is needed for SPD). Plain elementwise ops that XLA
+    fuses, instead of a LAPACK call per scan step."""
+    n = A.shape[-1]
+    eye = jnp.eye(n, dtype=A.dtype)
+    M = jnp.concatenate([A, jnp.broadcast_to(eye, A.shape)], -1)
+    rows = jnp.arange(n)[:, None]
+    for k in range(n):
+        piv = M[..., k:k + 1, :] / M[..., k:k + 1, k:k + 1]
+        M = jnp.where(rows == k, piv, M - M[..., :, k:k + 1] * piv)
+    return M[..., n:]
 
 
 def _parent_index(topo):
@@ -184,11 +198,11 @@ def _eliminate(topo, Mt, G, H, r, m):
     def back(carry, xs):
         Kc, sc = carry
         Mt_l, G_l, H_l, r_l, m_l, pw_l, hp_l = xs
-        What = jnp.linalg.inv(Mt_l + Kc)
+        What = spd_inverse(Mt_l + Kc)
         GW = G_l @ What
         mm = m_l[:, :, None] * m_l[:, None, :]
         Dhat = mm * (GW @ jnp.swapaxes(G_l, -1, -2)) + (1.0 - m_l)[:, :, None] * eye
-        Dinv = jnp.linalg.inv(Dhat) * mm
+        Dinv = spd_inverse(Dhat) * mm
         rhat = m_l * (r_l - jnp.einsum("wij,wj->wi", GW, sc))
         HtD = jnp.swapaxes(H_l, -1, -2) @ Dinv
         Kup = HtD @ H_l
@@ -200,7 +214,8 @@ def _eliminate(topo, Mt, G, H, r, m):
 
     init = (jnp.zeros((W, n, n), dtype), jnp.zeros((W, n), dtype))
     _, (What, Dinv, rhat, sc) = jax.lax.scan(
-        back, init, (lv(Mt), lv(G), lv(H), lv(r), lv(m), pw, has_parent), reverse=True)
+        back, init, (lv(Mt), lv(G), lv(H), lv(r), lv(m), pw, has_parent), reverse=True,
+        unroll=SCAN_UNROLL)
 
     def fwd(xp_all, xs):
         What_l, Dinv_l, rhat_l, sc_l, G_l, H_l, m_l, pw_l = xs
@@ -210,7 +225,8 @@ def _eliminate(topo, Mt, G, H, r, m):
         return x, (lam, x)
 
     _, (lam, x) = jax.lax.scan(
-        fwd, jnp.zeros((W, n), dtype), (What, Dinv, rhat, sc, lv(G), lv(H), lv(m), pw))
+        fwd, jnp.zeros((W, n), dtype), (What, Dinv, rhat, sc, lv(G), lv(H), lv(m), pw),
+        unroll=SCAN_UNROLL)
     return lam.reshape(topo.S, n), x.reshape(topo.S, n)
 
 
@@ -227,7 +243,7 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
     model.check_state(state)
     topo = model.topo
     tm = _terms(model, state, t, loads)
-    W = jnp.linalg.inv(tm.Mt)
+    W = spd_inverse(tm.Mt)
     qdd0 = apply_J_inv(topo, tm.G, tm.H, jnp.einsum("sij,sj->si", W, tm.z))
     m = jnp.asarray(topo.constrained, qdd0.dtype)
     r = m * (tm.kin.coords.qdd_prescribed - qdd0)
@@ -256,7 +272,8 @@ def apply_J_T(topo, Rn, R, w):
         acc_p = jnp.zeros((W + 1, n), w.dtype).at[pw_l].add(up)[:W]
         return acc_p, z
 
-    _, z = jax.lax.scan(back, jnp.zeros((W, n), w.dtype), (lv(Rn), lv(w), pw), reverse=True)
+    _, z = jax.lax.scan(back, jnp.zeros((W, n), w.dtype), (lv(Rn), lv(w), pw), reverse=True,
+                        unroll=SCAN_UNROLL)
     return jnp.einsum("sji,sj->si", R, z.reshape(topo.S, n))
 
 
@@ -314,3 +331,30 @@ def points(model: Model, state: State, t=0.0):
     """Inertial positions and velocities of the named points, ``([P,3], [P,3])``."""
     model.check_state(state)
     return point_kinematics(model, kinematics(model, state, t))
+
+
+def mass_matrix_t(model: Model, state: State, t=0.0):
+    """Per-body ``M^t_j`` (Eq. 16) in the local chart, scene body order ``[N, 6, 6]``."""
+    model.check_state(state)
+    tm = _terms(model, state, t, None)
+    return tm.Mt[model.topo.slot_of_body]
+
+
+def transformation_matrix(model: Model, state: State, t=0.0):
+    """``J = dq^t/dq = (U - R^n)^{-1} R`` assembled densely ``[6N, 6N]`` (scene body order) from
+    the per-body blocks, for inspection and tests — the dynamics never forms it."""
+    model.check_state(state)
+    topo = model.topo
+    kin = kinematics(model, state, t)
+    N = topo.n_bodies
+    sb = topo.slot_of_body
+    body_of = {int(s): i for i, s in enumerate(sb)}
+    U_minus_Rn = jnp.eye(6 * N, dtype=kin.T.dtype)
+    Rbig = jnp.zeros((6 * N, 6 * N), kin.T.dtype)
+    for i, s in enumerate(sb):
+        Rbig = Rbig.at[6 * i:6 * i + 6, 6 * i:6 * i + 6].set(kin.R[s])
+        p = int(topo.parent[s])
+        if p < topo.S:
+            k = body_of[p]
+            U_minus_Rn = U_minus_Rn.at[6 * i:6 * i + 6, 6 * k:6 * k + 6].set(-kin.Rn[s])
+    return jnp.linalg.solve(U_minus_Rn, Rbig)

@@ -26,6 +26,9 @@ from ._model import Model, State
 from ._rotation import axis_rotation, chart_of, expm2, quat_to_matrix
 
 
+SCAN_UNROLL = 4  # level-scan unrolling: fewer loop trips, compile time still flat in depth
+
+
 class JointCoordinates(eqx.Module):
     """Per-slot full joint coordinates ``[S, 6]`` (locked ones zero), their rates, the
     prescribed accelerations, and the base quaternion of quaternion joints ``[S, 4]``."""
@@ -129,7 +132,7 @@ def poses(model: Model, qj, quat):
         return (T, D), (T, D)
 
     init = (jnp.tile(jnp.eye(3, dtype=dtype), (W, 1, 1)), jnp.zeros((W, 3), dtype))
-    _, (T, D) = jax.lax.scan(step, init, (d, Rrel, par_w))
+    _, (T, D) = jax.lax.scan(step, init, (d, Rrel, par_w), unroll=SCAN_UNROLL)
     del slots
     return T.reshape(topo.S, 3, 3), D.reshape(topo.S, 3)
 
@@ -156,7 +159,7 @@ def linear_sweep(topo, B, x, reverse=False):
         return y, y
 
     _, y = jax.lax.scan(step, jnp.zeros((W, n), x.dtype),
-                        (B.reshape(L, W, n, -1), x.reshape(L, W, n), par_w))
+                        (B.reshape(L, W, n, -1), x.reshape(L, W, n), par_w), unroll=SCAN_UNROLL)
     return y.reshape(topo.S, n)
 
 

@@ -136,7 +136,16 @@ class Model(eqx.Module):
                 arr = np.asarray(vals, float)
                 if arr.shape != target.shape:
                     raise SceneError(f"state: field '{size}' must have shape {target.shape}, got {arr.shape}")
+                if not np.all(np.isfinite(arr)):
+                    raise SceneError(f"state: field '{size}' contains NaN or inf")
                 target[:] = arr
+                if size == "q":
+                    for (jn, cn), (i0, n) in index.items():
+                        if n == 4:
+                            nq = np.linalg.norm(target[i0:i0 + 4])
+                            if nq < 1e-12:
+                                raise SceneError(f"state: joint '{jn}' coordinate '{cn}' is a zero quaternion")
+                            target[i0:i0 + 4] /= nq
                 continue
             for jname, coords in vals.items():
                 if jname not in topo.joint_names:
@@ -151,8 +160,18 @@ class Model(eqx.Module):
                             f"state: joint '{jname}' has no free coordinate '{cname}' (has {avail})"
                         )
                     i0, n = index[key]
-                    val = np.asarray(val, float)
+                    try:
+                        val = np.asarray(val, float)
+                    except (TypeError, ValueError):
+                        raise SceneError(
+                            f"state: joint '{jname}' coordinate '{cname}' ({size}) must be numeric, got {val!r}"
+                        ) from None
                     if size == "q" and n == 4 and val.shape == (3, 3):
+                        if (not np.all(np.isfinite(val)) or not np.allclose(val.T @ val, np.eye(3), atol=1e-9)
+                                or np.linalg.det(val) < 0):
+                            raise SceneError(
+                                f"state: joint '{jname}' coordinate '{cname}': the 3x3 matrix is not a rotation"
+                            )
                         val = matrix_to_quat(val)
                     val = val.reshape(-1)
                     if val.shape != (n,):
@@ -162,6 +181,8 @@ class Model(eqx.Module):
                     if not np.all(np.isfinite(val)):
                         raise SceneError(f"state: joint '{jname}' coordinate '{cname}' is not finite")
                     if size == "q" and n == 4:
+                        if np.linalg.norm(val) < 1e-12:
+                            raise SceneError(f"state: joint '{jname}' coordinate '{cname}' is a zero quaternion")
                         val = val / np.linalg.norm(val)
                     target[i0:i0 + n] = val
         return State(jnp.asarray(qv, dtype), jnp.asarray(uv, dtype))
@@ -195,7 +216,17 @@ class Model(eqx.Module):
                 if key not in self.topo.v_index:
                     raise SceneError(f"effort: joint '{jname}' has no free coordinate '{cname}'")
                 i0, n = self.topo.v_index[key]
-                e[i0:i0 + n] = np.asarray(val, float).reshape(n)
+                try:
+                    v = np.asarray(val, float).reshape(-1)
+                except (TypeError, ValueError):
+                    raise SceneError(f"effort: joint '{jname}' coordinate '{cname}' must be numeric") from None
+                if v.shape != (n,):
+                    raise SceneError(
+                        f"effort: joint '{jname}' coordinate '{cname}' needs {n} values, got {v.shape[0]}"
+                    )
+                if not np.all(np.isfinite(v)):
+                    raise SceneError(f"effort: joint '{jname}' coordinate '{cname}' is not finite")
+                e[i0:i0 + n] = v
         return jnp.asarray(e, dtype or jnp.result_type(float))
 
     def point_index(self, name: str) -> int:

@@ -75,7 +75,7 @@ class Body:
         com = _finite_array(self.com, (3,), f"{where}: field 'com'")
         inertia = self.inertia
         if np.ndim(inertia) == 0:
-            inertia = float(inertia) * np.eye(3)
+            inertia = float(_finite_array(inertia, (), f"{where}: field 'inertia'")) * np.eye(3)
         J = _finite_array(inertia, (3, 3), f"{where}: field 'inertia'")
         if not np.allclose(J, J.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(J).max())):
             raise SceneError(f"{where}: field 'inertia' is not symmetric: {J.tolist()}")
@@ -169,6 +169,21 @@ class Joint:
         if not isinstance(self.name, str) or not self.name:
             raise SceneError(f"joint name must be a non-empty string, got {self.name!r}")
         where = f"joint '{self.name}'"
+        for field in ("parent", "child"):
+            v = getattr(self, field)
+            if not (isinstance(v, str) and v) and not (field == "parent" and v is None):
+                raise SceneError(
+                    f"{where}: field '{field}' must be a body name (string)"
+                    + (" or None (inertial frame)" if field == "parent" else "") + f", got {v!r}"
+                )
+        if len(tuple(self.free)) != 6 or len(tuple(self.names)) != 6:
+            raise SceneError(f"{where}: fields 'free' and 'names' need six entries (3 translations, 3 rotations)")
+        named = [n for n, f in zip(self.names, self.free) if f]
+        if any(not isinstance(n, str) or not n for n in named):
+            raise SceneError(f"{where}: field 'names': every free coordinate needs a name, got {self.names}")
+        scalar_names = [n for n in named if n != "rotation"]
+        if len(set(scalar_names)) != len(scalar_names):
+            raise SceneError(f"{where}: field 'names' has duplicate coordinate names {self.names}")
         pos = _finite_array(self.position, (3,), f"{where}: field 'position'")
         R = _finite_array(self.orientation, (3, 3), f"{where}: field 'orientation'")
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
@@ -193,10 +208,27 @@ class Joint:
                             f"{where}: a quaternion rotation cannot be prescribed; use a General "
                             "joint with Euler angles or one- and two-axis joints"
                         )
+                elif field == "rest" and key == "rotation":
+                    r = _finite_array(val, None, f"{where}: field 'rest' ['rotation']")
+                    if r.shape == (4,):
+                        if np.linalg.norm(r) < 1e-12:
+                            raise SceneError(f"{where}: field 'rest' ['rotation'] is a zero quaternion")
+                    elif r.shape == (3, 3):
+                        if not np.allclose(r.T @ r, np.eye(3), atol=1e-9) or np.linalg.det(r) < 0:
+                            raise SceneError(f"{where}: field 'rest' ['rotation'] is not a rotation matrix")
+                    else:
+                        raise SceneError(
+                            f"{where}: field 'rest' ['rotation'] must be a quaternion (4,) or a 3x3 rotation, got shape {r.shape}"
+                        )
                 else:
                     v = float(_finite_array(val, (), f"{where}: field '{field}' ['{key}']"))
                     if field in ("stiffness", "damping") and v < 0:
                         raise SceneError(f"{where}: field '{field}' ['{key}'] is negative ({v})")
+                    if field in ("stiffness", "damping") and v > 0 and key in self.prescribed:
+                        raise SceneError(
+                            f"{where}: field '{field}' ['{key}']: a prescribed coordinate cannot carry a "
+                            "spring or damper (its motion is given)"
+                        )
         return dataclasses.replace(self, position=pos, orientation=R)
 
 
@@ -227,7 +259,7 @@ def Revolute(name, parent, child, axis=(0.0, 0.0, 1.0), *, position=None, orient
     return Joint(
         name, parent, child, rot_axes=A, free=(False,) * 3 + (True, False, False),
         names=(None,) * 3 + ("angle", None, None), kind="revolute",
-        **_frame_kw(position, orientation), **_effects("angle", stiffness, damping, rest, prescribed),
+        **_frame_kw(position, orientation), **_effects("angle", stiffness, damping, rest, prescribed, name),
     )
 
 
@@ -238,7 +270,7 @@ def Prismatic(name, parent, child, axis=(1.0, 0.0, 0.0), *, position=None, orien
     return Joint(
         name, parent, child, trans_axes=A, free=(True, False, False) + (False,) * 3,
         names=("disp", None, None) + (None,) * 3, kind="prismatic",
-        **_frame_kw(position, orientation), **_effects("disp", stiffness, damping, rest, prescribed),
+        **_frame_kw(position, orientation), **_effects("disp", stiffness, damping, rest, prescribed, name),
     )
 
 
@@ -258,7 +290,7 @@ def Universal(name, parent, child, axis1=(1.0, 0.0, 0.0), axis2=(0.0, 1.0, 0.0),
         name, parent, child, rot_axes=A, free=(False,) * 3 + (True, False, True),
         names=(None,) * 3 + ("angle1", None, "angle2"), kind="universal",
         **_frame_kw(position, orientation),
-        **_effects(("angle1", "angle2"), stiffness, damping, rest, None),
+        **_effects(("angle1", "angle2"), stiffness, damping, rest, None, name),
     )
 
 
@@ -272,7 +304,7 @@ def Spherical(name, parent, child, *, position=None, orientation=None, euler=Fal
     return Joint(
         name, parent, child, free=(False,) * 3 + (True,) * 3, names=(None,) * 3 + names,
         quaternion=not euler, kind="spherical", **_frame_kw(position, orientation),
-        **_effects(coords, stiffness, damping, rest, None),
+        **_effects(coords, stiffness, damping, rest, None, name),
     )
 
 
@@ -284,7 +316,8 @@ def Free(name, child, parent=None, *, position=None, orientation=None, euler=Fal
     return Joint(
         name, parent, child, free=(True,) * 6, names=("x", "y", "z") + names,
         quaternion=not euler, kind="free", **_frame_kw(position, orientation),
-        stiffness=dict(stiffness or {}), damping=dict(damping or {}), rest=dict(rest or {}),
+        **_effects(("x", "y", "z") + (("rx", "ry", "rz") if euler else ("rotation",)),
+                   stiffness, damping, rest, None, name),
     )
 
 
@@ -320,29 +353,34 @@ def General(name, parent, child, *, translations: str = "", rotations: str = "",
         name, parent, child, rot_axes=rot_axes, free=ft + tuple(fr[i] for i in seq),
         names=tnames + rnames, quaternion=quat, kind="general",
         **_frame_kw(position, orientation),
-        stiffness=dict(stiffness or {}), damping=dict(damping or {}), rest=dict(rest or {}),
-        prescribed=dict(prescribed or {}),
+        **_effects(tuple(n for n in tnames + rnames if n is not None and n != "rotation")
+                   + (("rotation",) if quat else ()), stiffness, damping, rest, prescribed, name),
     )
 
 
-def _effects(coords, stiffness, damping, rest, prescribed):
+def _effects(coords, stiffness, damping, rest, prescribed, joint="?"):
     """Normalise scalar-or-mapping spring/damper/rest/prescribed arguments to mappings."""
     coords = (coords,) if isinstance(coords, str) else tuple(coords)
 
-    def norm(v):
+    def norm(v, field):
         if v is None:
             return {}
         if isinstance(v, Mapping):
             return dict(v)
+        if coords == ("rotation",) and field == "rest":
+            return {"rotation": v}
         if callable(v) or np.ndim(v) == 0:
             return {c: v for c in coords}
         v = list(v)
         if len(v) != len(coords):
-            raise SceneError(f"expected {len(coords)} values for coordinates {coords}, got {v}")
+            raise SceneError(
+                f"joint '{joint}': field '{field}' needs {len(coords)} values for coordinates "
+                f"{coords}, got {len(v)}"
+            )
         return dict(zip(coords, v))
 
-    return dict(stiffness=norm(stiffness), damping=norm(damping), rest=norm(rest),
-                prescribed=norm(prescribed))
+    return dict(stiffness=norm(stiffness, "stiffness"), damping=norm(damping, "damping"),
+                rest=norm(rest, "rest"), prescribed=norm(prescribed, "prescribed"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -387,6 +425,14 @@ class Scene:
 
     def validated(self) -> "Scene":
         """Check everything and return a normalised copy; raise :class:`SceneError` otherwise."""
+        for i, b in enumerate(self.bodies):
+            if not isinstance(b, Body):
+                raise SceneError(f"scene: field 'bodies' entry {i} is a {type(b).__name__}, not a Body")
+        for i, j in enumerate(self.joints):
+            if not isinstance(j, Joint):
+                raise SceneError(f"scene: field 'joints' entry {i} is a {type(j).__name__}, not a Joint")
+        if not self.bodies:
+            raise SceneError("scene: field 'bodies' is empty; a scene needs at least one body")
         bodies = [b.validated() for b in self.bodies]
         joints = [j.validated() for j in self.joints]
         seen = {}
