@@ -12,13 +12,14 @@ from ._dynamics import (
 )
 from ._kinematics import body_velocities, kinematics, position_derivative
 from ._model import Model, State, body_values, compile_scene, replace_body_param
+from ._simulate import SimulationError, Trajectory, simulate, vector_field
 from ._scene import (
     Body, CentralGravity, Fixed, Free, General, Joint, NoGravity, Prismatic, Revolute, Scene,
     SceneError, Spherical, UniformGravity, Universal,
 )
 
 __all__ = [
-    "Body", "CentralGravity", "Dynamics", "Energy", "Fixed", "Free", "General", "Joint", "Loads",
+    "Body", "CentralGravity", "SimulationError", "Trajectory", "simulate", "vector_field", "Dynamics", "Energy", "Fixed", "Free", "General", "Joint", "Loads",
     "Model", "NoGravity", "Prismatic", "Revolute", "Scene", "SceneError", "Spherical", "State",
     "UniformGravity", "Universal", "body_values", "body_velocities", "compile_scene",
     "dense_bias", "dense_forward_dynamics", "dense_mass_matrix", "energy", "forward_dynamics",

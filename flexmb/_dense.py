@@ -13,6 +13,7 @@ in the free coordinates by Cholesky (``method="cholesky"``) or as the full KKT s
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
@@ -78,16 +79,19 @@ def _system(model: Model, state: State, t, loads):
     return M, F, Q, V, cons, a_c, eff, (T, D)
 
 
+@eqx.filter_jit
 def dense_mass_matrix(model: Model, state: State, t=0.0):
     """``M`` (full joint coordinates, six per body, scene body order) from the dense Lagrangian."""
     return _system(model, state, t, None)[0]
 
 
+@eqx.filter_jit
 def dense_bias(model: Model, state: State, t=0.0):
     """``F`` of ``M xddot + F = Q`` from the dense Lagrangian."""
     return _system(model, state, t, None)[1]
 
 
+@eqx.filter_jit
 def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
                            method: str = "cholesky") -> Dynamics:
     """Reference forward dynamics by assembling ``M`` and ``F`` and solving densely."""

@@ -173,7 +173,7 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
     dtype = kin.T.dtype
     Mt, y, _, _ = jax.vmap(lambda s, T, D, v, a: body_energy_terms(model, s, T, D, v, a))(
         jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a)
-    G = jnp.linalg.inv(kin.R)
+    G = kin.G
     H = -G @ kin.Rn
     eslots, _ = _effort_slots(model, loads, dtype)
     Qq = joint_generalized_forces(model, kin.coords, eslots)
@@ -237,6 +237,7 @@ def _reactions(model, kin, G, lam):
     return w[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], w[s, 3:])
 
 
+@eqx.filter_jit
 def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
                      gimbal_tol: float = 1e-6) -> Dynamics:
     """Order-N forward dynamics: accelerations of the free coordinates and joint reactions."""
@@ -277,6 +278,7 @@ def apply_J_T(topo, Rn, R, w):
     return jnp.einsum("sji,sj->si", R, z.reshape(topo.S, n))
 
 
+@eqx.filter_jit
 def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | None = None) -> Dynamics:
     """Order-N inverse dynamics: joint efforts on the free coordinates for given accelerations,
     and the reactions. ``tau = J^T (M^t J qddot + y - Q^t) - Q_q`` per coordinate; on free
@@ -315,6 +317,7 @@ class Energy(eqx.Module):
         return self.kinetic + self.potential
 
 
+@eqx.filter_jit
 def energy(model: Model, state: State, t=0.0) -> Energy:
     """Kinetic and potential (gravity + joint springs) energy of the system."""
     model.check_state(state)
@@ -327,12 +330,14 @@ def energy(model: Model, state: State, t=0.0) -> Energy:
                   jnp.sum(jnp.where(mask, P, 0.0)) + spring_energy(model, kin.coords))
 
 
+@eqx.filter_jit
 def points(model: Model, state: State, t=0.0):
     """Inertial positions and velocities of the named points, ``([P,3], [P,3])``."""
     model.check_state(state)
     return point_kinematics(model, kinematics(model, state, t))
 
 
+@eqx.filter_jit
 def mass_matrix_t(model: Model, state: State, t=0.0):
     """Per-body ``M^t_j`` (Eq. 16) in the local chart, scene body order ``[N, 6, 6]``."""
     model.check_state(state)
@@ -340,6 +345,7 @@ def mass_matrix_t(model: Model, state: State, t=0.0):
     return tm.Mt[model.topo.slot_of_body]
 
 
+@eqx.filter_jit
 def transformation_matrix(model: Model, state: State, t=0.0):
     """``J = dq^t/dq = (U - R^n)^{-1} R`` assembled densely ``[6N, 6N]`` (scene body order) from
     the per-body blocks, for inspection and tests — the dynamics never forms it."""

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._model import Model, State
-from ._rotation import axis_rotation, chart_of, expm2, quat_to_matrix
+from ._rotation import axis_rotation, expm2, inverse3, quat_to_matrix, skew
 
 
 SCAN_UNROLL = 4  # level-scan unrolling: fewer loop trips, compile time still flat in depth
@@ -94,7 +94,7 @@ class Kinematics(eqx.Module):
     Attributes:
         T, D: body attitude (F_j -> F_I) and origin position.
         T_parent, D_parent: the same of the parent (inertial frame for roots).
-        Rn, R: the blocks ``R^n_j`` and ``R_j`` (6x6).
+        Rn, R, G: the blocks ``R^n_j``, ``R_j`` and ``G_j = R_j^{-1}`` (6x6).
         v: ``q^t``-dot (``[Ddot, omega_body]``); a: the ``J-dot qdot`` term.
         coords: the joint coordinates used.
     """
@@ -105,6 +105,7 @@ class Kinematics(eqx.Module):
     D_parent: jax.Array
     Rn: jax.Array
     R: jax.Array
+    G: jax.Array
     v: jax.Array
     a: jax.Array
     coords: JointCoordinates
@@ -137,15 +138,6 @@ def poses(model: Model, qj, quat):
     return T.reshape(topo.S, 3, 3), D.reshape(topo.S, 3)
 
 
-def _phi(model, s, T0, Tp0, qtp, qj, quat):
-    """The coordinate map ``q^t_j = phi_j(q^t_p, q_j)`` in the local charts."""
-    d, Rrel = relative_transform(model, s, qj, quat)
-    Tp = Tp0 @ expm2(qtp[3:6])
-    D = qtp[:3] + Tp @ d
-    psi = chart_of(T0, Tp @ Rrel)
-    return jnp.concatenate([D, psi])
-
-
 def linear_sweep(topo, B, x, reverse=False):
     """Root-to-leaf recursion ``y_j = B_j y_p + x_j`` (``B`` [S,6,6], ``x`` [S,6])."""
     L, W = topo.L, topo.W
@@ -163,6 +155,50 @@ def linear_sweep(topo, B, x, reverse=False):
     return y.reshape(topo.S, n)
 
 
+def _sequence_rates(A_r, eta, etad):
+    """Body-frame angular velocity of ``Rot(b1, eta1) Rot(b2, eta2) Rot(b3, eta3)``:
+    ``omega = R3^T R2^T b1 etad1 + R3^T b2 etad2 + b3 etad3`` (``b_i`` the columns of A_r)."""
+    b1, b2, b3 = A_r[:, 0], A_r[:, 1], A_r[:, 2]
+    R2t = axis_rotation(b2, eta[1]).T
+    R3t = axis_rotation(b3, eta[2]).T
+    return R3t @ (R2t @ b1) * etad[0] + R3t @ b2 * etad[1] + b3 * etad[2]
+
+
+def _joint_blocks(model: Model, s, Tp0, qj, qd, quat, vp):
+    """Closed-form ``R^n_j``, ``R_j`` and the second-order term of ``phi_j`` for slot ``s``.
+
+    With ``d = p_J + R_J A_t t`` (joint origin in the parent frame), ``C = R_J Rel(eta)`` (child
+    attitude in the parent frame), ``omega_p`` the parent's chart rate and ``J_r`` the
+    body-frame rate Jacobian of the joint rotation (identity for the quaternion chart):
+
+        R^n = [[U, -T_p [d]x], [0, C^T]],      R = [[T_p R_J A_t, 0], [0, J_r]],
+        second-order term = (T_p (w x (w x d) + 2 w x ddot),  C^T w x J_r etad + Jdot_r etad),
+
+    obtained by differentiating ``phi_j`` twice at the chart centres (``expm2`` is exact there).
+    """
+    dtype = qj.dtype
+    A_t, A_r = model.trans_axes[s], model.rot_axes[s]
+    R_J = model.joint_orientation[s]
+    is_quat = jnp.asarray(model.topo.is_quat)[s]
+    d, Rrel = relative_transform(model, s, qj, quat)
+    C = Rrel  # includes R_J
+    eta, etad = qj[3:6], qd[3:6]
+    Jr_seq = jax.jacfwd(lambda ed: _sequence_rates(A_r, eta, ed))(etad)
+    Jr = jnp.where(is_quat, jnp.eye(3, dtype=dtype), Jr_seq)
+    Jdot_seq = jax.jvp(lambda e: _sequence_rates(A_r, e, etad), (eta,), (etad,))[1]
+    Jdot = jnp.where(is_quat, 0.0, Jdot_seq)
+    P = Tp0 @ R_J @ A_t
+    Z = jnp.zeros((3, 3), dtype)
+    Rn = jnp.block([[jnp.eye(3, dtype=dtype), -Tp0 @ skew(d)], [Z, C.T]])
+    R = jnp.block([[P, Z], [Z, Jr]])
+    G = jnp.block([[P.T, Z], [Z, inverse3(Jr)]])
+    w = vp[3:6]
+    ddot = R_J @ (A_t @ qd[:3])
+    bD = Tp0 @ (jnp.cross(w, jnp.cross(w, d)) + 2.0 * jnp.cross(w, ddot))
+    bpsi = jnp.cross(C.T @ w, Jr @ etad) + Jdot
+    return Rn, R, G, jnp.concatenate([bD, bpsi])
+
+
 def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
     """Poses, ``R^n``, ``R``, ``q^t``-dot ``= J qdot`` and ``J-dot qdot`` for every slot."""
     topo = model.topo
@@ -172,29 +208,17 @@ def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
     Tp = _gather_parent(topo, T, jnp.eye(3, dtype=dtype))
     Dp = _gather_parent(topo, D, jnp.zeros(3, dtype))
     zero6 = jnp.zeros(6, dtype)
-
-    def blocks(s, T0, Tp0, Dp0, qj, quat):
-        f = lambda qtp, q: _phi(model, s, T0, Tp0, qtp, q, quat)  # noqa: E731
-        qtp0 = jnp.concatenate([Dp0, zero6[:3]])
-        Rn, R = jax.jacfwd(f, argnums=(0, 1))(qtp0, qj)
-        return Rn, R
-
     S = jnp.arange(topo.S)
-    Rn, R = jax.vmap(blocks)(S, T, Tp, Dp, c.q, c.quat)
-    root = topo.parent >= topo.S
+    root = jnp.asarray(topo.parent >= topo.S)
+    blocks = jax.vmap(lambda s, Tp0, qj, qd, qu: _joint_blocks(model, s, Tp0, qj, qd, qu, zero6)[:2])
+    Rn, R = blocks(S, Tp, c.q, c.qd, c.quat)
     Rn = jnp.where(root[:, None, None], 0.0, Rn)
     v = linear_sweep(topo, Rn, jnp.einsum("sij,sj->si", R, c.qd))
     vp = _gather_parent(topo, v, zero6)
-
-    def second(s, T0, Tp0, Dp0, qj, quat, vp, qd):
-        f = lambda qtp, q: _phi(model, s, T0, Tp0, qtp, q, quat)  # noqa: E731
-        qtp0 = jnp.concatenate([Dp0, zero6[:3]])
-        g = lambda e: jax.jvp(f, (qtp0 + e * vp, qj + e * qd), (vp, qd))[1]  # noqa: E731
-        return jax.jvp(g, (jnp.zeros((), dtype),), (jnp.ones((), dtype),))[1]
-
-    b = jax.vmap(second)(S, T, Tp, Dp, c.q, c.quat, vp, c.qd)
+    _, _, G, b = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))(
+        S, Tp, c.q, c.qd, c.quat, vp)
     a = linear_sweep(topo, Rn, b)
-    return Kinematics(T, D, Tp, Dp, Rn, R, v, a, c)
+    return Kinematics(T, D, Tp, Dp, Rn, R, G, v, a, c)
 
 
 def point_kinematics(model: Model, kin: Kinematics):

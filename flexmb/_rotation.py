@@ -118,3 +118,11 @@ def complete_triad(a, b=None):
     b = b - a * (a @ b)
     b = b / np.linalg.norm(b)
     return np.stack([a, b, np.cross(a, b)], axis=1)
+
+
+def inverse3(A):
+    """Closed-form inverse of a 3x3 matrix (adjugate over determinant)."""
+    c0, c1, c2 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
+    r = jnp.stack([jnp.cross(c1, c2), jnp.cross(c2, c0), jnp.cross(c0, c1)], -2)
+    det = jnp.sum(c0 * r[..., 0, :], -1)
+    return r / det[..., None, None]

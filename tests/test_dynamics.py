@@ -28,14 +28,16 @@ def random_loads(model, seed):
 
 
 @pytest.mark.parametrize("topology", TOPOLOGIES)
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_order_n_matches_dense(topology, seed):
-    """Accelerations, multipliers and reaction wrenches agree with the dense Cholesky solve."""
-    model = fm.compile_scene(scenes.random_tree(7, seed=seed, topology=topology))
-    state = scenes.random_state(model, seed)
-    loads = random_loads(model, seed)
-    d = fm.forward_dynamics(model, state, loads=loads)
-    ref = fm.dense_forward_dynamics(model, state, loads=loads)
+def test_order_n_matches_dense(topology):
+    """Accelerations, multipliers and reaction wrenches agree with the dense Cholesky solve,
+    at three random states and load sets of a random tree (vmapped)."""
+    model = fm.compile_scene(scenes.random_tree(7, seed=TOPOLOGIES.index(topology), topology=topology))
+    states = [scenes.random_state(model, s) for s in range(3)]
+    loads = [random_loads(model, s) for s in range(3)]
+    stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
+    S, Ld = stack(states), stack(loads)
+    d = jax.vmap(lambda s, l: fm.forward_dynamics(model, s, loads=l))(S, Ld)
+    ref = jax.vmap(lambda s, l: fm.dense_forward_dynamics(model, s, loads=l))(S, Ld)
     assert rel_err(d.udot, ref.udot) < 1e-10
     assert rel_err(d.multipliers, ref.multipliers) < 1e-10
     assert rel_err(d.reaction_force, ref.reaction_force) < 1e-10
@@ -163,17 +165,10 @@ def test_double_pendulum_closed_form():
         assert rel_err(d.udot, expected) < 1e-12
 
 
-def _integrate(model, state, t1, rtol=1e-11, atol=1e-11, ts=None):
-    def f(t, y, args):
-        s = fm.State(*y)
-        return fm.position_derivative(model, s), fm.forward_dynamics(model, s, t).udot
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(f), diffrax.Dopri8(), 0.0, t1, None, (state.q, state.u),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-        saveat=diffrax.SaveAt(ts=ts if ts is not None else jnp.linspace(0.0, t1, 6)),
-        max_steps=100000,
-    )
-    return sol.ys
+def _integrate(model, state, t1, rtol=1e-11, atol=1e-11, n_save=6):
+    tr = fm.simulate(model, state, t1, n_save=n_save, solver=diffrax.Dopri8(), rtol=rtol, atol=atol,
+                     outputs=False)
+    return tr.q, tr.u
 
 
 def test_energy_conserved_along_trajectory():
@@ -182,11 +177,10 @@ def test_energy_conserved_along_trajectory():
     joints = [fm.Joint(**{**j.__dict__, "damping": {}}) for j in sc.joints]  # no dampers
     model = fm.compile_scene(fm.Scene(sc.bodies, joints, sc.gravity))
     state = scenes.random_state(model, 3, scale=0.5)
-    qs, us = jax.jit(lambda s: _integrate(model, s, 2.0))(state)
+    qs, us = _integrate(model, state, 2.0)
     E = np.array([float(fm.energy(model, fm.State(q, u)).total) for q, u in zip(qs, us)])
     K0 = float(fm.energy(model, state).kinetic)
     assert np.abs(E - E[0]).max() < 1e-7 * max(abs(E[0]), K0)
-    assert np.ptp(E) > 0 or True
     # and something moved
     assert np.abs(np.asarray(qs[-1]) - np.asarray(qs[0])).max() > 0.1
 
@@ -213,7 +207,7 @@ def test_free_floating_tree_conserves_momentum():
         h = (np.cross(rc, m[:, None] * vc) + np.einsum("bij,bjk,bk->bi", T @ Ic, np.swapaxes(T, 1, 2), w)).sum(0)
         return p, h
 
-    qs, us = jax.jit(lambda s: _integrate(model, s, 1.5))(state)
+    qs, us = _integrate(model, state, 1.5)
     p0, h0 = momentum(qs[0], us[0])
     for q, u in zip(qs[1:], us[1:]):
         p, h = momentum(q, u)
@@ -276,16 +270,13 @@ def test_gimbal_lock_reported_by_euler_option_only():
     assert np.all(np.isfinite(fm.forward_dynamics(m_e, ok).udot))
     # a fixed-step integration that steps through the singular attitude raises as well
     def run(model, state):
-        def f(t, y, args):
-            s = fm.State(*y)
-            return fm.position_derivative(model, s), fm.forward_dynamics(model, s, t).udot
-        return diffrax.diffeqsolve(diffrax.ODETerm(f), diffrax.Tsit5(), 0.0, 2 * tq, tq / 50,
-                                   (state.q, state.u), saveat=diffrax.SaveAt(t1=True)).ys
+        return fm.simulate(model, state, 2 * tq, ts=jnp.array([0.0, 2 * tq]), adaptive=False,
+                           dt0=tq / 50, outputs=False).q
     with pytest.raises(Exception, match="gimbal lock"):
         jax.block_until_ready(run(m_e, m_e.state(u={"float": {"ry": W}})))
     m_q = fm.compile_scene(fm.Scene([body], [fm.Free("float", "sat")]))
     s0 = m_q.state(u={"float": {"rotation": [0.0, W, 0.0]}})
-    qs, _ = run(m_q, s0)
+    qs = run(m_q, s0)
     R = np.asarray(fm.kinematics(m_q, fm.State(qs[-1], s0.u)).T[0])
     ang = W * 2 * tq
     Ry = np.array([[np.cos(ang), 0, np.sin(ang)], [0, 1, 0], [-np.sin(ang), 0, np.cos(ang)]])
@@ -300,7 +291,7 @@ def test_circular_orbit_in_central_gravity():
     v = np.sqrt(mu / r)
     state = model.state(q={"orbit": {"x": r}}, u={"orbit": {"y": v}})
     period = 2 * np.pi * np.sqrt(r**3 / mu)
-    qs, us = jax.jit(lambda s: _integrate(model, s, period / 4, rtol=1e-12, atol=1e-6))(state)
+    qs, us = _integrate(model, state, period / 4, rtol=1e-12, atol=1e-6)
     radii = np.linalg.norm(np.asarray(qs)[:, :3], axis=1)
     assert np.abs(radii / r - 1).max() < 1e-9
     np.testing.assert_allclose(np.asarray(qs)[-1, :3], [0.0, r, 0.0], atol=1e-3 * r * 1e-3)

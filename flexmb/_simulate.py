@@ -1,0 +1,290 @@
+"""Simulation on Diffrax: the first-order system of the free coordinates and rates.
+
+The ODE state is ``y = (q, u, w)``: free coordinates (quaternions as four entries), their
+rates, and the work ``w`` dissipated by joint dampers (``dw/dt = sum c qdot^2``). Its vector
+field is
+
+    dq/dt = position_derivative(q, u)      (rates; quat * (0, omega) / 2 for quaternions)
+    du/dt = forward_dynamics(q, u, t, loads = controls(t, state, args)).udot   (order-N)
+
+Solvers are data (any ``diffrax.AbstractSolver``). ``solver="auto"`` picks ``Tsit5`` (explicit,
+5th order) — the right default for rigid, non-stiff scenes; scenes with stiff flexible modes
+should pass an implicit solver such as ``diffrax.Kvaerno5()`` (the rule ``auto`` follows once
+modal coordinates exist: implicit if any body has modes). Steps are adaptive (PID controller)
+unless ``dt`` is given with ``adaptive=False``.
+
+Failure is loud: a failed solve (step limit, step-size collapse, non-finite state) raises
+:class:`SimulationError` saying when and why; ``throw=False`` returns the partial trajectory
+with a ``status`` instead (for batched use). Inside ``jit``/``vmap`` an error is raised through
+``equinox.error_if`` (the message then cannot carry the time: use ``throw=False`` and read
+``failed_at``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._dynamics import Loads, energy, forward_dynamics
+from ._kinematics import kinematics, point_kinematics, position_derivative
+from ._model import Model, SceneError, State
+
+
+class SimulationError(RuntimeError):
+    """A solve failed; the message says at what time and why."""
+
+
+_REASONS = {
+    "max_steps_reached": "the step limit (max_steps) was reached",
+    "dt_min_reached": "the step size collapsed below dtmin",
+    "nonfinite": "the state became NaN or inf",
+    "singular": "the dynamics became singular",
+}
+
+
+class Trajectory(eqx.Module):
+    """A simulation's result over the saved times ``ts`` (leading axis ``T`` on every array).
+
+    Attributes:
+        ts: saved times ``[T]``; q, u: free coordinates and rates ``[T, nq]``, ``[T, nv]``.
+        dissipated: work dissipated by joint dampers since ``t0`` ``[T]``.
+        kinetic, potential: energies ``[T]`` (``total`` = their sum).
+        body_position, body_attitude: body-frame origins ``[T, N, 3]`` and attitudes
+            ``[T, N, 3, 3]``; point_position, point_velocity: named points ``[T, P, 3]``.
+        udot: accelerations ``[T, nv]``; reaction_force, reaction_torque: joint constraint
+            wrenches ``[T, N, 3]`` (inertial frame); effort: applied joint efforts ``[T, nv]``.
+        status: 0 on success, else a Diffrax result code; failed_at: time reached.
+    """
+
+    ts: jax.Array
+    q: jax.Array
+    u: jax.Array
+    dissipated: jax.Array
+    kinetic: jax.Array
+    potential: jax.Array
+    body_position: jax.Array
+    body_attitude: jax.Array
+    point_position: jax.Array
+    point_velocity: jax.Array
+    udot: jax.Array
+    reaction_force: jax.Array
+    reaction_torque: jax.Array
+    effort: jax.Array
+    status: jax.Array
+    failed_at: jax.Array
+    num_steps: jax.Array
+    names: tuple = eqx.field(static=True)
+
+    @property
+    def total(self):
+        return self.kinetic + self.potential
+
+    @property
+    def ok(self):
+        return self.status == 0
+
+    def state(self, i) -> State:
+        return State(self.q[..., i, :], self.u[..., i, :])
+
+    def coordinate(self, joint: str, coordinate: str, rate: bool = False):
+        """History of one joint coordinate (or its rate) ``[T]`` (``[T, 4]`` for a quaternion)."""
+        q_index, v_index = self.names[3], self.names[4]
+        index = v_index if rate else q_index
+        if (joint, coordinate) not in index:
+            raise SceneError(f"trajectory: joint '{joint}' has no free coordinate '{coordinate}'")
+        i0, n = index[(joint, coordinate)]
+        arr = self.u if rate else self.q
+        return arr[..., i0] if n == 1 else arr[..., i0:i0 + n]
+
+    def point(self, name: str, velocity: bool = False):
+        """History of a named point's inertial position (or velocity) ``[T, 3]``."""
+        names = self.names[2]
+        if name not in names:
+            raise SceneError(f"trajectory: unknown point '{name}' (points: {list(names)})")
+        arr = self.point_velocity if velocity else self.point_position
+        return arr[..., names.index(name), :]
+
+    def body(self, name: str):
+        """``(position [T, 3], attitude [T, 3, 3])`` of a body's frame."""
+        names = self.names[0]
+        if name not in names:
+            raise SceneError(f"trajectory: unknown body '{name}' (bodies: {list(names)})")
+        i = names.index(name)
+        return self.body_position[..., i, :], self.body_attitude[..., i, :, :]
+
+    def reaction(self, joint: str):
+        """``(force [T, 3], torque [T, 3])`` the joint exerts on its child body."""
+        names = self.names[1]
+        if joint not in names:
+            raise SceneError(f"trajectory: unknown joint '{joint}' (joints: {list(names)})")
+        i = names.index(joint)
+        return self.reaction_force[..., i, :], self.reaction_torque[..., i, :]
+
+
+Controls = Callable[[jax.Array, State, object], Loads]
+
+
+def vector_field(model: Model, controls: Controls | None = None):
+    """The ODE right-hand side ``f(t, (q, u, w), args)`` used by :func:`simulate`."""
+
+    def f(t, y, args):
+        q, u, _ = y
+        s = State(q, u)
+        loads = controls(t, s, args) if controls is not None else None
+        d = forward_dynamics(model, s, t, loads)
+        power = _damping_power(model, s, t)
+        return position_derivative(model, s), d.udot, power
+
+    return f
+
+
+def _damping_power(model: Model, s: State, t):
+    from ._kinematics import joint_coordinates
+
+    c = joint_coordinates(model, s, t)
+    return jnp.sum(model.damping * c.qd**2)
+
+
+def _normalise_quaternions(model: Model, q):
+    quats = [i for (_, (i, n)) in model.topo.q_index.items() if n == 4]
+    if not quats:
+        return q
+    idx = np.array(quats)[:, None] + np.arange(4)
+    qq = q[..., idx]
+    return q.at[..., idx].set(qq / jnp.linalg.norm(qq, axis=-1, keepdims=True))
+
+
+def _outputs(model: Model, ts, q, u, controls, args):
+    topo = model.topo
+
+    def one(t, q, u):
+        s = State(q, u)
+        loads = controls(t, s, args) if controls is not None else None
+        d = forward_dynamics(model, s, t, loads)
+        e = energy(model, s, t)
+        kin = kinematics(model, s, t)
+        pp, pv = point_kinematics(model, kin)
+        sb = topo.slot_of_body
+        return e.kinetic, e.potential, kin.D[sb], kin.T[sb], pp, pv, d.udot, d.reaction_force, \
+            d.reaction_torque, d.effort
+
+    return jax.vmap(one)(ts, q, u)
+
+
+def _is_traced(*xs):
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(xs))
+
+
+def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
+             n_save: int = 101, solver: diffrax.AbstractSolver | str = "auto", dt0=None,
+             adaptive: bool = True, rtol: float = 1e-8, atol: float = 1e-8, dtmin=None,
+             max_steps: int = 100_000, controls: Controls | None = None, args=None,
+             adjoint: diffrax.AbstractAdjoint | str = "checkpoint", progress: bool = False,
+             throw: bool = True, outputs: bool = True) -> Trajectory:
+    """Integrate the scene from ``state`` at ``t0`` to ``t1``.
+
+    Args:
+        ts: times to save (default ``n_save`` evenly spaced from ``t0`` to ``t1``).
+        solver: a Diffrax solver, or ``"auto"`` (see module docstring).
+        dt0, adaptive: initial step; ``adaptive=False`` uses the fixed step ``dt0``.
+        rtol, atol, dtmin: PID controller tolerances and the smallest step before failure.
+        controls: ``controls(t, state, args) -> Loads``: joint efforts and external loads as
+            functions of time and state (feedback laws included).
+        adjoint: ``"checkpoint"`` (reverse mode with recursive checkpointing, the default),
+            ``"forward"`` (``jax.jvp``/``jax.jacfwd``: best for least squares), ``"direct"``,
+            ``"backsolve"``, or any ``diffrax.AbstractAdjoint``.
+        progress: show a tqdm progress bar (only outside jit/vmap).
+        throw: raise :class:`SimulationError` on failure; ``False`` returns the partial
+            trajectory with ``status`` and ``failed_at``.
+        outputs: also compute energies, poses, points and reactions at the saved times.
+    """
+    model.check_state(state)
+    dtype = state.u.dtype
+    if solver == "auto":
+        solver = diffrax.Tsit5()
+    elif isinstance(solver, str):
+        raise SceneError(f"simulate: unknown solver '{solver}' (give a diffrax solver or 'auto')")
+    adjoints = {"checkpoint": diffrax.RecursiveCheckpointAdjoint, "forward": diffrax.ForwardMode,
+                "direct": diffrax.DirectAdjoint, "backsolve": diffrax.BacksolveAdjoint}
+    if isinstance(adjoint, str):
+        if adjoint not in adjoints:
+            raise SceneError(f"simulate: unknown adjoint '{adjoint}' (one of {sorted(adjoints)})")
+        adjoint = adjoints[adjoint]()
+    if ts is None:
+        ts = jnp.linspace(t0, t1, n_save, dtype=dtype)
+    ts = jnp.asarray(ts, dtype)
+    if not adaptive and dt0 is None:
+        raise SceneError("simulate: a fixed-step run (adaptive=False) needs dt0")
+    if adaptive:
+        controller = diffrax.PIDController(rtol=rtol, atol=atol, dtmin=dtmin,
+                                           force_dtmin=False if dtmin is not None else True)
+    else:
+        controller = diffrax.ConstantStepSize()
+    traced = _is_traced(state, model, ts, t0, t1, args)
+    meter = diffrax.TqdmProgressMeter() if (progress and not traced) else diffrax.NoProgressMeter()
+    traj = _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args,
+                  adjoint, meter, throw and traced, outputs)
+    if throw and not traced:
+        _raise_if_failed(int(traj.status), float(traj.failed_at), int(traj.num_steps), max_steps)
+    return traj
+
+
+@eqx.filter_jit
+def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args, adjoint,
+           meter, throw_traced, outputs):
+    dtype = state.u.dtype
+    y0 = (state.q, state.u, jnp.zeros((), dtype))
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field(model, controls)), solver, t0, t1, dt0, y0, args=args,
+        saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller, max_steps=max_steps,
+        adjoint=adjoint, throw=False, progress_meter=meter,
+    )
+    q, u, w = sol.ys
+    finite = jnp.all(jnp.isfinite(q), -1) & jnp.all(jnp.isfinite(u), -1)
+    result_code = jnp.asarray(sol.result._value, jnp.int32)
+    nonfinite = ~jnp.all(finite | ~jnp.isfinite(sol.ts))  # a saved state went NaN
+    status = jnp.where(nonfinite & (result_code == 0), 99, result_code)
+    reached = jnp.where(jnp.isfinite(sol.ts) & finite, sol.ts, -jnp.inf).max()
+    failed_at = jnp.where(status == 0, jnp.asarray(t1, dtype), reached)
+    q = _normalise_quaternions(model, jnp.where(finite[:, None], q, jnp.nan))
+    u = jnp.where(finite[:, None], u, jnp.nan)
+    if throw_traced:
+        q = eqx.error_if(q, status != 0, "simulate: the solve failed (step limit, step-size "
+                         "collapse or non-finite state); pass throw=False to get the partial "
+                         "trajectory and its status")
+    if outputs:
+        safe_q = jnp.where(finite[:, None], q, jnp.asarray(state.q))
+        safe_u = jnp.where(finite[:, None], u, 0.0)
+        K, P, Dpos, T, pp, pv, udot, rf, rt, eff = _outputs(model, ts, safe_q, safe_u, controls, args)
+        bad = ~finite
+        nan = lambda a: jnp.where(bad.reshape((-1,) + (1,) * (a.ndim - 1)), jnp.nan, a)  # noqa: E731
+        K, P, Dpos, T, pp, pv, udot, rf, rt, eff = map(nan, (K, P, Dpos, T, pp, pv, udot, rf, rt, eff))
+    else:
+        e0 = jnp.zeros((ts.shape[0], 0), dtype)
+        K = P = jnp.zeros(ts.shape, dtype)
+        Dpos = T = pp = pv = udot = rf = rt = eff = e0
+    topo = model.topo
+    names = (topo.body_names, topo.joint_names, topo.point_names, topo.q_index, topo.v_index)
+    return Trajectory(ts, q, u, w, K, P, Dpos, T, pp, pv, udot, rf, rt, eff, status, failed_at,
+                      sol.stats["num_steps"], names)
+
+
+def _raise_if_failed(status, t_fail, steps, max_steps):
+    if status == 0:
+        return
+    if status == 99:
+        why = _REASONS["nonfinite"]
+    else:
+        names = {int(item._value): key for key, item in diffrax.RESULTS._name_to_item.items()}
+        key = names.get(status, "")
+        why = _REASONS.get(key, diffrax.RESULTS._index_to_message[status].split("\n")[0]
+                           if 0 <= status < len(diffrax.RESULTS._index_to_message) else f"code {status}")
+    raise SimulationError(
+        f"simulate failed at t = {t_fail:.6g} after {steps} steps: {why} (max_steps={max_steps}); "
+        "pass throw=False to get the partial trajectory"
+    )
