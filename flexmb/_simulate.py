@@ -215,6 +215,12 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
         if adjoint not in adjoints:
             raise SceneError(f"simulate: unknown adjoint '{adjoint}' (one of {sorted(adjoints)})")
         adjoint = adjoints[adjoint]()
+    # times and tolerances as arrays: new values never recompile (filter_jit keeps Python
+    # floats static)
+    t0, t1 = jnp.asarray(t0, dtype), jnp.asarray(t1, dtype)
+    dt0 = None if dt0 is None else jnp.asarray(dt0, dtype)
+    rtol, atol = jnp.asarray(rtol, dtype), jnp.asarray(atol, dtype)
+    dtmin = None if dtmin is None else jnp.asarray(dtmin, dtype)
     if ts is None:
         ts = jnp.linspace(t0, t1, n_save, dtype=dtype)
     ts = jnp.asarray(ts, dtype)
@@ -241,15 +247,18 @@ def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, control
     y0 = (state.q, state.u, jnp.zeros((), dtype))
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field(model, controls)), solver, t0, t1, dt0, y0, args=args,
-        saveat=diffrax.SaveAt(ts=ts), stepsize_controller=controller, max_steps=max_steps,
+        saveat=diffrax.SaveAt(ts=ts, t1=True), stepsize_controller=controller, max_steps=max_steps,
         adjoint=adjoint, throw=False, progress_meter=meter,
     )
-    q, u, w = sol.ys
+    t_reached = sol.ts[-1]  # the t1 save holds where the solver stopped
+    q, u, w = (y[:-1] for y in sol.ys)
+    sol_ts = sol.ts[:-1]
     finite = jnp.all(jnp.isfinite(q), -1) & jnp.all(jnp.isfinite(u), -1)
     result_code = jnp.asarray(sol.result._value, jnp.int32)
-    nonfinite = ~jnp.all(finite | ~jnp.isfinite(sol.ts))  # a saved state went NaN
+    nonfinite = ~jnp.all(finite | ~jnp.isfinite(sol_ts))  # a saved state went NaN
     status = jnp.where(nonfinite & (result_code == 0), 99, result_code)
-    reached = jnp.where(jnp.isfinite(sol.ts) & finite, sol.ts, -jnp.inf).max()
+    last_finite = jnp.where(jnp.isfinite(sol_ts) & finite, sol_ts, -jnp.inf).max()
+    reached = jnp.where(jnp.isfinite(t_reached), t_reached, last_finite)
     failed_at = jnp.where(status == 0, jnp.asarray(t1, dtype), reached)
     q = _normalise_quaternions(model, jnp.where(finite[:, None], q, jnp.nan))
     u = jnp.where(finite[:, None], u, jnp.nan)

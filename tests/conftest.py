@@ -1,3 +1,12 @@
+import resource
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+# XLA's compiler recurses deeply on the larger differentiated scans; give the main thread's
+# stack room to grow (a segfault inside backend_compile was seen with the 8 MiB default).
+_soft, _hard = resource.getrlimit(resource.RLIMIT_STACK)
+_want = 1 << 30 if _hard == resource.RLIM_INFINITY else min(_hard, 1 << 30)
+if _soft != resource.RLIM_INFINITY and _soft < _want:
+    resource.setrlimit(resource.RLIMIT_STACK, (_want, _hard))

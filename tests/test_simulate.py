@@ -47,14 +47,15 @@ def test_fixed_step_convergence_order(pendulum):
     pendulum shrinks with the solver's order (reference: tight adaptive Dopri8)."""
     s = pendulum.state(q={"pivot": {"angle": 1.2}})
     T = 1.0
-    ref = fm.simulate(pendulum, s, T, ts=jnp.array([0.0, T]), solver=diffrax.Dopri8(),
-                      rtol=1e-13, atol=1e-13, outputs=False).q[-1]
+    ts = jnp.linspace(0.0, T, 11)
+    ref = fm.simulate(pendulum, s, T, ts=ts, solver=diffrax.Dopri8(), rtol=1e-13, atol=1e-13,
+                      outputs=False)
     for solver, order in ((diffrax.Heun(), 2), (diffrax.Bosh3(), 3), (diffrax.Tsit5(), 5)):
         errs = []
-        for n in (20, 40):
-            q = fm.simulate(pendulum, s, T, ts=jnp.array([0.0, T]), solver=solver, adaptive=False,
-                            dt0=T / n, outputs=False).q[-1]
-            errs.append(float(jnp.abs(q - ref).max()))
+        for n in (40, 80):
+            tr = fm.simulate(pendulum, s, T, ts=ts, solver=solver, adaptive=False, dt0=T / n,
+                             outputs=False)
+            errs.append(float(jnp.abs(tr.q - ref.q).max() + jnp.abs(tr.u - ref.u).max()))
         observed = np.log2(errs[0] / errs[1])
         assert abs(observed - order) < 0.35, (type(solver).__name__, observed)
 

@@ -1,0 +1,113 @@
+"""Where the time of one order-N forward-dynamics call goes.
+
+Times cumulative prefixes of the pipeline, jitted and warm, for a hinge chain of N bodies:
+``coordinates`` (state -> per-slot joint coordinates), ``poses`` (+ root-to-leaf pose sweep),
+``kinematics`` (+ closed-form joint blocks, ``J qdot`` and ``J-dot qdot`` sweeps), ``terms``
+(+ per-body energies by autodiff: ``M^t``, ``y``; joint forces; ``J^{-T}`` scatter) and
+``forward`` (+ ``J^{-1}`` gather and the level-ordered multiplier elimination). Each stage's
+own cost is the difference to the previous prefix. Both a single call and the per-state time
+of a vmapped batch are reported.
+
+    python experiments/profile.py [--quick] [--n 32] [--batch 1024]
+
+Writes ``experiments/results/profile.json`` and ``profile.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+
+import flexmb as fm  # noqa: E402
+from flexmb import scenes  # noqa: E402
+from flexmb._dynamics import _terms  # noqa: E402
+from flexmb._kinematics import joint_coordinates, kinematics, poses  # noqa: E402
+
+
+def stages(model):
+    def coords(q, u):
+        return joint_coordinates(model, fm.State(q, u)).q
+
+    def pose(q, u):
+        c = joint_coordinates(model, fm.State(q, u))
+        return poses(model, c.q, c.quat)
+
+    def kin(q, u):
+        k = kinematics(model, fm.State(q, u))
+        return k.v, k.a, k.G
+
+    def terms(q, u):
+        return _terms(model, fm.State(q, u), 0.0, None).z
+
+    def forward(q, u):
+        return fm.forward_dynamics(model, fm.State(q, u)).udot
+
+    return {"coordinates": coords, "poses": pose, "kinematics": kin, "terms": terms, "forward": forward}
+
+
+def best_time(f, args, repeats, min_time):
+    jax.block_until_ready(f(*args))
+    best = float("inf")
+    for _ in range(repeats):
+        n, t0 = 0, time.perf_counter()
+        while True:
+            jax.block_until_ready(f(*args))
+            n += 1
+            if time.perf_counter() - t0 > min_time:
+                break
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--n", type=int, default=None)
+    p.add_argument("--batch", type=int, default=None)
+    p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    a = p.parse_args(argv)
+    n = a.n or (8 if a.quick else 32)
+    B = a.batch or (32 if a.quick else 1024)
+    repeats, min_time = (2, 0.05) if a.quick else (5, 0.3)
+    model = fm.compile_scene(scenes.chain(n))
+    st = scenes.random_state(model, 0)
+    qb, ub = jnp.tile(st.q, (B, 1)), jnp.tile(st.u, (B, 1))
+    single, batched = {}, {}
+    for name, f in stages(model).items():
+        single[name] = best_time(jax.jit(f), (st.q, st.u), repeats, min_time)
+        batched[name] = best_time(jax.jit(jax.vmap(f)), (qb, ub), repeats, min_time) / B
+        print(f"{name:12s} single {single[name]*1e6:9.1f} us   batched {batched[name]*1e6:8.2f} us/state", flush=True)
+    names = list(single)
+    own = lambda d: {k: d[k] - (d[names[i - 1]] if i else 0.0) for i, k in enumerate(names)}  # noqa: E731
+    res = dict(n=n, batch=B, quick=a.quick, single_cumulative_s=single, batched_cumulative_s=batched,
+               single_stage_s=own(single), batched_stage_s=own(batched),
+               machine=dict(platform=platform.platform(), cpus=os.cpu_count(), jax=jax.__version__))
+    os.makedirs(a.out, exist_ok=True)
+    with open(os.path.join(a.out, "profile.json"), "w") as fh:
+        json.dump(res, fh, indent=2)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+    for axis, d, title in ((ax[0], res["single_stage_s"], "single call"), (ax[1], res["batched_stage_s"], f"vmapped batch {B}, per state")):
+        axis.bar(list(d), [max(v, 0) * 1e6 for v in d.values()])
+        axis.set_ylabel("us")
+        axis.set_title(f"{title} (chain N={n})")
+        axis.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    fig.savefig(os.path.join(a.out, "profile.png"), dpi=110)
+    return res
+
+
+if __name__ == "__main__":
+    main()
