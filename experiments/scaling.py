@@ -521,8 +521,8 @@ def summary(doc: dict) -> str:
             lines.append(f"{r['N']:>6} {fmt(s_on):>10} {fmt(s_de):>10} {sp} "
                          f"{fmt(g(on, 'vmap', 'per_state_best_s')):>11} "
                          f"{fmt(g(de, 'vmap', 'per_state_best_s')):>11} "
-                         f"{c_on if c_on is None else round(c_on, 1):>8} "
-                         f"{c_de if c_de is None else round(c_de, 1):>8}")
+                         f"{'-' if c_on is None else round(c_on, 1):>8} "
+                         f"{'-' if c_de is None else round(c_de, 1):>8}")
         a = doc["analysis"][topo]
         for key in ("single", "vmap"):
             f = a["fits"][f"order_n_{key}"]

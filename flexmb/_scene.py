@@ -177,7 +177,7 @@ class Joint:
                     + (" or None (inertial frame)" if field == "parent" else "") + f", got {v!r}"
                 )
         if len(tuple(self.free)) != 6 or len(tuple(self.names)) != 6:
-            raise SceneError(f"{where}: fields 'free' and 'names' need six entries (3 translations, 3 rotations)")
+            raise SceneError(f"{where}: field 'free' and field 'names' need six entries each (3 translations, 3 rotations)")
         named = [n for n, f in zip(self.names, self.free) if f]
         if any(not isinstance(n, str) or not n for n in named):
             raise SceneError(f"{where}: field 'names': every free coordinate needs a name, got {self.names}")
@@ -425,12 +425,13 @@ class Scene:
 
     def validated(self) -> "Scene":
         """Check everything and return a normalised copy; raise :class:`SceneError` otherwise."""
-        for i, b in enumerate(self.bodies):
-            if not isinstance(b, Body):
-                raise SceneError(f"scene: field 'bodies' entry {i} is a {type(b).__name__}, not a Body")
-        for i, j in enumerate(self.joints):
-            if not isinstance(j, Joint):
-                raise SceneError(f"scene: field 'joints' entry {i} is a {type(j).__name__}, not a Joint")
+        for field, items, cls in (("joints", self.joints, Joint), ("bodies", self.bodies, Body)):
+            for i, x in enumerate(items):
+                if not isinstance(x, cls):
+                    raise SceneError(
+                        f"scene: field '{field}' entry {i} ({getattr(x, 'name', x)!r}) is a "
+                        f"{type(x).__name__}, not a {cls.__name__}"
+                    )
         if not self.bodies:
             raise SceneError("scene: field 'bodies' is empty; a scene needs at least one body")
         bodies = [b.validated() for b in self.bodies]

@@ -1,8 +1,7 @@
 """Input validation of the scene description, the compiled model's state builders and loads.
 
 Every test checks that a :class:`flexmb.SceneError` is raised and that its message names the
-offending body, joint or field. Tests marked ``xfail(strict=True)`` document validations that are
-missing or have a poor message in the package today; each ``reason`` says what is wrong.
+offending body, joint or field.
 """
 
 from __future__ import annotations
@@ -20,9 +19,6 @@ import flexmb as fm  # noqa: E402
 from flexmb.scenes import random_rotation  # noqa: E402
 
 NAN, INF = math.nan, math.inf
-# what an xfail test fails with today (``raises=`` keeps each xfail to its documented cause)
-NOT_RAISED = pytest.fail.Exception  # pytest.raises: "DID NOT RAISE"
-NO_MATCH = AssertionError  # pytest.raises(match=...): the message does not match
 NONFINITE = pytest.mark.parametrize("bad", [NAN, INF, -INF], ids=["nan", "inf", "-inf"])
 
 
@@ -209,37 +205,16 @@ def test_self_parent():
         compile_([body("arm")], [fm.Revolute("loop", "arm", "arm")])
 
 
-@pytest.mark.xfail(
-    strict=True, raises=NOT_RAISED,
-    reason=(
-        "compile_scene accepts a scene with no bodies; the empty Model then fails in "
-        "forward_dynamics with an IndexError"
-    ),
-)
 def test_empty_scene():
     with pytest.raises(fm.SceneError, match="bod"):
         compile_([], [])
 
 
-@pytest.mark.xfail(
-    strict=True, raises=AttributeError,
-    reason=(
-        "Scene.validated does not type-check its entries: a Body in 'joints' (or a Joint in "
-        "'bodies') gives AttributeError: 'Body' object has no attribute 'child'"
-    ),
-)
 def test_scene_entries_of_the_wrong_type():
     with pytest.raises(fm.SceneError, match="arm"):
         compile_([fm.Revolute("elbow", None, "arm")], [body("arm")])
 
 
-@pytest.mark.xfail(
-    strict=True, raises=TypeError,
-    reason=(
-        "a joint whose parent/child is a Body object instead of its name gives TypeError: "
-        "unhashable type: 'dict' instead of a SceneError naming the joint"
-    ),
-)
 def test_joint_parent_given_as_body_object():
     arm = body("arm")
     with pytest.raises(fm.SceneError, match="joint 'elbow'"):
@@ -356,14 +331,6 @@ def test_inertia_violates_triangle_inequality(rotated):
         arm_on_free(inertia=J)
 
 
-@pytest.mark.xfail(
-    strict=True, raises=ValueError,
-    reason=(
-        "Body.validated calls float(inertia) on a 0-d inertia before _finite_array, so a "
-        "non-numeric scalar inertia raises a bare ValueError instead of a SceneError naming body "
-        "and field"
-    ),
-)
 def test_inertia_non_numeric_scalar():
     with pytest.raises(fm.SceneError, match="body 'arm': field 'inertia'"):
         arm_on_free(inertia="heavy")
@@ -451,26 +418,11 @@ def test_general_joint_axes_non_finite(field):
         single(fm.Joint("elbow", None, "arm", **{field: A}))
 
 
-@pytest.mark.xfail(
-    strict=True, raises=IndexError,
-    reason=(
-        "Joint.validated does not check that 'free' and 'names' have six entries: free=(True,)*5 "
-        "ends in IndexError: tuple index out of range"
-    ),
-)
 def test_general_joint_free_wrong_length():
     with pytest.raises(fm.SceneError, match="joint 'elbow': field 'free'"):
         single(fm.Joint("elbow", None, "arm", free=(True,) * 5, names=("x",) * 5))
 
 
-@pytest.mark.xfail(
-    strict=True, raises=NOT_RAISED,
-    reason=(
-        "Joint.validated accepts a free coordinate slot whose name is None (and duplicate "
-        "coordinate names); the state then has a coordinate (joint, None) that cannot be "
-        "addressed by name"
-    ),
-)
 def test_general_joint_free_slot_without_name():
     with pytest.raises(fm.SceneError, match="joint 'elbow': field 'names'"):
         single(fm.Joint("elbow", None, "arm", free=(True,) + (False,) * 5))
@@ -630,13 +582,6 @@ def test_quaternion_rotation_cannot_be_prescribed():
         single(fm.General("elbow", None, "arm", rotations="xyz", prescribed={"rotation": lambda t: t}))
 
 
-@pytest.mark.xfail(
-    strict=True, raises=NO_MATCH,
-    reason=(
-        "_effects raises 'expected N values for coordinates ...' for a sequence of the wrong "
-        "length without naming the joint (it does not know its name)"
-    ),
-)
 @pytest.mark.parametrize(
     "make",
     [lambda: fm.Universal("elbow", None, "arm", stiffness=[1.0, 2.0, 3.0]),
@@ -649,15 +594,6 @@ def test_wrong_number_of_spring_values_names_the_joint(make):
         make()
 
 
-@pytest.mark.xfail(
-    strict=True, raises=TypeError,
-    reason=(
-        "Free and General take stiffness/damping/rest/prescribed only as mappings and call dict() "
-        "on them: a scalar (accepted and broadcast by Revolute/Prismatic/Universal/Spherical) "
-        "raises TypeError: 'float' object is not iterable. It should either broadcast or raise a "
-        "SceneError naming the joint"
-    ),
-)
 @pytest.mark.parametrize(
     "make",
     [lambda: fm.Free("elbow", "arm", stiffness=1.0),
@@ -673,15 +609,6 @@ def test_scalar_effects_on_free_and_general(make):
         assert "joint 'elbow'" in str(exc)
 
 
-@pytest.mark.xfail(
-    strict=True, raises=fm.SceneError,
-    reason=(
-        "Joint.validated requires every 'rest' value to be a scalar (shape ()), so the quaternion "
-        "or rotation-matrix rest of a quaternion joint (documented, and handled by compile_scene "
-        "via rest_quat) is rejected with \"field 'rest' ['rotation']: expected shape (), got "
-        "(4,)\"; Spherical(rest=<3x3>) is split by _effects into three rows and rejected as well"
-    ),
-)
 @pytest.mark.parametrize(
     "make",
     [lambda: fm.Spherical("elbow", None, "arm", rest={"rotation": [1.0, 0.0, 0.0, 0.0]}),
@@ -793,13 +720,6 @@ def test_state_flat_array_wrong_shape(model, field, delta):
         model.state(**{field: np.zeros(n + delta)})
 
 
-@pytest.mark.xfail(
-    strict=True, raises=NOT_RAISED,
-    reason=(
-        "model.state does not check flat q/u arrays for NaN/inf (the {joint: {coord: value}} path "
-        "does)"
-    ),
-)
 @pytest.mark.parametrize("field", ["q", "u"])
 def test_state_flat_array_non_finite(model, field):
     n = model.nq if field == "q" else model.nv
@@ -808,39 +728,17 @@ def test_state_flat_array_non_finite(model, field):
 
 
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
-@pytest.mark.xfail(
-    strict=True, raises=NOT_RAISED,
-    reason=(
-        "model.state divides a quaternion by its norm without checking it: a zero quaternion "
-        "becomes NaN (RuntimeWarning only) instead of a SceneError"
-    ),
-)
 def test_state_zero_quaternion(model):
     with pytest.raises(fm.SceneError, match="state: joint 'shoulder' coordinate 'rotation'"):
         model.state(q={"shoulder": {"rotation": [0.0, 0.0, 0.0, 0.0]}})
 
 
-@pytest.mark.xfail(
-    strict=True, raises=NOT_RAISED,
-    reason=(
-        "model.state converts any 3x3 given for a quaternion coordinate with matrix_to_quat "
-        "without checking it is a rotation: 2*I or a reflection silently becomes the identity "
-        "quaternion"
-    ),
-)
 @pytest.mark.parametrize("R", [2.0 * np.eye(3), np.diag([1.0, 1.0, -1.0])], ids=["scaled", "reflection"])
 def test_state_rotation_matrix_not_a_rotation(model, R):
     with pytest.raises(fm.SceneError, match="state: joint 'shoulder' coordinate 'rotation'"):
         model.state(q={"shoulder": {"rotation": R}})
 
 
-@pytest.mark.xfail(
-    strict=True, raises=ValueError,
-    reason=(
-        "model.state calls np.asarray(val, float) unguarded: a non-numeric value raises a bare "
-        "ValueError, not a SceneError naming joint and coordinate"
-    ),
-)
 def test_state_non_numeric_value(model):
     with pytest.raises(fm.SceneError, match="state: joint 'elbow' coordinate 'angle'"):
         model.state(q={"elbow": {"angle": "up"}})
@@ -952,26 +850,12 @@ def test_effort_unknown_joint_or_coordinate(model, joint, coord):
         model.effort({joint: {coord: 1.0}})
 
 
-@pytest.mark.xfail(
-    strict=True, raises=ValueError,
-    reason=(
-        "model.effort reshapes the value with numpy unguarded: a wrong number of values raises a "
-        "bare ValueError ('cannot reshape array ...'), not a SceneError naming joint and "
-        "coordinate"
-    ),
-)
 @pytest.mark.parametrize("joint, coord, value", [("elbow", "angle", [1.0, 2.0]), ("shoulder", "rotation", [1.0])])
 def test_effort_wrong_number_of_values(model, joint, coord, value):
     with pytest.raises(fm.SceneError, match=f"effort: joint '{joint}' coordinate '{coord}'"):
         model.effort({joint: {coord: value}})
 
 
-@pytest.mark.xfail(
-    strict=True, raises=NOT_RAISED,
-    reason=(
-        "model.effort does not check its values for NaN/inf (model.state does)"
-    ),
-)
 def test_effort_non_finite(model):
     with pytest.raises(fm.SceneError, match="effort: joint 'elbow' coordinate 'angle'"):
         model.effort({"elbow": {"angle": NAN}})
