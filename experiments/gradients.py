@@ -27,8 +27,8 @@ What is measured (all in float64, on whatever device JAX uses by default):
   call). Ratios ``grad/forward`` and ``jvp/forward`` at each n_steps; the issue's target is
   ``grad/forward <= 5`` at n_steps = 1e4 (``checkpoint``).
 * Peak memory: the compiled executable's ``memory_analysis()`` (XLA's static buffer assignment,
-  all fields recorded; XLA CPU's own ``peak_memory_in_bytes`` is kept too but leaves out
-  buffers of while-loop bodies); ``peak = argument + output + temp - alias`` bytes. The
+  all fields recorded; XLA CPU's own ``peak_memory_in_bytes`` is kept too, but it is far below
+  ``temp`` here -- apparently it does not count the while-loop buffers); ``peak = argument + output + temp - alias`` bytes. The
   exponent p of ``peak ~ n_steps^p`` is fitted by log-log least squares per adjoint, plus the
   local exponent between the two largest n_steps and the bytes per extra step / checkpoint.
   The n-independent workspace (one step's VJP) dominates at these sizes and dilutes that

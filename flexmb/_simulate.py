@@ -197,7 +197,8 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
             functions of time and state (feedback laws included).
         adjoint: ``"checkpoint"`` (reverse mode with recursive checkpointing, the default),
             ``"forward"`` (``jax.jvp``/``jax.jacfwd``: best for least squares), ``"direct"``,
-            ``"backsolve"``, or any ``diffrax.AbstractAdjoint``.
+            ``"backsolve"`` (initial-state gradients only: the vector field closes over the model),
+            or any ``diffrax.AbstractAdjoint``.
         progress: show a tqdm progress bar (only outside jit/vmap).
         throw: raise :class:`SimulationError` on failure; ``False`` returns the partial
             trajectory with ``status`` and ``failed_at``.
