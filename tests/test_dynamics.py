@@ -72,7 +72,7 @@ def test_prescribed_motion_and_actuator_effort():
         sc = scenes.random_tree(5, seed=2, topology="chain", root="fixed", kinds=("revolute",))
         joints = list(sc.joints)
         j = joints[2]
-        joints[2] = fm.Revolute(j.name, j.parent, j.child, j.rot_axes[:, 0] if False else np.asarray(j.rot_axes)[:, 0],
+        joints[2] = fm.Revolute(j.name, j.parent, j.child, np.asarray(j.rot_axes)[:, 0],
                                 position=j.position, orientation=j.orientation,
                                 prescribed=law if prescribed else None)
         return fm.compile_scene(fm.Scene(sc.bodies, joints, sc.gravity))
