@@ -116,7 +116,6 @@ def poses(model: Model, qj, quat):
     topo = model.topo
     L, W = topo.L, topo.W
     dtype = qj.dtype
-    slots = np.arange(topo.S).reshape(L, W)
     par_w = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
 
     rel = jax.vmap(lambda s, q, qu: relative_transform(model, s, q, qu))
@@ -134,7 +133,6 @@ def poses(model: Model, qj, quat):
 
     init = (jnp.tile(jnp.eye(3, dtype=dtype), (W, 1, 1)), jnp.zeros((W, 3), dtype))
     _, (T, D) = jax.lax.scan(step, init, (d, Rrel, par_w), unroll=SCAN_UNROLL)
-    del slots
     return T.reshape(topo.S, 3, 3), D.reshape(topo.S, 3)
 
 

@@ -17,8 +17,6 @@ bodies) without changing the sweeps.
 
 from __future__ import annotations
 
-import dataclasses
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -398,5 +396,3 @@ def replace_body_param(model: Model, field: str, body: str, value) -> Model:
     s = int(model.topo.slot_of_body[model.body_index(body)])
     return eqx.tree_at(lambda m: getattr(m, field), model, getattr(model, field).at[s].set(value))
 
-
-_ = dataclasses

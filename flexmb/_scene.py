@@ -16,7 +16,6 @@ multiplier is the actuator effort).
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
@@ -498,12 +497,7 @@ class Scene:
         return Scene(bodies, joints, g)
 
 
-def principal_moments(inertia) -> np.ndarray:
-    return np.linalg.eigvalsh(np.asarray(inertia, float))
-
-
 __all__ = [
     "Body", "Joint", "Fixed", "Revolute", "Prismatic", "Universal", "Spherical", "Free",
     "General", "NoGravity", "UniformGravity", "CentralGravity", "Scene", "SceneError",
 ]
-_ = math
