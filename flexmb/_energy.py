@@ -59,6 +59,8 @@ def spring_potential(model: Model, s, qj, quat):
     k, rest = model.stiffness[s], model.rest[s]
     scalar = jnp.where(jnp.asarray(model.topo.is_quat)[s] & (jnp.arange(6) >= 3), 0.0, k)
     P = 0.5 * jnp.sum(scalar * (qj - rest) ** 2)
+    if model.topo.rotation_kind == "seq":
+        return P
     # quaternion joint: q(eta) = quat * (1, eta/2) (first order in eta is all the force needs)
     h = jnp.concatenate([jnp.ones(1, qj.dtype), 0.5 * qj[3:6]])
     qcur = quat_multiply(quat, h / jnp.linalg.norm(h))

@@ -26,7 +26,7 @@ from ._model import Model, State
 from ._rotation import axis_rotation, expm2, inverse3, quat_to_matrix, skew
 
 
-SCAN_UNROLL = 4  # level-scan unrolling: fewer loop trips, compile time still flat in depth
+SCAN_UNROLL = 1  # level-scan unrolling: fewer loop trips, compile time still flat in depth
 
 
 class JointCoordinates(eqx.Module):
@@ -65,6 +65,17 @@ def joint_coordinates(model: Model, state: State, t=0.0) -> JointCoordinates:
     return JointCoordinates(qj, qdj, qddp, quat)
 
 
+def select_rotation(model: Model, s, quat_value, seq_value):
+    """``quat_value`` on quaternion joints, ``seq_value`` on the others. Static when the whole
+    model uses one kind, so only the branch in use is traced."""
+    kind = model.topo.rotation_kind
+    if kind == "quat":
+        return quat_value()
+    if kind == "seq":
+        return seq_value()
+    return jnp.where(jnp.asarray(model.topo.is_quat)[s], quat_value(), seq_value())
+
+
 def relative_transform(model: Model, s, qj, quat):
     """Pose of child frame F_j in its parent frame for slot ``s``: translation ``d`` and rotation.
 
@@ -75,11 +86,11 @@ def relative_transform(model: Model, s, qj, quat):
     R_J = model.joint_orientation[s]
     d = model.joint_position[s] + R_J @ (A_t @ qj[:3])
     eta = qj[3:6]
-    R_seq = (axis_rotation(A_r[:, 0], eta[0]) @ axis_rotation(A_r[:, 1], eta[1])
-             @ axis_rotation(A_r[:, 2], eta[2]))
-    R_quat = quat_to_matrix(quat) @ expm2(eta)
-    is_quat = jnp.asarray(model.topo.is_quat)[s]
-    return d, R_J @ jnp.where(is_quat, R_quat, R_seq)
+    R_rel = select_rotation(
+        model, s, lambda: quat_to_matrix(quat) @ expm2(eta),
+        lambda: (axis_rotation(A_r[:, 0], eta[0]) @ axis_rotation(A_r[:, 1], eta[1])
+                 @ axis_rotation(A_r[:, 2], eta[2])))
+    return d, R_J @ R_rel
 
 
 def _gather_parent(topo, x, identity):
@@ -177,14 +188,13 @@ def _joint_blocks(model: Model, s, Tp0, qj, qd, quat, vp):
     dtype = qj.dtype
     A_t, A_r = model.trans_axes[s], model.rot_axes[s]
     R_J = model.joint_orientation[s]
-    is_quat = jnp.asarray(model.topo.is_quat)[s]
     d, Rrel = relative_transform(model, s, qj, quat)
     C = Rrel  # includes R_J
     eta, etad = qj[3:6], qd[3:6]
-    Jr_seq = jax.jacfwd(lambda ed: _sequence_rates(A_r, eta, ed))(etad)
-    Jr = jnp.where(is_quat, jnp.eye(3, dtype=dtype), Jr_seq)
-    Jdot_seq = jax.jvp(lambda e: _sequence_rates(A_r, e, etad), (eta,), (etad,))[1]
-    Jdot = jnp.where(is_quat, 0.0, Jdot_seq)
+    Jr = select_rotation(model, s, lambda: jnp.eye(3, dtype=dtype),
+                         lambda: jax.jacfwd(lambda ed: _sequence_rates(A_r, eta, ed))(etad))
+    Jdot = select_rotation(model, s, lambda: jnp.zeros(3, dtype),
+                           lambda: jax.jvp(lambda e: _sequence_rates(A_r, e, etad), (eta,), (etad,))[1])
     P = Tp0 @ R_J @ A_t
     Z = jnp.zeros((3, 3), dtype)
     Rn = jnp.block([[jnp.eye(3, dtype=dtype), -Tp0 @ skew(d)], [Z, C.T]])

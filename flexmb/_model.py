@@ -374,6 +374,7 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
         q_default=np.array(q_default), q_index=q_index, v_index=v_index, v_names=tuple(v_names),
         v_source=np.array(v_source, int).reshape(-1, 2), prescribed=tuple(prescribed),
         point_slot=np.array(point_slot, int), joint_slot=np.array(slot_of_joint, int),
+        rotation_kind=("quat" if is_quat[mask].all() else "seq" if not is_quat[mask].any() else "mixed"),
         euler_joints=tuple((s, joint_names[body_of_slot[s]]) for s in np.nonzero(is_euler3)[0]),
     )
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731

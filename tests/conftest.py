@@ -10,3 +10,14 @@ _soft, _hard = resource.getrlimit(resource.RLIMIT_STACK)
 _want = 1 << 30 if _hard == resource.RLIM_INFINITY else min(_hard, 1 << 30)
 if _soft != resource.RLIM_INFINITY and _soft < _want:
     resource.setrlimit(resource.RLIMIT_STACK, (_want, _hard))
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _fresh_compile_cache():
+    """Drop compiled executables after each test module, so one long pytest process does not
+    accumulate every module's XLA programs."""
+    yield
+    jax.clear_caches()
