@@ -1,10 +1,13 @@
 """flexmb: differentiable order-N dynamics of multibody systems in tree topology (JAX).
 
 Pipeline (one module per idea): scene description (:mod:`._scene`) -> compiled level-ordered
-tree (:mod:`._model`) -> kinematics (:mod:`._kinematics`) -> energies (:mod:`._energy`) ->
-order-N dynamics (:mod:`._dynamics`) with the dense reference (:mod:`._dense`).
+tree (:mod:`._model`; flexible bodies reduced by :mod:`._flexible` and :mod:`._shapes`) -> kinematics (:mod:`._kinematics`) -> energies (:mod:`._energy`) ->
+order-N dynamics (:mod:`._dynamics`) with the dense reference (:mod:`._dense`) -> integration
+(:mod:`._simulate`); flexible-body outputs in :mod:`._deformation`.
 """
 
+from ._deformation import beam_strain, deflections, modal_energies
+from ._flexible import Beam, FlexData, ModalBody, Tether
 from ._dense import dense_bias, dense_forward_dynamics, dense_mass_matrix
 from ._dynamics import (
     Dynamics, Energy, Loads, energy, forward_dynamics, inverse_dynamics, mass_matrix_t, points,
@@ -19,6 +22,7 @@ from ._scene import (
 )
 
 __all__ = [
+    "Beam", "FlexData", "ModalBody", "Tether", "beam_strain", "deflections", "modal_energies",
     "Body", "CentralGravity", "SimulationError", "Trajectory", "simulate", "vector_field", "Dynamics", "Energy", "Fixed", "Free", "General", "Joint", "Loads",
     "Model", "NoGravity", "Prismatic", "Revolute", "Scene", "SceneError", "Spherical", "State",
     "UniformGravity", "Universal", "body_values", "body_velocities", "compile_scene",

@@ -20,7 +20,7 @@ import jax.scipy.linalg as jsl
 import numpy as np
 
 from ._dynamics import Dynamics, Loads, _effort_slots
-from ._energy import gravity_potential, kinetic_energy, spring_potential
+from ._energy import body_kinetic_energy, body_potential_energy, spring_potential
 from ._kinematics import joint_coordinates, poses
 from ._model import NDOF, Model, SceneError, State
 from ._rotation import vee
@@ -33,26 +33,34 @@ def _system(model: Model, state: State, t, loads):
     N = topo.n_bodies
     x0 = c.q[sb].reshape(-1)
     xd0 = c.qd[sb].reshape(-1)
-    par = lambda a: a[sb]  # noqa: E731
-    m, com, I = par(model.mass), par(model.com), par(model.inertia)
+    nd = topo.ndof
+    sbj = jnp.asarray(sb)
 
     def pose_fn(x):
-        T, D = poses(model, c.q.at[sb].set(x.reshape(N, NDOF)), c.quat)
-        return T[sb], D[sb]
+        T, D = poses(model, c.q.at[sb].set(x.reshape(N, nd)), c.quat)
+        return T[sb], D[sb], x.reshape(N, nd)[:, NDOF:]
 
     def lagrangian(x, xd):
-        (T, D), (Td, Dd) = jax.jvp(pose_fn, (x,), (xd,))
-        K = jnp.sum(jax.vmap(kinetic_energy)(m, com, I, D, T, Dd, Td))
-        Pg = jnp.sum(jax.vmap(lambda *a: gravity_potential(model.gravity, *a))(m, com, I, D, T))
+        (T, D, dl), (Td, Dd, dld) = jax.jvp(pose_fn, (x,), (xd,))
+        K = jnp.sum(jax.vmap(lambda *a: body_kinetic_energy(model, *a))(sbj, D, T, dl, Dd, Td, dld))
+        P = jnp.sum(jax.vmap(lambda *a: body_potential_energy(model, *a))(sbj, D, T, dl))
         Ps = jnp.sum(jax.vmap(lambda s, q, qu: spring_potential(model, s, q, qu))(
-            jnp.asarray(sb), x.reshape(N, NDOF), c.quat[sb]))
-        return K - Pg - Ps
+            sbj, x.reshape(N, nd)[:, :NDOF], c.quat[sb]))
+        return K - P - Ps
 
     def twists(x, xd):
         """Body origin velocities and inertial angular velocities, stacked [N*6]."""
-        (T, D), (Td, Dd) = jax.jvp(pose_fn, (x,), (xd,))
+        (T, D, _), (Td, Dd, _) = jax.jvp(pose_fn, (x,), (xd,))
         omega = vee(Td @ jnp.swapaxes(T, -1, -2))
         return jnp.concatenate([Dd, omega], -1).reshape(-1), (T, D)
+
+    def point_positions(x):
+        T, D, dl = pose_fn(x)
+        b = np.array([list(sb).index(s) for s in topo.point_slot], int)
+        r = model.points
+        if topo.n_modes:
+            r = r + jnp.einsum("pin,pn->pi", model.point_modes, dl[b])
+        return D[b] + jnp.einsum("pij,pj->pi", T[b], r)
 
     dL_dxd = jax.grad(lagrangian, argnums=1)
     M = jax.jacfwd(dL_dxd, argnums=1)(x0, xd0)
@@ -61,18 +69,21 @@ def _system(model: Model, state: State, t, loads):
     # generalized forces: dampers, efforts, external loads (by virtual power)
     free = topo.free[sb].reshape(-1)
     eslots, eff = _effort_slots(model, loads, x0.dtype)
-    Q = jnp.where(free, -model.damping[sb].reshape(-1) * xd0 + eslots[sb].reshape(-1), 0.0)
-    V = jax.jacfwd(lambda xd: twists(x0, xd)[0])(xd0)  # d(twists)/dxdot, [6N, 6N]
-    T, D = pose_fn(x0)
-    if loads is not None and (loads.point_force is not None or loads.body_torque is not None):
-        w = jnp.zeros((N, 6), x0.dtype)
-        if loads.point_force is not None:
-            f = jnp.asarray(loads.point_force, x0.dtype)
-            b = np.array([list(sb).index(s) for s in topo.point_slot], int)
-            arm = jnp.einsum("pij,pj->pi", T[b], model.points)
-            w = w.at[b, :3].add(f).at[b, 3:].add(jnp.cross(arm, f))
-        if loads.body_torque is not None:
-            w = w.at[:, 3:].add(jnp.asarray(loads.body_torque, x0.dtype))
+    damp = jnp.concatenate([model.damping[sb], jnp.zeros((N, nd - NDOF), x0.dtype)], -1).reshape(-1)
+    Q = -damp * xd0
+    if topo.n_modes:  # Rayleigh dissipation
+        xd_modes = xd0.reshape(N, nd)[:, NDOF:]
+        Qm = -jnp.einsum("bij,bj->bi", model.modal_damping[sb], xd_modes)
+        Q = Q + jnp.concatenate([jnp.zeros((N, NDOF), x0.dtype), Qm], -1).reshape(-1)
+    Q = jnp.where(free, Q + eslots[sb].reshape(-1), 0.0)
+    V = jax.jacfwd(lambda xd: twists(x0, xd)[0])(xd0)  # d(twists)/dxdot, [6N, nN]
+    T, D, _ = pose_fn(x0)
+    if loads is not None and loads.point_force is not None:
+        f = jnp.asarray(loads.point_force, x0.dtype)
+        Jp = jax.jacfwd(point_positions)(x0)  # [P, 3, nN]
+        Q = Q + jnp.einsum("pik,pi->k", Jp, f)
+    if loads is not None and loads.body_torque is not None:
+        w = jnp.zeros((N, 6), x0.dtype).at[:, 3:].add(jnp.asarray(loads.body_torque, x0.dtype))
         Q = Q + V.T @ w.reshape(-1)
     cons = topo.constrained[sb].reshape(-1)
     a_c = c.qdd_prescribed[sb].reshape(-1)
@@ -118,13 +129,14 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
         raise SceneError(f"dense_forward_dynamics: unknown method '{method}' (cholesky or kkt)")
     N = topo.n_bodies
     # wrench on each body from its joint: Lambda_j = V_jj^T w_j (virtual power, parent held)
-    Vjj = jnp.stack([V[6 * j:6 * j + 6, 6 * j:6 * j + 6] for j in range(N)])
-    lam_b = lam.reshape(N, NDOF)
+    nd = topo.ndof
+    Vjj = jnp.stack([V[6 * j:6 * j + 6, nd * j:nd * j + 6] for j in range(N)])
+    lam_b = lam.reshape(N, nd)
     # Lambda_j = V_jj^T w_j (virtual power with the parent held): the constraint wrench
-    w = jnp.linalg.solve(jnp.swapaxes(Vjj, -1, -2), lam_b[..., None])[..., 0]
+    w = jnp.linalg.solve(jnp.swapaxes(Vjj, -1, -2), lam_b[:, :NDOF, None])[..., 0]
     src = topo.v_source
     sb_index = {int(s): i for i, s in enumerate(topo.slot_of_body)}
-    rows = np.array([sb_index[int(s)] * NDOF + int(k) for s, k in src], int)
+    rows = np.array([sb_index[int(s)] * nd + int(k) for s, k in src], int)
     udot = xdd[rows] if topo.nv else jnp.zeros(0, M.dtype)
-    return Dynamics(udot, xdd.reshape(N, NDOF), lam_b, w[:, :3], w[:, 3:], eff)
+    return Dynamics(udot, xdd.reshape(N, nd), lam_b, w[:, :3], w[:, 3:], eff)
 

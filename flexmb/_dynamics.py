@@ -112,7 +112,7 @@ def external_qt_forces(model: Model, kin: Kinematics, loads: Loads | None):
     """Generalized forces in q^t space ``[S, 6]`` of point forces and body torques."""
     topo = model.topo
     dtype = kin.T.dtype
-    Qt = jnp.zeros((topo.S, NDOF), dtype)
+    Qt = jnp.zeros((topo.S, topo.ndof), dtype)
     if loads is None:
         return Qt
     if loads.point_force is not None:
@@ -121,20 +121,27 @@ def external_qt_forces(model: Model, kin: Kinematics, loads: Loads | None):
             raise SceneError(f"loads: field 'point_force' must have shape ({len(topo.point_names)}, 3), got {f.shape}")
         s = topo.point_slot
         fb = jnp.einsum("pji,pj->pi", kin.T[s], f)  # body-frame force
-        Qt = Qt.at[s].add(jnp.concatenate([f, jnp.cross(model.points, fb)], -1))
+        r = model.points
+        parts = [f]
+        if topo.n_modes:  # on the deformed point; modal force Phi^T f_body
+            r = r + jnp.einsum("pin,pn->pi", model.point_modes, kin.coords.q[s, NDOF:])
+            parts = [f, jnp.cross(r, fb), jnp.einsum("pin,pi->pn", model.point_modes, fb)]
+        else:
+            parts = [f, jnp.cross(r, fb)]
+        Qt = Qt.at[s].add(jnp.concatenate(parts, -1))
     if loads.body_torque is not None:
         tau = jnp.asarray(loads.body_torque, dtype)
         if tau.shape != (topo.n_bodies, 3):
             raise SceneError(f"loads: field 'body_torque' must have shape ({topo.n_bodies}, 3), got {tau.shape}")
         s = topo.slot_of_body
         tb = jnp.einsum("bji,bj->bi", kin.T[s], tau)
-        Qt = Qt.at[s, 3:].add(tb)
+        Qt = Qt.at[s, 3:6].add(tb)
     return Qt
 
 
 def _effort_slots(model: Model, loads: Loads | None, dtype):
     topo = model.topo
-    e = jnp.zeros((topo.S, NDOF), dtype)
+    e = jnp.zeros((topo.S, topo.ndof), dtype)
     if loads is None or loads.effort is None:
         return e, jnp.zeros(topo.nv, dtype)
     eff = jnp.asarray(loads.effort, dtype)
@@ -171,8 +178,8 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
     topo = model.topo
     kin = kinematics(model, state, t)
     dtype = kin.T.dtype
-    Mt, y, _, _ = jax.vmap(lambda s, T, D, v, a: body_energy_terms(model, s, T, D, v, a))(
-        jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a)
+    Mt, y, _, _ = jax.vmap(lambda s, T, D, v, a, d: body_energy_terms(model, s, T, D, v, a, d))(
+        jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
     G = kin.G
     H = -G @ kin.Rn
     eslots, _ = _effort_slots(model, loads, dtype)
@@ -234,7 +241,7 @@ def _reactions(model, kin, G, lam):
     """Constraint wrench on each body from its joint: ``G_j^T C_j Lambda_j`` in q^t space."""
     w = jnp.einsum("sji,sj->si", G, lam)
     s = model.topo.slot_of_body
-    return w[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], w[s, 3:])
+    return w[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], w[s, 3:6])
 
 
 @eqx.filter_jit
@@ -323,8 +330,8 @@ def energy(model: Model, state: State, t=0.0) -> Energy:
     model.check_state(state)
     topo = model.topo
     kin = kinematics(model, state, t)
-    _, _, K, P = jax.vmap(lambda s, T, D, v, a: body_energy_terms(model, s, T, D, v, a))(
-        jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a)
+    _, _, K, P = jax.vmap(lambda s, T, D, v, a, d: body_energy_terms(model, s, T, D, v, a, d))(
+        jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
     mask = jnp.asarray(topo.mask)
     return Energy(jnp.sum(jnp.where(mask, K, 0.0)),
                   jnp.sum(jnp.where(mask, P, 0.0)) + spring_energy(model, kin.coords))
@@ -339,7 +346,7 @@ def points(model: Model, state: State, t=0.0):
 
 @eqx.filter_jit
 def mass_matrix_t(model: Model, state: State, t=0.0):
-    """Per-body ``M^t_j`` (Eq. 16) in the local chart, scene body order ``[N, 6, 6]``."""
+    """Per-body ``M^t_j`` (Eq. 16) in the local chart, scene body order ``[N, n, n]``."""
     model.check_state(state)
     tm = _terms(model, state, t, None)
     return tm.Mt[model.topo.slot_of_body]
@@ -347,7 +354,7 @@ def mass_matrix_t(model: Model, state: State, t=0.0):
 
 @eqx.filter_jit
 def transformation_matrix(model: Model, state: State, t=0.0):
-    """``J = dq^t/dq = (U - R^n)^{-1} R`` assembled densely ``[6N, 6N]`` (scene body order) from
+    """``J = dq^t/dq = (U - R^n)^{-1} R`` assembled densely ``[nN, nN]`` (``n = topo.ndof``) (scene body order) from
     the per-body blocks, for inspection and tests — the dynamics never forms it."""
     model.check_state(state)
     topo = model.topo
@@ -355,12 +362,13 @@ def transformation_matrix(model: Model, state: State, t=0.0):
     N = topo.n_bodies
     sb = topo.slot_of_body
     body_of = {int(s): i for i, s in enumerate(sb)}
-    U_minus_Rn = jnp.eye(6 * N, dtype=kin.T.dtype)
-    Rbig = jnp.zeros((6 * N, 6 * N), kin.T.dtype)
+    n = topo.ndof
+    U_minus_Rn = jnp.eye(n * N, dtype=kin.T.dtype)
+    Rbig = jnp.zeros((n * N, n * N), kin.T.dtype)
     for i, s in enumerate(sb):
-        Rbig = Rbig.at[6 * i:6 * i + 6, 6 * i:6 * i + 6].set(kin.R[s])
+        Rbig = Rbig.at[n * i:n * i + n, n * i:n * i + n].set(kin.R[s])
         p = int(topo.parent[s])
         if p < topo.S:
             k = body_of[p]
-            U_minus_Rn = U_minus_Rn.at[6 * i:6 * i + 6, 6 * k:6 * k + 6].set(-kin.Rn[s])
+            U_minus_Rn = U_minus_Rn.at[n * i:n * i + n, n * k:n * k + n].set(-kin.Rn[s])
     return jnp.linalg.solve(U_minus_Rn, Rbig)

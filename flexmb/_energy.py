@@ -41,6 +41,51 @@ def kinetic_energy(mass, com, inertia, D, T, Ddot, Tdot):
             + 0.5 * jnp.trace(Tdot @ J2 @ Tdot.T))
 
 
+def flexible_kinetic_energy(mass, com, inertia, S1, A, B, pad, D, T, delta, Ddot, Tdot, deltadot):
+    """Eq. 16 for a flexible body from the inertia invariants (FORMULATION §3). With
+    ``rho = r + Phi delta`` the position of a mass element in the body frame,
+
+        K = 1/2 m |Ddot|^2 + Ddot . (Tdot s + T S1 deltadot) + 1/2 tr(Tdot J Tdot^T)
+            + tr(Tdot X T^T) + 1/2 deltadot^T M_dd deltadot,
+        s = m c + S1 delta,   J = J0 + sum_k delta_k (A_k + A_k^T) + sum_kl delta_k delta_l B_kl,
+        X = sum_l deltadot_l (A_l + sum_k delta_k B_kl),   (M_dd)_kl = tr B_kl.
+
+    ``pad`` marks padded modal coordinates (given unit mass, and no coupling, so the padded
+    coordinates are inert).
+    """
+    J0 = second_moment(mass, com, inertia)
+    s = mass * com + S1 @ delta
+    Asym = A + jnp.swapaxes(A, 0, 1)
+    J = J0 + Asym @ delta + jnp.einsum("klij,k,l->ij", B, delta, delta)
+    X = A @ deltadot + jnp.einsum("klij,k,l->ij", B, delta, deltadot)
+    Mdd = jnp.trace(B, axis1=-2, axis2=-1)
+    return (0.5 * mass * Ddot @ Ddot + Ddot @ (Tdot @ s + T @ (S1 @ deltadot))
+            + 0.5 * jnp.trace(Tdot @ J @ Tdot.T) + jnp.trace(Tdot @ X @ T.T)
+            + 0.5 * deltadot @ (Mdd @ deltadot) + 0.5 * jnp.sum(pad * deltadot ** 2))
+
+
+def deformed_mass_properties(mass, com, inertia, S1, A, B, delta):
+    """Centre of mass and inertia about it of the deformed body, from the invariants."""
+    J0 = second_moment(mass, com, inertia)
+    J = J0 + (A + jnp.swapaxes(A, 0, 1)) @ delta + jnp.einsum("klij,k,l->ij", B, delta, delta)
+    c = (mass * com + S1 @ delta) / mass
+    eye = jnp.eye(3, dtype=J.dtype)
+    I_origin = jnp.trace(J) * eye - J
+    return c, I_origin - mass * (c @ c * eye - jnp.outer(c, c))
+
+
+def strain_energy(model: Model, s, delta):
+    """Strain energy of Eq. 18 for slot ``s`` (FORMULATION §3): ``1/2 delta^T K delta`` plus the
+    nonlinear-strain part ``integral EA (u' s/2 + s^2/8) dx``, ``s = v'^2 + w'^2``."""
+    U = 0.5 * delta @ (model.modal_stiffness[s] @ delta)
+    if model.strain_weight.shape[-1] == 0:
+        return U
+    du = model.strain_axial[s] @ delta
+    slopes = jnp.einsum("qin,n->qi", model.strain_slope[s], delta)
+    sq = jnp.sum(slopes ** 2, -1)
+    return U + model.strain_nonlinear[s] * jnp.sum(model.strain_weight[s] * (0.5 * du * sq + 0.125 * sq ** 2))
+
+
 def gravity_potential(gravity, mass, com, inertia, D, T):
     """Gravitational potential of one body (uniform or central field)."""
     if gravity.kind == "uniform":
@@ -70,26 +115,44 @@ def spring_potential(model: Model, s, qj, quat):
     return P + 2.0 * kq * jnp.sum(rel[1:] ** 2)
 
 
-def body_energy_terms(model: Model, s, T0, D0, qtd, a):
-    """Per-body order-N terms in the local chart ``q^t = (D, psi)`` at ``(D0, 0)``:
+def body_kinetic_energy(model: Model, s, D, T, delta, Ddot, Tdot, deltadot):
+    """Kinetic energy of the body in slot ``s`` (rigid, or flexible through the invariants)."""
+    m, c, I = model.mass[s], model.com[s], model.inertia[s]
+    if not model.topo.n_modes:
+        return kinetic_energy(m, c, I, D, T, Ddot, Tdot)
+    return flexible_kinetic_energy(m, c, I, model.modal_S1[s], model.modal_A[s], model.modal_B[s],
+                                   jnp.asarray(model.topo.modal_pad)[s], D, T, delta, Ddot, Tdot, deltadot)
+
+
+def body_potential_energy(model: Model, s, D, T, delta):
+    """Gravity on the (deformed) body plus its strain energy."""
+    m, c, I = model.mass[s], model.com[s], model.inertia[s]
+    if not model.topo.n_modes:
+        return gravity_potential(model.gravity, m, c, I, D, T)
+    c, I = deformed_mass_properties(m, c, I, model.modal_S1[s], model.modal_A[s], model.modal_B[s], delta)
+    return gravity_potential(model.gravity, m, c, I, D, T) + strain_energy(model, s, delta)
+
+
+def body_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
+    """Per-body order-N terms in the local chart ``q^t = (D, psi, delta)`` at ``(D0, 0, delta0)``:
 
     ``M^t_j = d^2 K_j / dqtdot^2`` and ``y_j = Mdot^t qtdot + M^t a - d(K - P)/dq^t`` (§4).
-    Also returns ``K_j`` and ``P_j`` (gravity).
+    Also returns ``K_j`` and ``P_j`` (gravity and strain).
     """
-    m, c, I = model.mass[s], model.com[s], model.inertia[s]
 
     def pose(qt):
-        return qt[:3], T0 @ expm2(qt[3:6])
+        return qt[:3], T0 @ expm2(qt[3:6]), qt[6:]
 
     def K(qt, qtd):
-        (D, T), (Dd, Td) = jax.jvp(pose, (qt,), (qtd,))
-        return kinetic_energy(m, c, I, D, T, Dd, Td)
+        (D, T, dl), (Dd, Td, dld) = jax.jvp(pose, (qt,), (qtd,))
+        return body_kinetic_energy(model, s, D, T, dl, Dd, Td, dld)
 
     def P(qt):
-        D, T = pose(qt)
-        return gravity_potential(model.gravity, m, c, I, D, T)
+        D, T, dl = pose(qt)
+        return body_potential_energy(model, s, D, T, dl)
 
-    qt0 = jnp.concatenate([D0, jnp.zeros(3, D0.dtype)])
+    qt0 = jnp.concatenate([D0, jnp.zeros(3, D0.dtype)]
+                          + ([delta0] if model.topo.n_modes else []))
     dK_dqtd = jax.grad(K, argnums=1)
     Mt = jax.jacfwd(dK_dqtd, argnums=1)(qt0, qtd)
     Mdot_qtd = jax.jvp(lambda qt: dK_dqtd(qt, qtd), (qt0,), (qtd,))[1]
@@ -105,13 +168,28 @@ def joint_generalized_forces(model: Model, coords, effort_slots):
     topo = model.topo
     idx = jnp.arange(topo.S)
     dP = jax.vmap(jax.grad(lambda s, q, qu: spring_potential(model, s, q, qu), argnums=1))(
-        idx, coords.q, coords.quat)
-    Q = -dP - model.damping * coords.qd + effort_slots
-    return jnp.where(jnp.asarray(topo.free), Q, 0.0).reshape(topo.S, NDOF)
+        idx, coords.q[:, :NDOF], coords.quat)
+    Q = -dP - model.damping * coords.qd[:, :NDOF]
+    if topo.n_modes:  # Rayleigh dissipation 1/2 deltadot^T C deltadot
+        Qd = -jnp.einsum("sij,sj->si", model.modal_damping, coords.qd[:, NDOF:])
+        Q = jnp.concatenate([Q, Qd], -1)
+    Q = Q + effort_slots
+    return jnp.where(jnp.asarray(topo.free), Q, 0.0)
+
+
+def rayleigh_power(model: Model, coords):
+    """Power dissipated by joint dampers and structural (Rayleigh) damping, ``>= 0``."""
+    topo = model.topo
+    qd = coords.qd
+    p = jnp.sum(jnp.where(jnp.asarray(topo.free[:, :NDOF]), model.damping * qd[:, :NDOF] ** 2, 0.0))
+    if topo.n_modes:
+        dd = jnp.where(jnp.asarray(topo.free[:, NDOF:]), qd[:, NDOF:], 0.0)
+        p = p + jnp.einsum("si,sij,sj->", dd, model.modal_damping, dd)
+    return p
 
 
 def spring_energy(model: Model, coords):
     topo = model.topo
     e = jax.vmap(lambda s, q, qu: spring_potential(model, s, q, qu))(
-        jnp.arange(topo.S), coords.q, coords.quat)
+        jnp.arange(topo.S), coords.q[:, :6], coords.quat)
     return jnp.sum(jnp.where(jnp.asarray(topo.mask), e, 0.0))

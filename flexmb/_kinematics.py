@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._model import Model, State
-from ._rotation import axis_rotation, expm2, inverse3, quat_to_matrix, skew
+from ._rotation import axis_rotation, chart_of, expm2, inverse3, quat_to_matrix, rotvec_to_matrix, skew
 
 
 SCAN_UNROLL = 1  # level-scan unrolling: fewer loop trips, compile time still flat in depth
@@ -53,7 +53,8 @@ def joint_coordinates(model: Model, state: State, t=0.0) -> JointCoordinates:
     qslot = np.where(topo.quat_slot >= 0, topo.quat_slot, 0)
     quat = state.q[qslot[:, None] + np.arange(4)] if topo.nq >= 4 else jnp.zeros((topo.S, 4), dtype)
     quat = jnp.where(topo.is_quat[:, None], quat, jnp.array([1.0, 0, 0, 0], dtype))
-    qj = jnp.where(topo.is_quat[:, None] & (np.arange(6) >= 3), 0.0, qj)
+    rot_cols = (np.arange(topo.ndof) >= 3) & (np.arange(topo.ndof) < 6)
+    qj = jnp.where(topo.is_quat[:, None] & rot_cols, 0.0, qj)
     qddp = jnp.zeros_like(qj)
     t = jnp.asarray(t, dtype)
     for s, k, fn, _, _ in topo.prescribed:
@@ -76,21 +77,34 @@ def select_rotation(model: Model, s, quat_value, seq_value):
     return jnp.where(jnp.asarray(model.topo.is_quat)[s], quat_value(), seq_value())
 
 
-def relative_transform(model: Model, s, qj, quat):
+def relative_transform(model: Model, s, qj, quat, delta_p=None):
     """Pose of child frame F_j in its parent frame for slot ``s``: translation ``d`` and rotation.
 
     Rotations: quaternion joints use ``R(quat) expm2([eta])`` (local chart, eta = 0); the others
     ``Rot(b1, eta_1) Rot(b2, eta_2) Rot(b3, eta_3)`` about the columns of ``rot_axes``.
+    On a flexible parent with modal coordinates ``delta_p`` the joint frame is carried by the
+    parent's deflection and turned by its slope and twist at the attachment (FORMULATION §7):
+    ``p_J -> p_J + Phi_a delta_p``, ``R_J -> exp([Psi_a delta_p]x) R_J``.
     """
     A_t, A_r = model.trans_axes[s], model.rot_axes[s]
     R_J = model.joint_orientation[s]
-    d = model.joint_position[s] + R_J @ (A_t @ qj[:3])
+    p_J = model.joint_position[s]
+    if delta_p is not None and model.topo.n_modes:
+        p_J = p_J + model.attach_disp[s] @ delta_p
+        R_J = rotvec_to_matrix(model.attach_rot[s] @ delta_p) @ R_J
+    d = p_J + R_J @ (A_t @ qj[:3])
     eta = qj[3:6]
     R_rel = select_rotation(
         model, s, lambda: quat_to_matrix(quat) @ expm2(eta),
         lambda: (axis_rotation(A_r[:, 0], eta[0]) @ axis_rotation(A_r[:, 1], eta[1])
                  @ axis_rotation(A_r[:, 2], eta[2])))
     return d, R_J @ R_rel
+
+
+def parent_modes(topo, qj):
+    """Each slot's parent's modal coordinates ``[S, n]`` (zeros for roots)."""
+    m = qj[:, 6:]
+    return jnp.concatenate([m, jnp.zeros((1, m.shape[-1]), m.dtype)], 0)[topo.parent]
 
 
 def _gather_parent(topo, x, identity):
@@ -129,8 +143,8 @@ def poses(model: Model, qj, quat):
     dtype = qj.dtype
     par_w = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
 
-    rel = jax.vmap(lambda s, q, qu: relative_transform(model, s, q, qu))
-    d, Rrel = rel(jnp.arange(topo.S), qj, quat)
+    rel = jax.vmap(lambda s, q, qu, dp: relative_transform(model, s, q, qu, dp))
+    d, Rrel = rel(jnp.arange(topo.S), qj, quat, parent_modes(topo, qj))
     d, Rrel = d.reshape(L, W, 3), Rrel.reshape(L, W, 3, 3)
 
     def step(carry, xs):
@@ -215,6 +229,8 @@ def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
     dtype = T.dtype
     Tp = _gather_parent(topo, T, jnp.eye(3, dtype=dtype))
     Dp = _gather_parent(topo, D, jnp.zeros(3, dtype))
+    if topo.n_modes:
+        return _flexible_kinematics(model, c, T, D, Tp, Dp)
     zero6 = jnp.zeros(6, dtype)
     S = jnp.arange(topo.S)
     root = jnp.asarray(topo.parent >= topo.S)
@@ -229,21 +245,74 @@ def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
     return Kinematics(T, D, Tp, Dp, Rn, R, G, v, a, c)
 
 
+def _phi(model, s, T0, Tp0, qtp, qj, quat):
+    """The coordinate map ``q^t_j = phi_j(q^t_p, q_j)`` in the local charts, with modal
+    coordinates: ``q^t = (D, psi, delta)``; ``delta_j`` passes through, ``delta_p`` moves and
+    turns the joint frame (:func:`relative_transform`)."""
+    d, Rrel = relative_transform(model, s, qj, quat, qtp[6:])
+    Tp = Tp0 @ expm2(qtp[3:6])
+    D = qtp[:3] + Tp @ d
+    psi = chart_of(T0, Tp @ Rrel)
+    return jnp.concatenate([D, psi, qj[6:]])
+
+
+def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kinematics:
+    """Kinematics of a model with flexible bodies: ``R^n``, ``R`` by ``jax.jacfwd`` of ``phi_j``
+    and ``J-dot qdot`` by its second directional derivative (FORMULATION §2)."""
+    topo = model.topo
+    dtype = T.dtype
+    nd = topo.ndof
+    S = jnp.arange(topo.S)
+    dp = parent_modes(topo, c.q)
+
+    def qtp_of(Dp0, dp0):
+        return jnp.concatenate([Dp0, jnp.zeros(3, dtype), dp0])
+
+    def blocks(s, T0, Tp0, Dp0, dp0, qj, quat):
+        f = lambda qtp, q: _phi(model, s, T0, Tp0, qtp, q, quat)  # noqa: E731
+        return jax.jacfwd(f, argnums=(0, 1))(qtp_of(Dp0, dp0), qj)
+
+    Rn, R = jax.vmap(blocks)(S, T, Tp, Dp, dp, c.q, c.quat)
+    root = jnp.asarray(topo.parent >= topo.S)
+    Rn = jnp.where(root[:, None, None], 0.0, Rn)
+    v = linear_sweep(topo, Rn, jnp.einsum("sij,sj->si", R, c.qd))
+    vp = _gather_parent(topo, v, jnp.zeros(nd, dtype))
+
+    def second(s, T0, Tp0, Dp0, dp0, qj, quat, vp, qd):
+        f = lambda qtp, q: _phi(model, s, T0, Tp0, qtp, q, quat)  # noqa: E731
+        q0 = qtp_of(Dp0, dp0)
+        g = lambda e: jax.jvp(f, (q0 + e * vp, qj + e * qd), (vp, qd))[1]  # noqa: E731
+        return jax.jvp(g, (jnp.zeros((), dtype),), (jnp.ones((), dtype),))[1]
+
+    b = jax.vmap(second)(S, T, Tp, Dp, dp, c.q, c.quat, vp, c.qd)
+    a = linear_sweep(topo, Rn, b)
+    # R = blockdiag(P, J_r, U) with P orthogonal: its inverse block by block
+    G = jnp.zeros_like(R)
+    G = G.at[:, :3, :3].set(jnp.swapaxes(R[:, :3, :3], -1, -2))
+    G = G.at[:, 3:6, 3:6].set(jax.vmap(inverse3)(R[:, 3:6, 3:6]))
+    G = G.at[:, 6:, 6:].set(jnp.eye(nd - 6, dtype=dtype))
+    return Kinematics(T, D, Tp, Dp, Rn, R, G, v, a, c)
+
+
 def point_kinematics(model: Model, kin: Kinematics):
     """Inertial position and velocity of every named point, ``[P, 3]`` each."""
     topo = model.topo
     s = topo.point_slot
     T, D, v = kin.T[s], kin.D[s], kin.v[s]
     r = model.points
+    rdot = jnp.zeros_like(r)
+    if topo.n_modes:  # deformed position r + Phi delta and deformation rate Phi deltadot
+        r = r + jnp.einsum("pin,pn->pi", model.point_modes, kin.coords.q[s, 6:])
+        rdot = jnp.einsum("pin,pn->pi", model.point_modes, v[:, 6:])
     pos = D + jnp.einsum("pij,pj->pi", T, r)
-    vel = v[:, :3] + jnp.einsum("pij,pj->pi", T, jnp.cross(v[:, 3:], r))
+    vel = v[:, :3] + jnp.einsum("pij,pj->pi", T, jnp.cross(v[:, 3:6], r) + rdot)
     return pos, vel
 
 
 def body_velocities(model: Model, kin: Kinematics):
     """Per body (scene order): origin velocity and angular velocity, both in the inertial frame."""
     s = model.topo.slot_of_body
-    return kin.v[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], kin.v[s, 3:])
+    return kin.v[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], kin.v[s, 3:6])
 
 
 def position_derivative(model: Model, state: State):

@@ -25,7 +25,7 @@ import numpy as np
 from ._rotation import matrix_to_quat
 from ._scene import CentralGravity, NoGravity, Scene, SceneError, UniformGravity
 
-NDOF = 6  # rigid coordinates per body; modal coordinates would follow these
+NDOF = 6  # rigid joint coordinates per body; a body's modal coordinates follow them
 
 
 class Topology:
@@ -65,6 +65,14 @@ class Model(eqx.Module):
         mass [S], com [S,3], inertia [S,3,3] (about the centre of mass), joint_position [S,3],
         joint_orientation [S,3,3], trans_axes [S,3,3], rot_axes [S,3,3], stiffness [S,6],
         damping [S,6], rest [S,6], rest_quat [S,4], points [P,3], gravity.
+
+    Flexible bodies (``n = topo.n_modes``, the most modes of any body; 0 for a rigid scene):
+        modal_S1 [S,3,n], modal_A [S,3,3,n], modal_B [S,n,n,3,3] (inertia invariants of
+        :func:`flexmb._flexible.invariants`), modal_stiffness, modal_damping [S,n,n],
+        strain_weight [S,nq], strain_axial [S,nq,n], strain_slope [S,nq,2,n] (nonlinear strain
+        quadrature), strain_nonlinear [S] (1 or 0), attach_disp / attach_rot [S,3,n] (the
+        parent's translation / rotation shapes at this slot's joint), point_modes [P,3,n].
+        Padded modes (rigid bodies, or bodies with fewer modes) carry zeros.
     """
 
     mass: jax.Array
@@ -80,6 +88,18 @@ class Model(eqx.Module):
     rest_quat: jax.Array
     points: jax.Array
     gravity: Gravity
+    modal_S1: jax.Array
+    modal_A: jax.Array
+    modal_B: jax.Array
+    modal_stiffness: jax.Array
+    modal_damping: jax.Array
+    strain_weight: jax.Array
+    strain_axial: jax.Array
+    strain_slope: jax.Array
+    strain_nonlinear: jax.Array
+    attach_disp: jax.Array
+    attach_rot: jax.Array
+    point_modes: jax.Array
     topo: Topology = eqx.field(static=True)
 
     # ---- sizes and names -------------------------------------------------------------------
@@ -146,8 +166,8 @@ class Model(eqx.Module):
                             target[i0:i0 + 4] /= nq
                 continue
             for jname, coords in vals.items():
-                if jname not in topo.joint_names:
-                    raise SceneError(f"state: unknown joint '{jname}'")
+                if jname not in topo.joint_names and jname not in topo.flex_names:
+                    raise SceneError(f"state: unknown joint (or flexible body) '{jname}'")
                 if not isinstance(coords, dict):
                     raise SceneError(f"state: joint '{jname}': give {{coordinate: value}}")
                 for cname, val in coords.items():
@@ -242,9 +262,15 @@ class Model(eqx.Module):
 
 def compile_scene(scene: Scene, dtype=None) -> Model:
     """Validate ``scene`` and lay it out in level-ordered padded arrays (FORMULATION §1)."""
+    from ._flexible import FLEXIBLE_TYPES, invariants
+
     scene = scene.validated()
     dtype = dtype or jnp.result_type(float)
     bodies = {b.name: b for b in scene.bodies}
+    flex = {b.name: b.discretize() for b in scene.bodies if isinstance(b, FLEXIBLE_TYPES)}
+    n_modes = max((fd.n_modes for fd in flex.values()), default=0)
+    ndof = NDOF + n_modes
+    nq_strain = max((fd.strain_weight.size for fd in flex.values()), default=0)
     body_names = tuple(b.name for b in scene.bodies)
     joint_of = {j.child: j for j in scene.joints}
     children = {name: [] for name in body_names}
@@ -279,12 +305,19 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
     damp = np.zeros((S, 6))
     rest = np.zeros((S, 6))
     rest_quat = np.tile([1.0, 0, 0, 0], (S, 1))
-    free = np.zeros((S, 6), bool)
-    presc = np.zeros((S, 6), bool)
+    free = np.zeros((S, ndof), bool)
+    presc = np.zeros((S, ndof), bool)
     is_quat = np.zeros(S, bool)
     is_euler3 = np.zeros(S, bool)
-    q_slot = np.full((S, 6), -1, int)
-    v_slot = np.full((S, 6), -1, int)
+    q_slot = np.full((S, ndof), -1, int)
+    v_slot = np.full((S, ndof), -1, int)
+    n = n_modes
+    mS1, mA, mB = np.zeros((S, 3, n)), np.zeros((S, 3, 3, n)), np.zeros((S, n, n, 3, 3))
+    mK, mC = np.zeros((S, n, n)), np.zeros((S, n, n))
+    sw, sa, ss = np.zeros((S, nq_strain)), np.zeros((S, nq_strain, n)), np.zeros((S, nq_strain, 2, n))
+    snl = np.zeros(S)
+    modal_pad = np.ones((S, n))
+    att_d, att_r = np.zeros((S, 3, n)), np.zeros((S, 3, n))
     quat_slot = np.full(S, -1, int)
     q_default, v_names, q_index, v_index = [], [], {}, {}
     v_source = []  # for each u entry: (slot, k)
@@ -302,8 +335,27 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
         body_of_slot[s] = body_names.index(b)
         if j.parent is not None:
             parent[s] = slot_of[j.parent]
-        mass[s], com[s], inertia[s] = body.mass, body.com, body.inertia
+        if b in flex:
+            fd = flex[b]
+            k = fd.n_modes
+            mass[s], com[s], inertia[s] = fd.rigid_properties()
+            S1, A, B = invariants(fd)
+            mS1[s, :, :k], mA[s, :, :, :k], mB[s, :k, :k] = S1, A, B
+            mK[s, :k, :k], mC[s, :k, :k] = fd.stiffness, fd.damping
+            nqs = fd.strain_weight.size
+            sw[s, :nqs], sa[s, :nqs, :k], ss[s, :nqs, :, :k] = fd.strain_weight, fd.strain_axial, fd.strain_slope
+            snl[s] = float(fd.nonlinear)
+            modal_pad[s, :k] = 0.0
+        else:
+            mass[s], com[s], inertia[s] = body.mass, body.com, body.inertia
         jpos[s], jrot[s] = j.position, j.orientation
+        if j.parent in flex:
+            fdp = flex[j.parent]
+            try:
+                Phi_a, Psi_a = fdp.shape_at(np.asarray(j.position, float))
+            except SceneError as exc:
+                raise SceneError(f"joint '{j.name}': {exc}") from None
+            att_d[s, :, :fdp.n_modes], att_r[s, :, :fdp.n_modes] = Phi_a, Psi_a
         taxes[s], raxes[s] = np.asarray(j.trans_axes, float), np.asarray(j.rot_axes, float)
         is_quat[s] = j.uses_quaternion
         is_euler3[s] = (not j.uses_quaternion) and j.n_free_rot == 3
@@ -343,16 +395,29 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
                 rest_quat[s] = np.asarray(j.rest["rotation"], float) if np.ndim(j.rest["rotation"]) == 1 \
                     else matrix_to_quat(j.rest["rotation"])
                 rest_quat[s] /= np.linalg.norm(rest_quat[s])
-        # Note: a quaternion joint's rest (key "rotation") may be a quaternion or a matrix;
-        # scalar rests are for scalar coordinates.
-        # reorder u entries so that each joint's coordinates are contiguous (already are)
+        if b in flex:  # the body's modal coordinates follow its joint's, named (body, mode)
+            for k, mname in enumerate(flex[b].mode_names):
+                if (b, mname) in q_index:
+                    raise SceneError(f"body '{b}': mode '{mname}' clashes with a coordinate of joint '{b}'")
+                free[s, NDOF + k] = True
+                q_index[(b, mname)] = (len(q_default), 1)
+                q_slot[s, NDOF + k] = len(q_default)
+                q_default.append(0.0)
+                v_index[(b, mname)] = (len(v_source), 1)
+                v_slot[s, NDOF + k] = len(v_source)
+                v_names.append((b, mname))
+                v_source.append((s, NDOF + k))
 
-    point_names, point_slot, point_pos = [], [], []
+    point_names, point_slot, point_pos, point_modes = [], [], [], []
     for b in body_names:
-        for pname, p in bodies[b].points.items():
+        for pname, p in bodies[b].validated().points.items():
             point_names.append(pname)
             point_slot.append(slot_of[b])
             point_pos.append(p)
+            pm = np.zeros((3, n))
+            if b in flex:
+                pm[:, :flex[b].n_modes] = flex[b].shape_at(np.asarray(p, float))[0]
+            point_modes.append(pm)
 
     g = scene.gravity
     if isinstance(g, UniformGravity):
@@ -364,8 +429,11 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
         grav = Gravity("none", jnp.zeros(3, dtype), jnp.asarray(0.0, dtype), jnp.zeros(3, dtype))
 
     constrained = mask[:, None] & ~free  # locked or prescribed coordinates carry multipliers
+    constrained[:, NDOF:] = False  # padded modes are neither free nor constrained: inert
     topo = Topology(
         L=L, W=W, S=S, n_bodies=len(body_names), nq=len(q_default), nv=len(v_source),
+        ndof=ndof, n_modes=n_modes, modal_pad=modal_pad, flex=flex, flex_names=tuple(flex),
+        flex_parent=np.array([j.parent in flex for j in (joint_of[b] for b in body_names)]).any(),
         body_names=body_names, joint_names=tuple(joint_names), point_names=tuple(point_names),
         mask=mask, parent=parent, body_of_slot=body_of_slot,
         slot_of_body=np.array([slot_of[b] for b in body_names], int),
@@ -382,7 +450,11 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
         mass=f(mass), com=f(com), inertia=f(inertia), joint_position=f(jpos),
         joint_orientation=f(jrot), trans_axes=f(taxes), rot_axes=f(raxes), stiffness=f(stiff),
         damping=f(damp), rest=f(rest), rest_quat=f(rest_quat),
-        points=f(np.array(point_pos).reshape(-1, 3)), gravity=grav, topo=topo,
+        points=f(np.array(point_pos).reshape(-1, 3)), gravity=grav,
+        modal_S1=f(mS1), modal_A=f(mA), modal_B=f(mB), modal_stiffness=f(mK), modal_damping=f(mC),
+        strain_weight=f(sw), strain_axial=f(sa), strain_slope=f(ss), strain_nonlinear=f(snl),
+        attach_disp=f(att_d), attach_rot=f(att_r),
+        point_modes=f(np.array(point_modes).reshape(-1, 3, n)), topo=topo,
     )
 
 

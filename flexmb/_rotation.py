@@ -126,3 +126,16 @@ def inverse3(A):
     r = jnp.stack([jnp.cross(c1, c2), jnp.cross(c2, c0), jnp.cross(c0, c1)], -2)
     det = jnp.sum(c0 * r[..., 0, :], -1)
     return r / det[..., None, None]
+
+
+def rotvec_to_matrix(theta):
+    """Exact rotation ``exp([theta]x)`` (Rodrigues), smooth to any order at ``theta = 0``:
+    ``sin(a)/a`` and ``(1 - cos a)/a^2`` are evaluated from ``a^2`` with their series near 0."""
+    a2 = jnp.sum(theta * theta, -1)
+    small = a2 < 1e-8
+    a2s = jnp.where(small, 1.0, a2)
+    a = jnp.sqrt(a2s)
+    s1 = jnp.where(small, 1.0 - a2 / 6.0 + a2 * a2 / 120.0, jnp.sin(a) / a)
+    s2 = jnp.where(small, 0.5 - a2 / 24.0 + a2 * a2 / 720.0, (1.0 - jnp.cos(a)) / a2s)
+    K = skew(theta)
+    return jnp.eye(3, dtype=theta.dtype) + s1[..., None, None] * K + s2[..., None, None] * (K @ K)

@@ -424,12 +424,16 @@ class Scene:
 
     def validated(self) -> "Scene":
         """Check everything and return a normalised copy; raise :class:`SceneError` otherwise."""
-        for field, items, cls in (("joints", self.joints, Joint), ("bodies", self.bodies, Body)):
+        from ._flexible import FLEXIBLE_TYPES
+
+        for field, items, cls, what in (("joints", self.joints, Joint, "Joint"),
+                                        ("bodies", self.bodies, (Body,) + FLEXIBLE_TYPES,
+                                         "Body (or a flexible Beam, Tether or ModalBody)")):
             for i, x in enumerate(items):
                 if not isinstance(x, cls):
                     raise SceneError(
                         f"scene: field '{field}' entry {i} ({getattr(x, 'name', x)!r}) is a "
-                        f"{type(x).__name__}, not a {cls.__name__}"
+                        f"{type(x).__name__}, not a {what}"
                     )
         if not self.bodies:
             raise SceneError("scene: field 'bodies' is empty; a scene needs at least one body")

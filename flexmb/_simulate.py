@@ -1,7 +1,7 @@
 """Simulation on Diffrax: the first-order system of the free coordinates and rates.
 
 The ODE state is ``y = (q, u, w)``: free coordinates (quaternions as four entries), their
-rates, and the work ``w`` dissipated by joint dampers (``dw/dt = sum c qdot^2``). Its vector
+rates, and the work ``w`` dissipated by joint dampers and structural damping (``dw/dt = sum c qdot^2 + deltadot^T C deltadot``). Its vector
 field is
 
     dq/dt = position_derivative(q, u)      (rates; quat * (0, omega) / 2 for quaternions)
@@ -144,10 +144,10 @@ def vector_field(model: Model, controls: Controls | None = None):
 
 
 def _damping_power(model: Model, s: State, t):
+    from ._energy import rayleigh_power
     from ._kinematics import joint_coordinates
 
-    c = joint_coordinates(model, s, t)
-    return jnp.sum(model.damping * c.qd**2)
+    return rayleigh_power(model, joint_coordinates(model, s, t))
 
 
 def _normalise_quaternions(model: Model, q):

@@ -1,0 +1,83 @@
+"""Outputs of flexible bodies: deflections of named points, modal energies and beam strains.
+
+With ``delta`` a body's modal coordinates and ``Phi(r)`` its shapes (FORMULATION §3):
+
+* deflection of a named point relative to the undeformed body frame: ``Phi(r) delta`` (body
+  axes), and in inertial axes ``T Phi(r) delta``;
+* modal energies: the deformation kinetic energy ``1/2 deltadot^T M deltadot`` and the strain
+  energy ``U(delta)`` of Eq. 18 per flexible body;
+* beam strain at station ``x``: axial strain ``eps = u' + (v'^2 + w'^2)/2`` (or ``u'`` with the
+  linear model), curvatures ``v''`` and ``w''``, twist rate ``theta'``, and the largest surface
+  bending strain ``|v''| c_y + |w''| c_z`` for given fibre distances.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from ._energy import strain_energy
+from ._kinematics import joint_coordinates, kinematics
+from ._model import NDOF, Model, SceneError, State
+
+
+def _modes(model: Model, state: State, t):
+    return joint_coordinates(model, state, t)
+
+
+@eqx.filter_jit
+def deflections(model: Model, state: State, t=0.0):
+    """Deflection ``Phi(r) delta`` of every named point in its body's (undeformed) frame, and the
+    same in inertial axes: ``([P, 3], [P, 3])``. Zero on rigid bodies."""
+    model.check_state(state)
+    topo = model.topo
+    if not topo.n_modes:
+        z = jnp.zeros((len(topo.point_names), 3), state.q.dtype)
+        return z, z
+    kin = kinematics(model, state, t)
+    s = topo.point_slot
+    local = jnp.einsum("pin,pn->pi", model.point_modes, kin.coords.q[s, NDOF:])
+    return local, jnp.einsum("pij,pj->pi", kin.T[s], local)
+
+
+@eqx.filter_jit
+def modal_energies(model: Model, state: State, t=0.0) -> dict:
+    """``{body: (kinetic, strain)}`` of every flexible body: ``1/2 deltadot^T M deltadot``
+    (the deformation rate alone) and the strain energy."""
+    model.check_state(state)
+    topo = model.topo
+    c = _modes(model, state, t)
+    out = {}
+    for b in topo.flex_names:
+        s = int(topo.slot_of_body[model.body_index(b)])
+        M = jnp.trace(model.modal_B[s], axis1=-2, axis2=-1)
+        dd = c.qd[s, NDOF:]
+        out[b] = (0.5 * dd @ (M @ dd), strain_energy(model, s, c.q[s, NDOF:]))
+    return out
+
+
+def beam_strain(model: Model, state: State, body: str, x: float, fibre=(0.0, 0.0), t=0.0) -> dict:
+    """Strains of beam (or tether) ``body`` at station ``x``: ``axial``, ``curvature_y`` (``v''``),
+    ``curvature_z`` (``w''``), ``twist`` (``theta'``) and ``surface`` = ``|axial| + |v''| c_y +
+    |w''| c_z`` for fibre distances ``fibre = (c_y, c_z)``."""
+    topo = model.topo
+    if body not in topo.flex:
+        raise SceneError(f"beam_strain: body '{body}' is not flexible (flexible: {list(topo.flex_names)})")
+    fd = topo.flex[body]
+    if fd.strain_shapes is None:
+        raise SceneError(f"beam_strain: body '{body}' is a modal body without strain shapes")
+    if not (0.0 <= float(x) <= fd.length):
+        raise SceneError(f"beam_strain: station x = {x} is off body '{body}' [0, {fd.length}]")
+    model.check_state(state)
+    sh = {k: jnp.asarray(v, state.q.dtype) for k, v in fd.strain_shapes(float(x)).items()}
+    s = int(topo.slot_of_body[model.body_index(body)])
+    n = fd.n_modes
+    d = _modes(model, state, t).q[s, NDOF:NDOF + n]
+    eps = sh["du"] @ d
+    if fd.nonlinear:
+        eps = eps + 0.5 * ((sh["dv"] @ d) ** 2 + (sh["dw"] @ d) ** 2)
+    ky, kz, tw = sh["ddv"] @ d, sh["ddw"] @ d, sh["dtheta"] @ d
+    cy, cz = (float(v) for v in np.asarray(fibre, float))
+    return {"axial": eps, "curvature_y": ky, "curvature_z": kz, "twist": tw,
+            "surface": jnp.abs(eps) + jnp.abs(ky) * cy + jnp.abs(kz) * cz}

@@ -1,0 +1,438 @@
+"""Flexible bodies by assumed modes (FORMULATION §3; the paper's Sections II.C, III.A).
+
+A flexible body deforms by ``f(r) = Phi(r) delta``: the mass element at ``r`` (body frame) moves
+to ``r + Phi(r) delta``, and the ``n`` modal coordinates ``delta`` join the state. Every kind of
+body here is reduced, once, in NumPy, to the same data (:class:`FlexData`):
+
+* mass points ``(r_i, m_i, Phi_i)`` — a Gauss quadrature of the body — from which the inertia
+  invariants of the kinetic energy are summed (:func:`invariants`);
+* the linear stiffness ``K`` and, for beams and tethers, the quadrature of the nonlinear
+  (geometric-stiffening) part of the strain energy of Eq. 18,
+
+      U = 1/2 integral [EA eps^2 + EI_z v''^2 + EI_y w''^2 + GJ theta'^2] dx,
+      eps = u' + (v'^2 + w'^2) / 2        (linear strain: eps = u'),
+
+  so ``U = 1/2 delta^T K delta + integral EA [u' s/2 + s^2/8] dx`` with ``s = v'^2 + w'^2``;
+* translation and rotation shapes at any material point, ``Phi(r)`` and ``Psi(r)`` (small
+  rotation vector ``Psi delta``): a child joint on the body moves with ``Phi`` and turns with
+  ``Psi`` (FORMULATION §7, "flexible parent"), and named points move with ``Phi``;
+* the Rayleigh dissipation matrix ``C`` (``1/2 deltadot^T C deltadot``): modal damping ratios
+  (``C = M V diag(2 zeta_k omega_k) V^T M`` with ``V`` the M-normalised modes of ``(K, M)``) or
+  ``C = alpha M + beta K``.
+
+Beams lie along the body ``x`` axis from the joint (``x = 0``) to ``x = length``: ``u`` axial,
+``v`` bending along ``y`` (stiffness ``E I_z``), ``w`` along ``z`` (``E I_y``), ``theta`` torsion.
+Their rotation shapes are ``Psi = (theta, -w', v')``. Each section is four mass points at
+``(x, +-a_y, 0)`` and ``(x, 0, +-a_z)``, ``a_y^2 = 2 I_z / A``, ``a_z^2 = 2 I_y / A``, so the
+rigid inertia, the section's polar inertia (torsion) and the Euler-Bernoulli kinematics (sections
+translate with the axis, no rotary inertia of bending) are all exact for the quadrature.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+
+from ._scene import SceneError, _finite_array
+from ._shapes import BOUNDARY, axial_family, bending_shapes, harmonic_shapes
+
+Property = float | Callable[[np.ndarray], np.ndarray]
+
+
+@dataclasses.dataclass(frozen=True)
+class FlexData:
+    """A flexible body reduced to arrays (all NumPy, body frame).
+
+    Attributes:
+        mode_names: one name per modal coordinate.
+        r, m, Phi: mass points ``[Q, 3]``, masses ``[Q]``, translation shapes ``[Q, 3, n]``.
+        stiffness: linear stiffness ``K`` ``[n, n]``.
+        damping: Rayleigh dissipation matrix ``C`` ``[n, n]``.
+        strain_weight, strain_axial, strain_slope: nonlinear strain quadrature (``EA w_q``
+            ``[nq]``, ``u'`` shapes ``[nq, n]``, ``(v', w')`` shapes ``[nq, 2, n]``); empty if none.
+        nonlinear: whether the nonlinear strain is used.
+        shape_at: ``r -> (Phi(r) [3, n], Psi(r) [3, n])`` for a material point.
+        strain_shapes: ``x -> dict of [n]`` shape derivatives at station ``x`` (beams), or None.
+    """
+
+    name: str
+    mode_names: tuple[str, ...]
+    r: np.ndarray
+    m: np.ndarray
+    Phi: np.ndarray
+    stiffness: np.ndarray
+    damping: np.ndarray
+    strain_weight: np.ndarray
+    strain_axial: np.ndarray
+    strain_slope: np.ndarray
+    nonlinear: bool
+    shape_at: Callable
+    strain_shapes: Callable | None
+    length: float | None = None
+
+    @property
+    def n_modes(self) -> int:
+        return len(self.mode_names)
+
+    def rigid_properties(self):
+        """Mass, centre of mass and inertia about it of the undeformed body."""
+        mass = self.m.sum()
+        com = (self.m[:, None] * self.r).sum(0) / mass
+        d = self.r - com
+        inertia = np.einsum("q,qij->ij", self.m, np.einsum("qk,qk->q", d, d)[:, None, None] * np.eye(3)
+                            - d[:, :, None] * d[:, None, :])
+        return mass, com, inertia
+
+    def mass_matrix(self):
+        """Modal mass ``M = sum_i m_i Phi_i^T Phi_i`` ``[n, n]``."""
+        return np.einsum("q,qkn,qkl->nl", self.m, self.Phi, self.Phi)
+
+
+def invariants(fd: FlexData):
+    """Inertia invariants of Eq. 16 by summing over the mass points (FORMULATION §3):
+
+    ``S1 = sum m Phi`` [3, n], ``A_k = sum m r Phi_k^T`` [3, 3, n],
+    ``B_kl = sum m Phi_k Phi_l^T`` [n, n, 3, 3].
+    """
+    S1 = np.einsum("q,qin->in", fd.m, fd.Phi)
+    A = np.einsum("q,qi,qjn->ijn", fd.m, fd.r, fd.Phi)
+    B = np.einsum("q,qik,qjl->klij", fd.m, fd.Phi, fd.Phi)
+    return S1, A, B
+
+
+def _prop(value, x, where, field, positive=True, allow_zero=False):
+    if callable(value):
+        try:
+            v = np.asarray(value(np.asarray(x, float)), float)
+        except Exception as exc:  # noqa: BLE001 - report the user's function failing
+            raise SceneError(f"{where}: field '{field}': the function raised {exc!r}") from exc
+        v = np.broadcast_to(v, np.shape(x)).astype(float)
+    else:
+        v = np.full(np.shape(x), float(_finite_array(value, (), f"{where}: field '{field}'")))
+    if not np.all(np.isfinite(v)):
+        raise SceneError(f"{where}: field '{field}' is not finite along the body")
+    if positive and (np.any(v < 0) or (not allow_zero and np.any(v <= 0))):
+        raise SceneError(f"{where}: field '{field}' must be {'non-negative' if allow_zero else 'positive'}")
+    return v
+
+
+def _count(value, where, field):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        raise SceneError(f"{where}: field '{field}' must be a non-negative integer, got {value!r}")
+    return int(value)
+
+
+def _damping_matrix(M, K, ratio, rayleigh, names, where):
+    n = M.shape[0]
+    if rayleigh is not None:
+        alpha, beta = (float(v) for v in _finite_array(rayleigh, (2,), f"{where}: field 'rayleigh'"))
+        if alpha < 0 or beta < 0:
+            raise SceneError(f"{where}: field 'rayleigh' (alpha, beta) must be non-negative")
+        return alpha * M + beta * K
+    z = np.broadcast_to(np.asarray(ratio, float), (n,)) if np.ndim(ratio) == 0 else np.asarray(ratio, float)
+    if z.shape != (n,) or not np.all(np.isfinite(z)) or np.any(z < 0):
+        raise SceneError(f"{where}: field 'damping_ratio' must be one non-negative number or one per mode "
+                         f"({n}: {list(names)})")
+    if not np.any(z):
+        return np.zeros((n, n))
+    # generalized eigenproblem K v = w^2 M v by Cholesky of M
+    Lc = np.linalg.cholesky(M)
+    Li = np.linalg.inv(Lc)
+    lam, Y = np.linalg.eigh(Li @ K @ Li.T)
+    V = Li.T @ Y  # M-orthonormal
+    order = np.argsort(lam)
+    w = np.sqrt(np.maximum(lam[order], 0.0))
+    V = V[:, order]
+    return M @ V @ np.diag(2 * z * w) @ V.T @ M
+
+
+@dataclasses.dataclass(frozen=True)
+class Beam:
+    """A slender beam along the body ``x`` axis, by assumed modes (Euler-Bernoulli bending in
+    both planes, axial, torsion).
+
+    Args:
+        name: body name.
+        length: ``L > 0``; the joint is at ``x = 0``.
+        E, G, rho: Young's and shear moduli, density.
+        A, Iy, Iz, J: section area, second moments about ``y`` and ``z``, torsion constant
+            (``J`` defaults to ``Iy + Iz``). Each of ``E, G, rho, A, Iy, Iz, J`` may be a number
+            (uniform) or a function of ``x`` (tapered or piecewise), integrated by quadrature.
+        bending_y, bending_z, axial, torsion: numbers of modes of each kind; zero means that
+            deformation is not modelled.
+        boundary: shape-function family, ``"clamped-free"`` (default), ``"pinned-free"``,
+            ``"clamped-clamped"`` or ``"free-free"`` (the joint end first).
+        strain: ``"nonlinear"`` (default; geometric stiffening) or ``"linear"``.
+        damping_ratio: modal damping ratio (one number or one per mode), or ``rayleigh``:
+            ``(alpha, beta)`` for ``C = alpha M + beta K``.
+        points: named stations: a number ``x`` (on the axis) or a body-frame point ``(x, y, z)``.
+        quadrature: Gauss points along the beam (default ``max(24, 4 n + 12)``).
+    """
+
+    name: str
+    length: float
+    E: Property = 7.0e10
+    G: Property = 2.6e10
+    rho: Property = 2700.0
+    A: Property = 1e-4
+    Iy: Property = 1e-9
+    Iz: Property = 1e-9
+    J: Property | None = None
+    bending_y: int = 2
+    bending_z: int = 0
+    axial: int = 0
+    torsion: int = 0
+    boundary: str = "clamped-free"
+    strain: str = "nonlinear"
+    damping_ratio: float | Sequence[float] = 0.0
+    rayleigh: Sequence[float] | None = None
+    points: Mapping[str, float | Sequence[float]] = dataclasses.field(default_factory=dict)
+    quadrature: int | None = None
+
+    _string = False  # tethers: no bending stiffness, string shapes
+    _boundaries = BOUNDARY
+
+    def validated(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
+        where = f"body '{self.name}'"
+        L = float(_finite_array(self.length, (), f"{where}: field 'length'"))
+        if L <= 0:
+            raise SceneError(f"{where}: field 'length' must be positive, got {L}")
+        if self.boundary not in self._boundaries:
+            raise SceneError(f"{where}: field 'boundary' must be one of {self._boundaries}, got {self.boundary!r}")
+        if self._string and self.torsion:
+            raise SceneError(f"{where}: a tether has no torsion modes")
+        if self.strain not in ("nonlinear", "linear"):
+            raise SceneError(f"{where}: field 'strain' must be 'nonlinear' or 'linear', got {self.strain!r}")
+        for f in ("bending_y", "bending_z", "axial", "torsion"):
+            _count(getattr(self, f), where, f)
+        pts = {}
+        for pname, p in dict(self.points).items():
+            if not isinstance(pname, str) or not pname:
+                raise SceneError(f"{where}: point names must be non-empty strings, got {pname!r}")
+            p = np.asarray(p, float)
+            p = np.array([float(p), 0.0, 0.0]) if p.ndim == 0 else _finite_array(p, (3,), f"{where}: point '{pname}'")
+            if not (-1e-12 <= p[0] <= L * (1 + 1e-12)):
+                raise SceneError(f"{where}: point '{pname}' at x = {p[0]} is off the beam [0, {L}]")
+            pts[pname] = p
+        return dataclasses.replace(self, length=L, points=pts)
+
+    # -- modal data ----------------------------------------------------------------------------
+    def _fields(self, x, order):
+        """Per mode kind, shapes ``[len(x), n_kind]`` of u, v, w, theta (the others zero)."""
+        L, bc = self.length, self.boundary
+        fam = axial_family(bc) if not self._string else bc
+        bend = (lambda n: harmonic_shapes(fam, n, L, x, order)) if self._string else \
+            (lambda n: bending_shapes(bc, n, L, x, order))
+        return {"axial": harmonic_shapes(fam, self.axial, L, x, order) if self.axial else None,
+                "bend_y": bend(self.bending_y) if self.bending_y else None,
+                "bend_z": bend(self.bending_z) if self.bending_z else None,
+                "torsion": harmonic_shapes(fam, self.torsion, L, x, order) if self.torsion else None}
+
+    def _mode_layout(self):
+        names, kinds = [], []
+        for kind, n in (("axial", self.axial), ("bend_y", self.bending_y), ("bend_z", self.bending_z),
+                        ("torsion", self.torsion)):
+            for k in range(n):
+                names.append(f"{kind}{k + 1}")
+                kinds.append(kind)
+        return tuple(names), kinds
+
+    def _centerline(self, x, order):
+        """``(u, v, w, theta)`` shape derivatives of every mode at stations x: ``[len(x), 4, n]``."""
+        names, kinds = self._mode_layout()
+        x = np.atleast_1d(np.asarray(x, float))
+        out = np.zeros((x.size, 4, len(names)))
+        fields = self._fields(x, order)
+        col = {"axial": 0, "bend_y": 1, "bend_z": 2, "torsion": 3}
+        j = 0
+        for kind in ("axial", "bend_y", "bend_z", "torsion"):
+            f = fields[kind]
+            if f is None:
+                continue
+            out[:, col[kind], j:j + f.shape[1]] = f
+            j += f.shape[1]
+        return out
+
+    def discretize(self) -> FlexData:
+        b = self.validated()
+        where = f"body '{b.name}'"
+        names, _ = b._mode_layout()
+        n = len(names)
+        L = b.length
+        nq = b.quadrature or max(24, 4 * n + 12)
+        xq, wq = np.polynomial.legendre.leggauss(int(nq))
+        xq, wq = 0.5 * L * (xq + 1), 0.5 * L * wq
+        rho, A = _prop(b.rho, xq, where, "rho"), _prop(b.A, xq, where, "A")
+        E = _prop(b.E, xq, where, "E")
+        if b._string:
+            EA, EIy, EIz, GJ = E * A, 0 * xq, 0 * xq, 0 * xq
+            ay = az = np.zeros_like(xq)
+        else:
+            Iy = _prop(b.Iy, xq, where, "Iy", allow_zero=True)
+            Iz = _prop(b.Iz, xq, where, "Iz", allow_zero=True)
+            Jt = _prop(b.J, xq, where, "J", allow_zero=True) if b.J is not None else Iy + Iz
+            Gm = _prop(b.G, xq, where, "G")
+            EA, EIy, EIz, GJ = E * A, E * Iy, E * Iz, Gm * Jt
+            ay, az = np.sqrt(2 * Iz / A), np.sqrt(2 * Iy / A)
+        c0 = b._centerline(xq, 0)  # [nq, 4, n]
+        c1 = b._centerline(xq, 1)
+        c2 = b._centerline(xq, 2)
+        # mass points: four per station
+        mq = rho * A * wq
+        offs = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+        r, m, Phi = [], [], []
+        for sy, sz in offs:
+            y, z = sy * ay, sz * az
+            r.append(np.stack([xq, y, z], -1))
+            m.append(mq / 4)
+            ph = np.stack([c0[:, 0], c0[:, 1] - z[:, None] * c0[:, 3], c0[:, 2] + y[:, None] * c0[:, 3]], 1)
+            Phi.append(ph)
+        r, m, Phi = np.concatenate(r), np.concatenate(m), np.concatenate(Phi)
+        # strain energy: linear stiffness and nonlinear quadrature
+        K = (np.einsum("q,qn,ql->nl", wq * EA, c1[:, 0], c1[:, 0])
+             + np.einsum("q,qn,ql->nl", wq * EIz, c2[:, 1], c2[:, 1])
+             + np.einsum("q,qn,ql->nl", wq * EIy, c2[:, 2], c2[:, 2])
+             + np.einsum("q,qn,ql->nl", wq * GJ, c1[:, 3], c1[:, 3]))
+        nonlinear = b.strain == "nonlinear"
+        sw, sa, ss = wq * EA, c1[:, 0], np.stack([c1[:, 1], c1[:, 2]], 1)
+        fd = FlexData(
+            name=b.name, mode_names=names, r=r, m=m, Phi=Phi, stiffness=0.5 * (K + K.T),
+            damping=np.zeros((n, n)), strain_weight=sw, strain_axial=sa, strain_slope=ss,
+            nonlinear=nonlinear, shape_at=b.shape_at, strain_shapes=b.strain_shapes, length=L,
+        )
+        M = fd.mass_matrix()
+        if n and np.linalg.eigvalsh(M)[0] <= 0:
+            raise SceneError(f"{where}: modal mass matrix is singular (check the section properties)")
+        C = _damping_matrix(M, fd.stiffness, b.damping_ratio, b.rayleigh, names, where) if n else np.zeros((0, 0))
+        return dataclasses.replace(fd, damping=C)
+
+    def shape_at(self, r):
+        """``Phi(r)``, ``Psi(r)`` ``[3, n]`` at body-frame point ``r = (x, y, z)``."""
+        x, y, z = float(r[0]), float(r[1]), float(r[2])
+        c0 = self._centerline([x], 0)[0]
+        c1 = self._centerline([x], 1)[0]
+        Phi = np.stack([c0[0], c0[1] - z * c0[3], c0[2] + y * c0[3]])
+        Psi = np.stack([c0[3], -c1[2], c1[1]])
+        return Phi, Psi
+
+    def strain_shapes(self, x):
+        """At station x: ``u', v', w', v'', w'', theta'`` of every mode (``[n]`` each)."""
+        c1 = self._centerline([x], 1)[0]
+        c2 = self._centerline([x], 2)[0]
+        return {"du": c1[0], "dv": c1[1], "dw": c1[2], "ddv": c2[1], "ddw": c2[2], "dtheta": c1[3]}
+
+
+@dataclasses.dataclass(frozen=True)
+class Tether(Beam):
+    """A string or tether along the body ``x`` axis: axial and transverse modes, no bending or
+    torsional stiffness. Transverse stiffness comes only from tension, i.e. from the nonlinear
+    strain ``eps = u' + (v'^2 + w'^2)/2`` (with ``strain="linear"`` the transverse modes have
+    no stiffness at all). Fields as for :class:`Beam` (``E A`` is the axial rigidity;
+    ``Iy``, ``Iz``, ``J``, ``G`` and ``torsion`` are not used); ``bending_y`` / ``bending_z`` count
+    transverse string modes, and ``boundary`` is ``"fixed-free"`` (default) or ``"fixed-fixed"``.
+    """
+
+    boundary: str = "fixed-free"
+    bending_y: int = 2
+    axial: int = 1
+    _string = True
+    _boundaries = ("fixed-free", "fixed-fixed")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModalBody:
+    """A flexible body from user-supplied modes, e.g. exported from a finite-element model.
+
+    Args:
+        name: body name.
+        positions: sample points (mass points) ``[Q, 3]`` in the body frame.
+        masses: their masses ``[Q]``.
+        shapes: translation mode shapes at the samples ``[Q, 3, n]``.
+        stiffness: modal stiffness ``[n, n]`` (symmetric positive semi-definite).
+        rotation_shapes: optional rotation shapes at the samples ``[Q, 3, n]`` (needed only where
+            a child joint is mounted; zero otherwise).
+        mode_names: names of the modal coordinates (default ``mode1, mode2, ...``).
+        damping_ratio / rayleigh: as for :class:`Beam`.
+        points: named points; each must coincide with a sample point.
+    """
+
+    name: str
+    positions: np.ndarray
+    masses: np.ndarray
+    shapes: np.ndarray
+    stiffness: np.ndarray
+    rotation_shapes: np.ndarray | None = None
+    mode_names: Sequence[str] | None = None
+    damping_ratio: float | Sequence[float] = 0.0
+    rayleigh: Sequence[float] | None = None
+    points: Mapping[str, Sequence[float]] = dataclasses.field(default_factory=dict)
+
+    def validated(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
+        where = f"body '{self.name}'"
+        r = _finite_array(self.positions, None, f"{where}: field 'positions'")
+        if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] == 0:
+            raise SceneError(f"{where}: field 'positions' must have shape [Q, 3], got {r.shape}")
+        Q = r.shape[0]
+        m = _finite_array(self.masses, (Q,), f"{where}: field 'masses'")
+        if np.any(m <= 0):
+            raise SceneError(f"{where}: field 'masses' must be positive")
+        Phi = _finite_array(self.shapes, None, f"{where}: field 'shapes'")
+        if Phi.ndim != 3 or Phi.shape[:2] != (Q, 3):
+            raise SceneError(f"{where}: field 'shapes' must have shape [{Q}, 3, n], got {Phi.shape}")
+        n = Phi.shape[2]
+        K = _finite_array(self.stiffness, (n, n), f"{where}: field 'stiffness'")
+        if not np.allclose(K, K.T, atol=1e-10 * max(1.0, np.abs(K).max())):
+            raise SceneError(f"{where}: field 'stiffness' is not symmetric")
+        if n and np.linalg.eigvalsh(0.5 * (K + K.T))[0] < -1e-9 * max(1.0, np.abs(K).max()):
+            raise SceneError(f"{where}: field 'stiffness' is not positive semi-definite")
+        Psi = (np.zeros_like(Phi) if self.rotation_shapes is None else
+               _finite_array(self.rotation_shapes, Phi.shape, f"{where}: field 'rotation_shapes'"))
+        names = tuple(self.mode_names) if self.mode_names is not None else tuple(f"mode{k + 1}" for k in range(n))
+        if len(names) != n or len(set(names)) != n or not all(isinstance(s, str) and s for s in names):
+            raise SceneError(f"{where}: field 'mode_names' must be {n} distinct non-empty strings")
+        pts = {}
+        for pname, p in dict(self.points).items():
+            p = _finite_array(p, (3,), f"{where}: point '{pname}'")
+            pts[pname] = p
+        out = dataclasses.replace(self, positions=r, masses=m, shapes=Phi, stiffness=0.5 * (K + K.T),
+                                  rotation_shapes=Psi, mode_names=names, points=pts)
+        for pname, p in pts.items():
+            out._sample(p, f"point '{pname}'")
+        return out
+
+    def _sample(self, p, what):
+        d = np.linalg.norm(np.asarray(self.positions) - p, axis=1)
+        i = int(np.argmin(d))
+        scale = max(1.0, float(np.abs(self.positions).max()))
+        if d[i] > 1e-9 * scale:
+            raise SceneError(f"body '{self.name}': {what} at {list(p)} is not one of the sample points "
+                             "(the modes are only known there)")
+        return i
+
+    def shape_at(self, r):
+        i = self._sample(np.asarray(r, float), "a joint or point")
+        return self.shapes[i], self.rotation_shapes[i]
+
+    def discretize(self) -> FlexData:
+        b = self.validated()
+        n = b.shapes.shape[2]
+        fd = FlexData(
+            name=b.name, mode_names=b.mode_names, r=b.positions, m=b.masses, Phi=b.shapes,
+            stiffness=b.stiffness, damping=np.zeros((n, n)), strain_weight=np.zeros(0),
+            strain_axial=np.zeros((0, n)), strain_slope=np.zeros((0, 2, n)), nonlinear=False,
+            shape_at=b.shape_at, strain_shapes=None,
+        )
+        M = fd.mass_matrix()
+        if n and np.linalg.eigvalsh(M)[0] <= 1e-14 * max(1.0, np.abs(M).max()):
+            raise SceneError(f"body '{b.name}': the modal mass matrix is singular (modes not independent)")
+        C = _damping_matrix(M, b.stiffness, b.damping_ratio, b.rayleigh, b.mode_names, f"body '{b.name}'")
+        return dataclasses.replace(fd, damping=C)
+
+
+FLEXIBLE_TYPES = (Beam, ModalBody)  # Tether is a Beam

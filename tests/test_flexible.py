@@ -1,0 +1,277 @@
+"""Flexible bodies: expected values from beam theory, conservation laws and the dense Lagrangian."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flexmb as fm
+from flexmb._energy import flexible_kinetic_energy, gravity_potential, deformed_mass_properties
+from flexmb._flexible import invariants
+from flexmb._rotation import quat_to_matrix
+
+L, E, G, RHO, A, I = 2.0, 7e10, 2.6e10, 2700.0, 1e-4, 1e-9
+CF_BETA_L = np.array([1.8751040687, 4.6940911330, 7.8547574382])
+
+
+def _bisect(f, a, b, n=200):
+    fa = f(a)
+    for _ in range(n):
+        m = 0.5 * (a + b)
+        if fa * f(m) <= 0:
+            b = m
+        else:
+            a, fa = m, f(m)
+    return 0.5 * (a + b)
+
+
+def _linearised(model, q, u, t=0.0):
+    """Eigen-frequencies of the linearised free motion about (q, u) (first-order form)."""
+    def f(x):
+        n = model.nv
+        return jnp.concatenate([x[n:], fm.forward_dynamics(model, fm.State(x[:n], x[n:]), t).udot])
+    Jx = np.asarray(jax.jacfwd(f)(jnp.concatenate([q, u])))
+    lam = np.linalg.eigvals(Jx)
+    return np.sort(np.abs(lam.imag[lam.imag > 1e-9]))
+
+
+def _cantilever(**kw):
+    beam = fm.Beam("beam", L, E=E, G=G, rho=RHO, A=A, Iy=I, Iz=I, points={"tip": L, "mid": L / 2}, **kw)
+    return fm.compile_scene(fm.Scene([beam], [fm.Fixed("clamp", None, "beam")]))
+
+
+def test_invariants_equal_mass_point_quadrature():
+    """Eq. 16 through the invariants vs 1/2 sum m |Ddot + Tdot (r + Phi d) + T Phi ddot|^2."""
+    fd = fm.Beam("b", 1.3, A=2e-4, Iy=3e-9, Iz=5e-9, bending_y=3, bending_z=2, axial=2, torsion=2).discretize()
+    S1, Ainv, B = invariants(fd)
+    mass, com, inertia = fd.rigid_properties()
+    rng = np.random.default_rng(0)
+    n = fd.n_modes
+    D, Dd = rng.normal(size=3), rng.normal(size=3)
+    T = np.asarray(quat_to_matrix(jnp.asarray(rng.normal(size=4))))
+    Td = T @ np.asarray(fm._rotation.skew(jnp.asarray(rng.normal(size=3)))) + 0.3 * rng.normal(size=(3, 3))
+    d, dd = 0.05 * rng.normal(size=n), rng.normal(size=n)
+    K = flexible_kinetic_energy(mass, com, inertia, S1, Ainv, B, np.zeros(n), D, T, d, Dd, Td, dd)
+    rho = fd.r + fd.Phi @ d
+    vel = Dd + rho @ Td.T + (fd.Phi @ dd) @ T.T
+    K_ref = 0.5 * np.sum(fd.m * np.sum(vel**2, -1))
+    assert abs(float(K) - K_ref) <= 1e-13 * K_ref
+    grav = fm._model.Gravity("uniform", jnp.array([0.3, -1.0, -9.8]), jnp.zeros(()), jnp.zeros(3))
+    c, Ic = deformed_mass_properties(mass, com, inertia, S1, Ainv, B, d)
+    P = gravity_potential(grav, mass, c, Ic, D, T)
+    P_ref = -np.sum(fd.m * ((D + rho @ T.T) @ np.array([0.3, -1.0, -9.8])))
+    assert abs(float(P) - P_ref) <= 1e-12 * abs(P_ref)
+
+
+def test_cantilever_frequencies_bending_axial_torsion():
+    """Small-amplitude frequencies vs Euler-Bernoulli (beta_n L = 1.8751, 4.6941, 7.8548),
+    axial ((2n-1) pi/2L sqrt(E/rho)) and torsional ((2n-1) pi/2L sqrt(G J / rho I_p))."""
+    model = _cantilever(bending_y=3, bending_z=2, axial=2, torsion=2)
+    s = model.state()
+    w = _linearised(model, s.q, s.u)
+    bend = (CF_BETA_L / L) ** 2 * np.sqrt(E * I / (RHO * A))
+    k = (2 * np.arange(1, 3) - 1) * np.pi / (2 * L)
+    expected = np.sort(np.concatenate([bend, bend[:2], k * np.sqrt(E / RHO), k * np.sqrt(G / RHO)]))
+    np.testing.assert_allclose(w, expected, rtol=1e-3)
+
+
+def _tip_mass_beta(M, J, m_beam):
+    """Root of the exact frequency equation of a clamped beam with a tip mass M and rotary
+    inertia J: EI w''(L) = w^2 J w'(L), EI w'''(L) = -w^2 M w(L)."""
+    rhoA = m_beam / L
+
+    def det(bL):
+        b = bL / L
+        lam = b**4 * E * I / rhoA  # omega^2
+        ch, sh, c, s = np.cosh(bL), np.sinh(bL), np.cos(bL), np.sin(bL)
+        # w = C1 (cosh - cos) + C2 (sinh - sin)
+        w, dw = np.array([ch - c, sh - s]), b * np.array([sh + s, ch - c])
+        d2, d3 = b**2 * np.array([ch + c, sh + s]), b**3 * np.array([sh - s, ch + c])
+        rows = np.array([E * I * d2 - lam * J * dw, E * I * d3 + lam * M * w])
+        return np.linalg.det(rows) / ch**2
+
+    return _bisect(det, 0.5, 1.87) / L
+
+
+def test_tip_body_frequency_needs_the_slope_attachment():
+    """Cantilever + rigid tip body (mass M, rotary inertia J) vs the exact frequency equation;
+    without the rotation of the joint frame with the beam's slope it is visibly wrong."""
+    m_beam = RHO * A * L
+    M, J = 0.5 * m_beam, 0.02 * m_beam * L**2
+    beam = fm.Beam("beam", L, E=E, G=G, rho=RHO, A=A, Iy=I, Iz=I, bending_y=8)
+    tip = fm.Body("tip", M, inertia=np.diag([J, J, J]))
+    model = fm.compile_scene(fm.Scene([beam, tip], [fm.Fixed("clamp", None, "beam"),
+                                                    fm.Fixed("weld", "beam", "tip", position=(L, 0, 0))]))
+    s = model.state()
+    w1 = _linearised(model, s.q, s.u)[0]
+    beta = _tip_mass_beta(M, J, m_beam)
+    w_exact = beta**2 * np.sqrt(E * I / (RHO * A))
+    assert abs(w1 / w_exact - 1) < 1e-3, (w1, w_exact)
+    no_slope = eqx.tree_at(lambda m: m.attach_rot, model, jnp.zeros_like(model.attach_rot))
+    w1_wrong = _linearised(no_slope, s.q, s.u)[0]
+    assert abs(w1_wrong / w_exact - 1) > 2e-2
+
+
+def _rotating_beam(omega, n_bend=3, n_axial=4, strain="nonlinear"):
+    beam = fm.Beam("blade", L, E=E, G=G, rho=RHO, A=A, Iy=I, Iz=I, bending_y=n_bend, bending_z=n_bend,
+                   axial=n_axial, strain=strain)
+    hub = fm.Revolute("hub", None, "blade", axis=(0, 0, 1), prescribed={"angle": lambda t: omega * t})
+    return fm.compile_scene(fm.Scene([beam], [hub]))
+
+
+def _spinning_frequencies(omega, **kw):
+    """Flapwise (bend_z) and chordwise (bend_y) first frequencies about the steady stretched
+    state of a beam spinning at omega (axial equilibrium by Newton)."""
+    model = _rotating_beam(omega, **kw)
+    names = model.coordinate_names()
+    ax = np.array([i for i, (_, c) in enumerate(names) if c.startswith("axial")])
+    q = jnp.zeros(model.nq)
+    u = jnp.zeros(model.nv)
+    acc = lambda qa: fm.forward_dynamics(model, fm.State(q.at[ax].set(qa), u)).udot[ax]  # noqa: E731
+    qa = jnp.zeros(len(ax))
+    for _ in range(8):
+        qa = qa - jnp.linalg.solve(jax.jacfwd(acc)(qa), acc(qa))
+    q = q.at[ax].set(qa)
+
+    def f(x):
+        n = model.nv
+        return jnp.concatenate([x[n:], fm.forward_dynamics(model, fm.State(x[:n], x[n:])).udot])
+    Jx = np.asarray(jax.jacfwd(f)(jnp.concatenate([q, u])))
+    out = {}
+    for kind in ("bend_y", "bend_z"):
+        idx = np.array([i for i, (_, c) in enumerate(names) if c.startswith(kind)])
+        n = model.nv
+        sel = np.concatenate([idx, idx + n])
+        lam = np.linalg.eigvals(Jx[np.ix_(sel, sel)])
+        out[kind] = np.sort(np.abs(lam.imag[lam.imag > 1e-9]))[0]
+    return out
+
+
+def test_rotating_cantilever_southwell_stiffening():
+    """First flapwise frequency of a spinning cantilever: w^2 = w0^2 + S Omega^2, S ~ 1.193
+    (Southwell coefficient of the uniform cantilever, zero hub radius); the chordwise one rises
+    less (w^2 ~ w0^2 + (S - 1) Omega^2: the centrifugal softening of in-plane motion)."""
+    w0 = (CF_BETA_L[0] / L) ** 2 * np.sqrt(E * I / (RHO * A))
+    Om = 0.5 * w0  # Southwell's relation is the small-spin limit (S drifts down at higher spin)
+    f = _spinning_frequencies(Om)
+    S_flap = (f["bend_z"] ** 2 - w0**2) / Om**2
+    S_chord = (f["bend_y"] ** 2 - w0**2) / Om**2
+    assert abs(S_flap - 1.193) < 0.01, S_flap
+    assert abs(S_chord - 0.193) < 0.01, S_chord
+    # the linear strain has no stiffening: the flapwise frequency stays put
+    f_lin = _spinning_frequencies(Om, strain="linear")
+    assert abs(f_lin["bend_z"] / w0 - 1) < 1e-2
+
+
+def _mixed_tree():
+    beam1 = fm.Beam("arm", 1.2, E=2e9, rho=1500, A=3e-4, Iy=4e-9, Iz=6e-9, bending_y=2, bending_z=2,
+                    axial=1, torsion=1, points={"arm_tip": 1.2})
+    beam2 = fm.Beam("fore", 0.8, E=3e9, rho=1800, A=2e-4, Iy=2e-9, Iz=3e-9, bending_y=1, bending_z=2,
+                    boundary="pinned-free", strain="linear", damping_ratio=0.02, points={"fore_tip": 0.8})
+    tether = fm.Tether("rope", 1.0, E=1e8, rho=1000, A=1e-5, bending_y=2, axial=1, rayleigh=(0.1, 1e-4))
+    hub = fm.Body("hub", 3.0, com=(0.1, 0, 0.05), inertia=np.diag([0.2, 0.3, 0.25]))
+    tip = fm.Body("tip", 0.4, com=(0.05, 0.01, 0), inertia=np.diag([1e-3, 2e-3, 1.5e-3]), points={"tool": (0.1, 0, 0)})
+    joints = [
+        fm.Free("float", "hub"),
+        fm.Revolute("shoulder", "hub", "arm", axis=(0, 0, 1), position=(0.3, 0, 0), stiffness={"angle": 2.0}),
+        fm.Universal("elbow", "arm", "fore", axis1=(0, 0, 1), axis2=(0, 1, 0), position=(1.2, 0.0, 0.0)),
+        fm.Fixed("wrist", "fore", "tip", position=(0.8, 0, 0)),
+        fm.Spherical("hook", "arm", "rope", position=(0.6, 0, 0)),
+    ]
+    return fm.compile_scene(fm.Scene([hub, beam1, beam2, tip, tether], joints,
+                                     fm.UniformGravity((0.0, 0.0, -9.81))))
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    return _mixed_tree()
+
+
+def test_order_n_matches_dense_on_mixed_rigid_flexible_tree(mixed):
+    model = mixed
+    rng = np.random.default_rng(3)
+    s = fm.scenes.random_state(model, 4, scale=0.3)
+    loads = fm.Loads(point_force=jnp.asarray(rng.normal(size=(len(model.point_names), 3))),
+                     body_torque=jnp.asarray(rng.normal(size=(model.n_bodies, 3))))
+    on = fm.forward_dynamics(model, s, loads=loads)
+    de = fm.dense_forward_dynamics(model, s, loads=loads)
+    scale = np.abs(np.asarray(de.udot)).max()
+    assert np.abs(np.asarray(on.udot - de.udot)).max() <= 1e-10 * scale
+    np.testing.assert_allclose(on.reaction_force, de.reaction_force, atol=1e-9 * np.abs(de.reaction_force).max())
+    # inverse dynamics of those accelerations needs no joint effort, and gives the same reactions
+    inv = fm.inverse_dynamics(model, s, on.udot, loads=loads)
+    assert np.abs(np.asarray(inv.effort)).max() < 1e-8 * scale
+    np.testing.assert_allclose(inv.reaction_force, on.reaction_force, atol=1e-8 * np.abs(de.reaction_force).max())
+
+
+def test_flexible_energy_conservation_and_rayleigh_power():
+    """Undamped: total energy is conserved. Damped (modal ratio, Rayleigh): the energy lost
+    equals the integrated Rayleigh power delta-dot^T C delta-dot."""
+    def pendulum(**kw):
+        beam = fm.Beam("beam", 1.0, E=5e8, rho=1200, A=4e-4, Iy=2e-8, Iz=2e-8, bending_y=2, axial=1,
+                       points={"tip": 1.0}, **kw)
+        tip = fm.Body("bob", 0.3, inertia=1e-3)
+        return fm.compile_scene(fm.Scene(
+            [beam, tip], [fm.Revolute("pivot", None, "beam", axis=(0, 0, 1)),
+                          fm.Fixed("weld", "beam", "bob", position=(1.0, 0, 0))],
+            fm.UniformGravity((0.0, -9.81, 0.0))))
+    for kw, conserve in (({}, True), ({"damping_ratio": 0.05}, False)):
+        model = pendulum(**kw)
+        s = model.state(q={"pivot": {"angle": 0.6}, "beam": {"bend_y1": 0.01}})
+        tr = fm.simulate(model, s, 1.0, n_save=6, rtol=1e-10, atol=1e-10)
+        total = np.asarray(tr.total)
+        if conserve:
+            assert np.abs(total - total[0]).max() < 1e-7 * np.abs(total).max()
+        else:
+            lost = total[0] - total
+            assert lost[-1] > 1e-4
+            np.testing.assert_allclose(lost, np.asarray(tr.dissipated), atol=1e-7 * np.abs(total).max())
+
+
+def test_user_supplied_modes_reproduce_the_beam():
+    """A ModalBody built from sampled shapes (as from an FE model) gives the same frequencies."""
+    fd = fm.Beam("b", L, E=E, rho=RHO, A=A, Iy=I, Iz=I, bending_y=3).discretize()
+    mb = fm.ModalBody("b", fd.r, fd.m, fd.Phi, fd.stiffness)
+    model = fm.compile_scene(fm.Scene([mb], [fm.Fixed("clamp", None, "b")]))
+    s = model.state()
+    w = _linearised(model, s.q, s.u)
+    np.testing.assert_allclose(w, (CF_BETA_L / L) ** 2 * np.sqrt(E * I / (RHO * A)), rtol=1e-3)
+    with pytest.raises(fm.SceneError, match="body 'b'.*point 'p'.*not one of the sample points"):
+        fm.ModalBody("b", fd.r, fd.m, fd.Phi, fd.stiffness, points={"p": (0.123, 0.4, 0)}).validated()
+
+
+def test_outputs_tip_deflection_and_strain_of_a_static_cantilever():
+    """Static tip load P on a cantilever: tip deflection P L^3 / 3EI and root curvature P L / EI
+    (converged with the mode count), read through deflections() and beam_strain()."""
+    model = _cantilever(bending_y=6)
+    P = 0.02
+    f = jnp.zeros((2, 3)).at[model.point_index("tip"), 1].set(P)
+    loads = fm.Loads(point_force=f)
+    u = jnp.zeros(model.nv)
+    acc = lambda q: fm.forward_dynamics(model, fm.State(q, u), loads=loads).udot  # noqa: E731
+    q = jnp.zeros(model.nq)
+    for _ in range(3):
+        q = q - jnp.linalg.solve(jax.jacfwd(acc)(q), acc(q))
+    s = fm.State(q, u)
+    local, _ = fm.deflections(model, s)
+    assert abs(float(local[model.point_index("tip"), 1]) / (P * L**3 / (3 * E * I)) - 1) < 2e-3
+    st = fm.beam_strain(model, s, "beam", 0.0, fibre=(0.01, 0.0))
+    assert abs(float(st["curvature_y"]) / (P * L / (E * I)) - 1) < 3e-2
+    kin, strain = fm.modal_energies(model, s)["beam"]
+    assert float(kin) == 0.0 and abs(float(strain) / (P**2 * L**3 / (6 * E * I)) - 1) < 3e-3
+
+
+def test_flexible_validation_names_the_field():
+    with pytest.raises(fm.SceneError, match="body 'b': field 'length' must be positive"):
+        fm.Beam("b", -1.0).validated()
+    with pytest.raises(fm.SceneError, match="body 'b': field 'boundary'"):
+        fm.Beam("b", 1.0, boundary="simply").validated()
+    with pytest.raises(fm.SceneError, match="body 'b': field 'bending_y' must be a non-negative integer"):
+        fm.Beam("b", 1.0, bending_y=-1).validated()
+    with pytest.raises(fm.SceneError, match="body 'b': point 'p' at x = 2.0 is off the beam"):
+        fm.Beam("b", 1.0, points={"p": 2.0}).validated()
+    with pytest.raises(fm.SceneError, match="body 'b': field 'E' must be positive"):
+        fm.Beam("b", 1.0, E=lambda x: 0 * x).discretize()
+    with pytest.raises(fm.SceneError, match="body 'b': field 'damping_ratio'"):
+        fm.Beam("b", 1.0, bending_y=2, damping_ratio=[0.1]).discretize()
