@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from ._model import Model
+from ._model import NDOF, Model
 from ._rotation import expm2, quat_multiply
 
 

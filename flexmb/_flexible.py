@@ -164,7 +164,10 @@ class Beam:
             deformation is not modelled.
         boundary: shape-function family, ``"clamped-free"`` (default), ``"pinned-free"``,
             ``"clamped-clamped"`` or ``"free-free"`` (the joint end first).
-        strain: ``"nonlinear"`` (default; geometric stiffening) or ``"linear"``.
+        strain: ``"nonlinear"`` (default; geometric stiffening) or ``"linear"``. The
+            stiffening acts through the axial-bending coupling, so it needs ``axial > 0``
+            (axial modes are stiff; a beam without them uses the linear strain, because the
+            quartic term alone would lock a beam that cannot foreshorten).
         damping_ratio: modal damping ratio (one number or one per mode), or ``rayleigh``:
             ``(alpha, beta)`` for ``C = alpha M + beta K``.
         points: named stations: a number ``x`` (on the axis) or a body-frame point ``(x, y, z)``.
@@ -227,10 +230,24 @@ class Beam:
         fam = axial_family(bc) if not self._string else bc
         bend = (lambda n: harmonic_shapes(fam, n, L, x, order)) if self._string else \
             (lambda n: bending_shapes(bc, n, L, x, order))
-        return {"axial": harmonic_shapes(fam, self.axial, L, x, order) if self.axial else None,
+        return {"axial": self._axial_shapes(fam, x, order) if self.axial else None,
                 "bend_y": bend(self.bending_y) if self.bending_y else None,
                 "bend_z": bend(self.bending_z) if self.bending_z else None,
                 "torsion": harmonic_shapes(fam, self.torsion, L, x, order) if self.torsion else None}
+
+    def _axial_shapes(self, fam, x, order):
+        """Axial shapes. With the nonlinear strain and a free far end the first one is the
+        uniform stretch ``sqrt(3) x / L`` and the rest are eigenfunctions: the eigenfunctions all
+        have ``u'(L) = 0``, but the nonlinear strain's natural condition is
+        ``u' + (v'^2 + w'^2)/2 = 0`` there, and a basis that cannot foreshorten the tip locks the
+        beam (a cantilever with one axial eigenfunction is twice too stiff at 1 % deflection)."""
+        L = self.length
+        x = np.atleast_1d(np.asarray(x, float))
+        if self.strain != "nonlinear" or fam != "fixed-free":
+            return harmonic_shapes(fam, self.axial, L, x, order)
+        stretch = np.sqrt(3.0) * {0: x / L, 1: np.ones_like(x) / L}.get(order, np.zeros_like(x))
+        rest = harmonic_shapes(fam, self.axial - 1, L, x, order) if self.axial > 1 else np.zeros((x.size, 0))
+        return np.concatenate([stretch[:, None], rest], 1)
 
     def _mode_layout(self):
         names, kinds = [], []
@@ -297,7 +314,9 @@ class Beam:
              + np.einsum("q,qn,ql->nl", wq * EIz, c2[:, 1], c2[:, 1])
              + np.einsum("q,qn,ql->nl", wq * EIy, c2[:, 2], c2[:, 2])
              + np.einsum("q,qn,ql->nl", wq * GJ, c1[:, 3], c1[:, 3]))
-        nonlinear = b.strain == "nonlinear"
+        # the nonlinear strain's coupling needs axial freedom: without axial modes the quartic
+        # term alone would lock the beam (it cannot foreshorten), so it is dropped there
+        nonlinear = b.strain == "nonlinear" and b.axial > 0
         sw, sa, ss = wq * EA, c1[:, 0], np.stack([c1[:, 1], c1[:, 2]], 1)
         fd = FlexData(
             name=b.name, mode_names=names, r=r, m=m, Phi=Phi, stiffness=0.5 * (K + K.T),

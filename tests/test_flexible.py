@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import flexmb as fm
+from flexmb import scenes
 from flexmb._energy import flexible_kinetic_energy, gravity_potential, deformed_mass_properties
 from flexmb._flexible import invariants
 from flexmb._rotation import quat_to_matrix
@@ -66,8 +67,10 @@ def test_invariants_equal_mass_point_quadrature():
 
 def test_cantilever_frequencies_bending_axial_torsion():
     """Small-amplitude frequencies vs Euler-Bernoulli (beta_n L = 1.8751, 4.6941, 7.8548),
-    axial ((2n-1) pi/2L sqrt(E/rho)) and torsional ((2n-1) pi/2L sqrt(G J / rho I_p))."""
-    model = _cantilever(bending_y=3, bending_z=2, axial=2, torsion=2)
+    axial ((2n-1) pi/2L sqrt(E/rho)) and torsional ((2n-1) pi/2L sqrt(G J / rho I_p)). (The
+    nonlinear-strain basis swaps the first axial eigenfunction for a uniform stretch; the linear
+    one is the eigenfunctions, whose frequencies the Ritz method reproduces exactly.)"""
+    model = _cantilever(bending_y=3, bending_z=2, axial=2, torsion=2, strain="linear")  # eigenfunctions
     s = model.state()
     w = _linearised(model, s.q, s.u)
     bend = (CF_BETA_L / L) ** 2 * np.sqrt(E * I / (RHO * A))
@@ -191,7 +194,7 @@ def mixed():
 def test_order_n_matches_dense_on_mixed_rigid_flexible_tree(mixed):
     model = mixed
     rng = np.random.default_rng(3)
-    s = fm.scenes.random_state(model, 4, scale=0.3)
+    s = scenes.random_state(model, 4, scale=0.3)
     loads = fm.Loads(point_force=jnp.asarray(rng.normal(size=(len(model.point_names), 3))),
                      body_torque=jnp.asarray(rng.normal(size=(model.n_bodies, 3))))
     on = fm.forward_dynamics(model, s, loads=loads)

@@ -1,0 +1,108 @@
+"""Spin-up of a flexible beam: the classic test of geometric stiffening (issue 4).
+
+Hub angle (prescribed): theta(t) = (W/T)[t^2/2 + (T/2 pi)^2 (cos(2 pi t/T) - 1)] for t <= T,
+then W (t - T/2); beam L = 10 m, E = 7e10 Pa, rho = 3000 kg/m^3, A = 4e-4 m^2, I = 2e-7 m^4,
+W = 6 rad/s, T = 15 s. With the nonlinear strain (axial-bending coupling) the in-plane tip
+deflection stays bounded and settles after T; with the linear strain it grows without bound once
+the spin exceeds the first bending frequency (3.8 rad/s). The stiffening needs axial modes as well
+as bending ones, so the script reports how the tip history converges with both counts.
+
+    python experiments/spinup.py            # full run (t = 0..30 s)
+    python experiments/spinup.py --quick    # smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+import flexmb as fm  # noqa: E402
+
+L, E, RHO, A, I = 10.0, 7e10, 3000.0, 4e-4, 2e-7
+W, T = 6.0, 15.0
+
+
+def hub_angle(t):
+    ramp = (W / T) * (t**2 / 2 + (T / (2 * np.pi)) ** 2 * (jnp.cos(2 * np.pi * t / T) - 1))
+    return jnp.where(t <= T, ramp, W * (t - T / 2))
+
+
+def model_for(n_bend, n_axial, strain):
+    beam = fm.Beam("beam", L, E=E, rho=RHO, A=A, Iy=I, Iz=I, bending_y=n_bend, axial=n_axial,
+                   strain=strain, points={"tip": L})
+    hub = fm.Revolute("hub", None, "beam", axis=(0, 0, 1), prescribed={"angle": hub_angle})
+    return fm.compile_scene(fm.Scene([beam], [hub]))
+
+
+def run(n_bend, n_axial, strain, t_end, n_save):
+    model = model_for(n_bend, n_axial, strain)
+    t0 = time.perf_counter()
+    tr = fm.simulate(model, model.state(), t_end, n_save=n_save, rtol=1e-7, atol=1e-9,
+                     max_steps=2_000_000, throw=False)
+    tip = model.point_index("tip")
+    defl = jax.vmap(lambda q, u, t: fm.deflections(model, fm.State(q, u), t)[0][tip, 1])(tr.q, tr.u, tr.ts)
+    wall = time.perf_counter() - t0
+    d = np.asarray(defl)
+    ok = np.isfinite(d)
+    return {"n_bend": n_bend, "n_axial": n_axial, "strain": strain, "ts": np.asarray(tr.ts).tolist(),
+            "tip_deflection": np.where(ok, d, np.nan).tolist(),
+            "max_abs_tip": float(np.nanmax(np.abs(d))) if ok.any() else float("nan"),
+            "final_tip": float(d[ok][-1]) if ok.any() else float("nan"),
+            "status": int(tr.status), "num_steps": int(tr.num_steps), "wall_s": wall}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--t-end", type=float, default=None)
+    ap.add_argument("--bend", type=int, nargs="+", default=None)
+    ap.add_argument("--axial", type=int, nargs="+", default=None)
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    args = ap.parse_args()
+    t_end = args.t_end or (2.0 if args.quick else 30.0)
+    bends = args.bend or ([1] if args.quick else [1, 2, 3])
+    axials = args.axial or ([1] if args.quick else [1, 2, 4])
+    n_save = 41 if args.quick else 301
+    runs = []
+    for nb in bends:
+        for na in axials:
+            r = run(nb, na, "nonlinear", t_end, n_save)
+            print(f"nonlinear bend={nb} axial={na}: max|tip| = {r['max_abs_tip']:.4f} m, "
+                  f"final {r['final_tip']:.4f} m, {r['num_steps']} steps, {r['wall_s']:.1f} s", flush=True)
+            runs.append(r)
+    r = run(max(bends), 0, "linear", t_end, n_save)
+    print(f"linear bend={max(bends)}: max|tip| = {r['max_abs_tip']:.4f} m (status {r['status']})", flush=True)
+    runs.append(r)
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "spinup.json"), "w") as fh:
+        json.dump({"params": {"L": L, "E": E, "rho": RHO, "A": A, "I": I, "Omega_s": W, "T": T,
+                              "t_end": t_end}, "runs": runs}, fh, indent=1)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for r in runs:
+        lab = f"{r['strain']} b={r['n_bend']} a={r['n_axial']}"
+        (ax[1] if r["strain"] == "linear" else ax[0]).plot(r["ts"], r["tip_deflection"], label=lab)
+    ax[0].set_title("nonlinear strain (geometric stiffening)")
+    ax[1].set_title("linear strain")
+    for a in ax:
+        a.set_xlabel("t [s]")
+        a.set_ylabel("in-plane tip deflection [m]")
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(args.out, "spinup.png"), dpi=110)
+
+
+if __name__ == "__main__":
+    main()
