@@ -7,7 +7,7 @@ order-N dynamics (:mod:`._dynamics`) with the dense reference (:mod:`._dense`) -
 """
 
 from ._deformation import beam_strain, deflections, modal_energies
-from ._flexible import Beam, FlexData, ModalBody, Tether
+from ._flexible import Beam, FlexData, ModalBody, Plate, Tether
 from ._dense import dense_bias, dense_forward_dynamics, dense_mass_matrix
 from ._dynamics import (
     Dynamics, Energy, Loads, energy, forward_dynamics, inverse_dynamics, mass_matrix_t, points,
@@ -22,7 +22,7 @@ from ._scene import (
 )
 
 __all__ = [
-    "Beam", "FlexData", "ModalBody", "Tether", "beam_strain", "deflections", "modal_energies",
+    "Beam", "FlexData", "ModalBody", "Plate", "Tether", "beam_strain", "deflections", "modal_energies",
     "Body", "CentralGravity", "SimulationError", "Trajectory", "simulate", "vector_field", "Dynamics", "Energy", "Fixed", "Free", "General", "Joint", "Loads",
     "Model", "NoGravity", "Prismatic", "Revolute", "Scene", "SceneError", "Spherical", "State",
     "UniformGravity", "Universal", "body_values", "body_velocities", "compile_scene",

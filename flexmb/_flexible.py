@@ -362,6 +362,146 @@ class Tether(Beam):
     _boundaries = ("fixed-free", "fixed-fixed")
 
 
+def _free_free_with_rigid(n, L, x, order):
+    """``1``, ``sqrt(3)(2x/L - 1)``, then the elastic free-free beam modes (order-th derivative)."""
+    x = np.atleast_1d(np.asarray(x, float))
+    cols = []
+    if n >= 1:
+        cols.append(np.ones_like(x) if order == 0 else np.zeros_like(x))
+    if n >= 2:
+        cols.append(np.sqrt(3.0) * ((2 * x / L - 1) if order == 0 else (2 / L if order == 1 else 0.0) * np.ones_like(x)))
+    if n >= 3:
+        cols.append(bending_shapes("free-free", n - 2, L, x, order))
+    return np.column_stack(cols) if cols else np.zeros((x.size, 0))
+
+
+@dataclasses.dataclass(frozen=True)
+class Plate:
+    """A thin rectangular Kirchhoff plate in the body ``x-y`` plane, deflecting along ``z``.
+
+    The plate covers ``0 <= x <= a``, ``-b/2 <= y <= b/2`` (the joint at the middle of the edge
+    ``x = 0``). Its modes are products ``w = X_i(x) Y_j(y)`` of beam functions: with
+    ``boundary="cantilever"`` (clamped along ``x = 0``) ``X`` are clamped-free modes and ``Y``
+    free-free ones including the rigid ``1`` and ``y``; with ``"free"`` both are free-free with
+    rigid parts and the three rigid products (``1``, ``x``, ``y``) are left out (the joint supplies
+    them). Strain energy: ``D/2 integral [w_xx^2 + w_yy^2 + 2 nu w_xx w_yy + 2 (1 - nu) w_xy^2]``,
+    ``D = E h^3 / 12 (1 - nu^2)``, by Gauss quadrature. Rotation shapes ``Psi = (w_y, -w_x, 0)``.
+    Only the linear (small-deflection) strain is implemented: the von Karman membrane coupling is
+    not (``strain="nonlinear"`` is refused).
+
+    Args:
+        name, a, b, h: body name, side lengths, thickness.
+        E, nu, rho: Young's modulus, Poisson's ratio, density.
+        modes_x, modes_y: number of ``X`` and ``Y`` functions (``modes_x * modes_y`` products,
+            less the rigid ones of a free plate).
+        damping_ratio / rayleigh, points, quadrature: as for :class:`Beam` (points are
+            ``(x, y)`` or ``(x, y, z)`` on the mid-plane).
+    """
+
+    name: str
+    a: float
+    b: float
+    h: float
+    E: float = 7.0e10
+    nu: float = 0.3
+    rho: float = 2700.0
+    modes_x: int = 3
+    modes_y: int = 3
+    boundary: str = "cantilever"
+    strain: str = "linear"
+    damping_ratio: float | Sequence[float] = 0.0
+    rayleigh: Sequence[float] | None = None
+    points: Mapping[str, Sequence[float]] = dataclasses.field(default_factory=dict)
+    quadrature: int | None = None
+
+    def validated(self):
+        if not isinstance(self.name, str) or not self.name:
+            raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
+        where = f"body '{self.name}'"
+        vals = {}
+        for f in ("a", "b", "h", "E", "rho"):
+            v = float(_finite_array(getattr(self, f), (), f"{where}: field '{f}'"))
+            if v <= 0:
+                raise SceneError(f"{where}: field '{f}' must be positive, got {v}")
+            vals[f] = v
+        nu = float(_finite_array(self.nu, (), f"{where}: field 'nu'"))
+        if not (-1.0 < nu < 0.5):
+            raise SceneError(f"{where}: field 'nu' must lie in (-1, 0.5), got {nu}")
+        for f in ("modes_x", "modes_y"):
+            _count(getattr(self, f), where, f)
+        if self.boundary not in ("cantilever", "free"):
+            raise SceneError(f"{where}: field 'boundary' must be 'cantilever' or 'free', got {self.boundary!r}")
+        if self.strain != "linear":
+            raise SceneError(f"{where}: field 'strain': only the linear plate strain is implemented "
+                             "(the von Karman membrane coupling is not)")
+        pts = {}
+        for pname, p in dict(self.points).items():
+            p = np.asarray(p, float)
+            if p.shape == (2,):
+                p = np.array([p[0], p[1], 0.0])
+            p = _finite_array(p, (3,), f"{where}: point '{pname}'")
+            if not (0 <= p[0] <= vals["a"] and abs(p[1]) <= vals["b"] / 2 + 1e-12):
+                raise SceneError(f"{where}: point '{pname}' at {p.tolist()} is off the plate")
+            pts[pname] = p
+        return dataclasses.replace(self, **vals, nu=nu, points=pts)
+
+    def _products(self):
+        pairs = [(i, j) for i in range(self.modes_x) for j in range(self.modes_y)]
+        if self.boundary == "free":
+            pairs = [(i, j) for i, j in pairs if (i, j) not in ((0, 0), (1, 0), (0, 1))]
+        return pairs
+
+    def _xy(self, x, y, ox, oy):
+        if self.boundary == "cantilever":
+            X = bending_shapes("clamped-free", self.modes_x, self.a, x, ox) if self.modes_x else np.zeros((np.size(x), 0))
+        else:
+            X = _free_free_with_rigid(self.modes_x, self.a, x, ox)
+        Y = _free_free_with_rigid(self.modes_y, self.b, np.asarray(y, float) + self.b / 2, oy)
+        return X, Y
+
+    def _w(self, x, y, ox, oy):
+        X, Y = self._xy(np.atleast_1d(x), np.atleast_1d(y), ox, oy)
+        return np.stack([X[:, i] * Y[:, j] for i, j in self._products()], -1)
+
+    def shape_at(self, r):
+        x, y = float(r[0]), float(r[1])
+        n = len(self._products())
+        Phi = np.zeros((3, n))
+        Phi[2] = self._w(x, y, 0, 0)[0]
+        Psi = np.zeros((3, n))
+        Psi[0], Psi[1] = self._w(x, y, 0, 1)[0], -self._w(x, y, 1, 0)[0]
+        return Phi, Psi
+
+    def discretize(self) -> FlexData:
+        p = self.validated()
+        pairs = p._products()
+        n = len(pairs)
+        nq = p.quadrature or max(16, 2 * max(p.modes_x, p.modes_y) + 10)
+        g, wg = np.polynomial.legendre.leggauss(int(nq))
+        xq, wx = 0.5 * p.a * (g + 1), 0.5 * p.a * wg
+        yq, wy = 0.5 * p.b * g, 0.5 * p.b * wg
+        X, Y = np.meshgrid(xq, yq, indexing="ij")
+        x, y = X.ravel(), Y.ravel()
+        w = np.outer(wx, wy).ravel()
+        W0, Wxx, Wyy, Wxy = p._w(x, y, 0, 0), p._w(x, y, 2, 0), p._w(x, y, 0, 2), p._w(x, y, 1, 1)
+        Dm = p.E * p.h**3 / (12 * (1 - p.nu**2))
+        K = Dm * (np.einsum("q,qn,ql->nl", w, Wxx, Wxx) + np.einsum("q,qn,ql->nl", w, Wyy, Wyy)
+                  + p.nu * (np.einsum("q,qn,ql->nl", w, Wxx, Wyy) + np.einsum("q,qn,ql->nl", w, Wyy, Wxx))
+                  + 2 * (1 - p.nu) * np.einsum("q,qn,ql->nl", w, Wxy, Wxy))
+        Phi = np.zeros((x.size, 3, n))
+        Phi[:, 2] = W0
+        names = tuple(f"w{i + 1}_{j + 1}" for i, j in pairs)
+        fd = FlexData(
+            name=p.name, mode_names=names, r=np.stack([x, y, 0 * x], -1), m=p.rho * p.h * w, Phi=Phi,
+            stiffness=0.5 * (K + K.T), damping=np.zeros((n, n)), strain_weight=np.zeros(0),
+            strain_axial=np.zeros((0, n)), strain_slope=np.zeros((0, 2, n)), nonlinear=False,
+            shape_at=p.shape_at, strain_shapes=None,
+        )
+        M = fd.mass_matrix()
+        C = _damping_matrix(M, fd.stiffness, p.damping_ratio, p.rayleigh, names, f"body '{p.name}'") if n else np.zeros((0, 0))
+        return dataclasses.replace(fd, damping=C)
+
+
 @dataclasses.dataclass(frozen=True)
 class ModalBody:
     """A flexible body from user-supplied modes, e.g. exported from a finite-element model.
@@ -454,4 +594,4 @@ class ModalBody:
         return dataclasses.replace(fd, damping=C)
 
 
-FLEXIBLE_TYPES = (Beam, ModalBody)  # Tether is a Beam
+FLEXIBLE_TYPES = (Beam, Plate, ModalBody)  # Tether is a Beam

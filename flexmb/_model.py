@@ -454,7 +454,7 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
         modal_S1=f(mS1), modal_A=f(mA), modal_B=f(mB), modal_stiffness=f(mK), modal_damping=f(mC),
         strain_weight=f(sw), strain_axial=f(sa), strain_slope=f(ss), strain_nonlinear=f(snl),
         attach_disp=f(att_d), attach_rot=f(att_r),
-        point_modes=f(np.array(point_modes).reshape(-1, 3, n)), topo=topo,
+        point_modes=f(np.array(point_modes) if point_modes else np.zeros((0, 3, n))), topo=topo,
     )
 
 

@@ -278,3 +278,26 @@ def test_flexible_validation_names_the_field():
         fm.Beam("b", 1.0, E=lambda x: 0 * x).discretize()
     with pytest.raises(fm.SceneError, match="body 'b': field 'damping_ratio'"):
         fm.Beam("b", 1.0, bending_y=2, damping_ratio=[0.1]).discretize()
+
+
+def test_cantilever_plate_frequencies():
+    """Square cantilever plate, nu = 0.3: frequency parameters w a^2 sqrt(rho h / D) vs Leissa's
+    (NASA SP-160) 3.492, 8.525, 21.43, 27.33, 31.11 (the beam-function Ritz basis converges from
+    above). With nu = 0 the products X_k(x) * 1 are exact plate modes, so the beam values
+    (1.8751^2, 4.6941^2) must appear exactly."""
+    a, h, E, rho = 1.0, 0.01, 7e10, 2700.0
+    plate = fm.Plate("plate", a, a, h, E=E, nu=0.3, rho=rho, modes_x=4, modes_y=4, points={"corner": (a, a / 2)})
+    model = fm.compile_scene(fm.Scene([plate], [fm.Fixed("clamp", None, "plate")]))
+    s = model.state()
+    w = _linearised(model, s.q, s.u)
+    D = E * h**3 / (12 * (1 - 0.3**2))
+    lam = w[:5] * a**2 * np.sqrt(rho * h / D)
+    np.testing.assert_allclose(lam, [3.492, 8.525, 21.43, 27.33, 31.11], rtol=5e-3)
+    assert np.all(lam >= np.array([3.492, 8.525, 21.43, 27.33, 31.11]) * (1 - 1e-3))
+    fd = fm.Plate("p0", a, a, h, E=E, nu=0.0, rho=rho, modes_x=3, modes_y=2).discretize()
+    ev = np.sqrt(np.sort(np.linalg.eigvals(np.linalg.solve(fd.mass_matrix(), fd.stiffness)).real))
+    lam0 = ev * a**2 * np.sqrt(rho * h / (E * h**3 / 12))
+    for beam_value in CF_BETA_L[:2] ** 2:
+        assert np.min(np.abs(lam0 / beam_value - 1)) < 1e-8
+    with pytest.raises(fm.SceneError, match="body 'p': field 'strain': only the linear plate strain"):
+        fm.Plate("p", 1.0, 1.0, 0.01, strain="nonlinear").validated()
