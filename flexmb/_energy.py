@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from ._model import NDOF, Model
-from ._rotation import expm2, quat_multiply
+from ._rotation import expm2, quat_multiply, skew
 
 
 def second_moment(mass, com, inertia):
@@ -154,11 +154,48 @@ def body_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
     qt0 = jnp.concatenate([D0, jnp.zeros(3, D0.dtype)]
                           + ([delta0] if model.topo.n_modes else []))
     dK_dqtd = jax.grad(K, argnums=1)
-    Mt = jax.jacfwd(dK_dqtd, argnums=1)(qt0, qtd)
-    Mdot_qtd = jax.jvp(lambda qt: dK_dqtd(qt, qtd), (qt0,), (qtd,))[1]
+    # Mdot^t qtdot + M^t a = d/dt (dK/dqtdot) along (qtdot, a): one jvp of the gradient
+    ddt = jax.jvp(dK_dqtd, (qt0, qtd), (qtd, a))[1]
     dL = jax.grad(lambda qt: K(qt, qtd) - P(qt))(qt0)
-    y = Mdot_qtd + Mt @ a - dL
-    return Mt, y, K(qt0, qtd), P(qt0)
+    Mt = chart_mass_matrix(model, s, T0, delta0)
+    return Mt, ddt - dL, K(qt0, qtd), P(qt0)
+
+
+def chart_mass_matrix(model: Model, s, T0, delta=None):
+    """``M^t_j`` of Eq. 16 in closed form at the chart centre (FORMULATION §3). With the mass
+    element's velocity ``Ddot + T0 (psidot x rho + Phi deltadot)``, ``rho = r + Phi delta``:
+
+        M^t = [[m U,         -T0 [s]x,   T0 S1 ],
+               [ .,           I_o,       Y     ],
+               [ .,           .,         M_dd  ]],
+
+    ``s = m c + S1 delta``, ``I_o = tr(J) U - J`` (inertia about the body origin of the deformed
+    body), ``Y_l = integral rho x Phi_l dm`` from ``A_l + sum_k delta_k B_kl``, ``M_dd = tr B``.
+    It equals ``d^2 K / dqtdot^2`` (checked against autodiff in the tests) at a fraction of its
+    cost: ``O(n^2)`` for ``n`` modes instead of ``n`` Hessian-vector products.
+    """
+    m, c, I = model.mass[s], model.com[s], model.inertia[s]
+    dtype = I.dtype
+    eye = jnp.eye(3, dtype=dtype)
+    J = second_moment(m, c, I)
+    sv = m * c
+    if model.topo.n_modes:
+        S1, A, B = model.modal_S1[s], model.modal_A[s], model.modal_B[s]
+        sv = sv + S1 @ delta
+        J = J + (A + jnp.swapaxes(A, 0, 1)) @ delta + jnp.einsum("klij,k,l->ij", B, delta, delta)
+    Io = jnp.trace(J) * eye - J
+    top = jnp.concatenate([m * eye, -T0 @ skew(sv)], 1)
+    mid = jnp.concatenate([(-T0 @ skew(sv)).T, Io], 1)
+    if not model.topo.n_modes:
+        return jnp.concatenate([top, mid], 0)
+    Y = A + jnp.einsum("k,klij->ijl", delta, B)  # integral rho Phi_l^T dm  [3, 3, n]
+    Ycross = jnp.stack([Y[1, 2] - Y[2, 1], Y[2, 0] - Y[0, 2], Y[0, 1] - Y[1, 0]], 0)  # [3, n]
+    TS1 = T0 @ S1
+    Mdd = jnp.trace(B, axis1=-2, axis2=-1) + jnp.diag(jnp.asarray(model.topo.modal_pad)[s])
+    top = jnp.concatenate([top, TS1], 1)
+    mid = jnp.concatenate([mid, Ycross], 1)
+    bot = jnp.concatenate([TS1.T, Ycross.T, Mdd], 1)
+    return jnp.concatenate([top, mid, bot], 0)
 
 
 def joint_generalized_forces(model: Model, coords, effort_slots):

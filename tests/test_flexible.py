@@ -301,3 +301,25 @@ def test_cantilever_plate_frequencies():
         assert np.min(np.abs(lam0 / beam_value - 1)) < 1e-8
     with pytest.raises(fm.SceneError, match="body 'p': field 'strain': only the linear plate strain"):
         fm.Plate("p", 1.0, 1.0, 0.01, strain="nonlinear").validated()
+
+
+def test_closed_form_mass_matrix_equals_autodiff_hessian(mixed):
+    """M^t in closed form (chart_mass_matrix) vs d^2 K / dqtdot^2 by autodiff, every body."""
+    from flexmb._energy import body_kinetic_energy, chart_mass_matrix
+    from flexmb._rotation import expm2
+
+    model = mixed
+    s = scenes.random_state(model, 5, scale=0.3)
+    kin = fm.kinematics(model, s)
+
+    def both(slot, T0, D0, qtd, d0):
+        def K(qt, qtd):
+            pose = lambda qt: (qt[:3], T0 @ expm2(qt[3:6]), qt[6:])  # noqa: E731
+            (D, T, dl), (Dd, Td, dld) = jax.jvp(pose, (qt,), (qtd,))
+            return body_kinetic_energy(model, slot, D, T, dl, Dd, Td, dld)
+        qt0 = jnp.concatenate([D0, jnp.zeros(3), d0])
+        return jax.jacfwd(jax.grad(K, argnums=1), argnums=1)(qt0, qtd), chart_mass_matrix(model, slot, T0, d0)
+
+    M_ad, M_cf = jax.jit(jax.vmap(both))(jnp.arange(model.topo.S), kin.T, kin.D, kin.v, kin.coords.q[:, 6:])
+    real = np.asarray(model.topo.mask)
+    np.testing.assert_allclose(np.asarray(M_cf)[real], np.asarray(M_ad)[real], atol=1e-13 * float(jnp.abs(M_ad).max()))

@@ -1,0 +1,143 @@
+"""Cost of flexibility (issue 4 targets): forward dynamics per call vs the number of modes of a
+body, the padding cost of a scene that mixes rigid and flexible bodies, and the order-N scaling
+of a flexible chain.
+
+    python experiments/flexcost.py            # full run
+    python experiments/flexcost.py --quick    # smoke run
+
+Times are medians of repeated jitted calls (float64, CPU) measured in one run; the ratios are
+what to read, the absolute values depend on the machine's load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+import flexmb as fm  # noqa: E402
+from flexmb import scenes  # noqa: E402
+
+
+def timed(model, repeats):
+    s = scenes.random_state(model, 0, scale=0.05)
+    f = jax.jit(lambda s: fm.forward_dynamics(model, s).udot)
+    t0 = time.perf_counter()
+    f(s).block_until_ready()
+    compile_s = time.perf_counter() - t0
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(10):
+            out = f(s)
+        out.block_until_ready()
+        ts.append((time.perf_counter() - t0) / 10)
+    return float(np.median(ts)), compile_s
+
+
+def beam(name, n, L=1.0):
+    return fm.Beam(name, L, E=7e10, rho=2700, A=1e-4, Iy=1e-9, Iz=1e-9, bending_y=n)
+
+
+def chain(n_bodies, flexible, n_modes=2):
+    bodies, joints = [], []
+    for i in range(n_bodies):
+        name = f"b{i}"
+        if i in flexible:
+            bodies.append(beam(name, n_modes))
+        else:
+            bodies.append(fm.Body(name, 1.0, com=(0.5, 0, 0), inertia=np.diag([1e-3, 0.1, 0.1])))
+        joints.append(fm.Revolute(f"j{i}", None if i == 0 else f"b{i - 1}", name, axis=(0, 0, 1),
+                                  position=None if i == 0 else (1.0, 0, 0)))
+    return fm.compile_scene(fm.Scene(bodies, joints))
+
+
+def fit(xs, ts):
+    p, _ = np.polyfit(np.log(xs), np.log(ts), 1)
+    return float(p)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
+    args = ap.parse_args()
+    reps = 2 if args.quick else args.repeats
+    res = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                       "jax": jax.__version__, "load": os.getloadavg()}}
+
+    # A: one clamped beam with n bending modes
+    ns = [2, 4] if args.quick else [2, 4, 8, 16, 32]
+    modes = []
+    for n in ns:
+        m = fm.compile_scene(fm.Scene([beam("beam", n)], [fm.Fixed("c", None, "beam")]))
+        t, c = timed(m, reps)
+        modes.append({"modes": n, "call_s": t, "compile_s": c})
+        print(f"modes {n}: {t * 1e6:.0f} us/call (compile {c:.1f} s)", flush=True)
+    res["modes"] = {"rows": modes, "exponent": fit([r["modes"] for r in modes], [r["call_s"] for r in modes])}
+
+    # B: padding — a 16-body chain, rigid / 2 flexible (8 modes) / all flexible (8 modes)
+    nb = 4 if args.quick else 16
+    nm = 2 if args.quick else 8
+    pad = {}
+    for label, flex in (("rigid", ()), ("mixed", (1, nb - 1)), ("all_flexible", tuple(range(nb)))):
+        t, c = timed(chain(nb, flex, nm), reps)
+        pad[label] = {"call_s": t, "compile_s": c, "flexible_bodies": len(flex)}
+        print(f"{label} chain of {nb} ({len(flex)} flexible, {nm} modes): {t * 1e6:.0f} us/call", flush=True)
+    pad["mixed_over_rigid"] = pad["mixed"]["call_s"] / pad["rigid"]["call_s"]
+    pad["mixed_over_all_flexible"] = pad["mixed"]["call_s"] / pad["all_flexible"]["call_s"]
+    res["padding"] = {"bodies": nb, "modes": nm, **pad}
+
+    # C: flexible chain (every body a 2-mode beam), order-N scaling
+    sizes = [2, 4] if args.quick else [4, 8, 16, 32, 64]
+    rows = []
+    for n in sizes:
+        t, c = timed(chain(n, tuple(range(n))), reps)
+        rows.append({"N": n, "call_s": t, "compile_s": c})
+        print(f"flexible chain N={n}: {t * 1e3:.2f} ms/call (compile {c:.1f} s)", flush=True)
+    sel = [r for r in rows if r["N"] >= (16 if not args.quick else 0)]
+    res["flexible_chain"] = {"rows": rows, "exponent": fit([r["N"] for r in sel], [r["call_s"] for r in sel]),
+                             "fit_N": [r["N"] for r in sel]}
+    print(json.dumps({k: res[k]["exponent"] for k in ("modes", "flexible_chain")}), flush=True)
+
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "flexcost.json"), "w") as fh:
+        json.dump(res, fh, indent=1)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    x = [r["modes"] for r in modes]
+    y = [r["call_s"] * 1e6 for r in modes]
+    ax[0].loglog(x, y, "o-", label=f"measured (slope {res['modes']['exponent']:.2f})")
+    ax[0].loglog(x, y[0] * (np.array(x) / x[0]) ** 2, "--", label="n^2")
+    ax[0].set_xlabel("modes of the body")
+    ax[0].set_ylabel("us / forward dynamics")
+    ax[0].legend()
+    labels = ["rigid", "mixed", "all_flexible"]
+    ax[1].bar(labels, [pad[k]["call_s"] * 1e6 for k in labels])
+    ax[1].set_title(f"{nb}-body chain, {nm}-mode beams")
+    ax[1].set_ylabel("us / call")
+    x = [r["N"] for r in rows]
+    y = [r["call_s"] * 1e3 for r in rows]
+    ax[2].loglog(x, y, "o-", label=f"flexible chain (slope {res['flexible_chain']['exponent']:.2f})")
+    ax[2].set_xlabel("bodies N")
+    ax[2].set_ylabel("ms / call")
+    ax[2].legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(args.out, "flexcost.png"), dpi=110)
+
+
+if __name__ == "__main__":
+    main()
