@@ -287,7 +287,7 @@ class Beam:
         E = _prop(b.E, xq, where, "E")
         if b._string:
             EA, EIy, EIz, GJ = E * A, 0 * xq, 0 * xq, 0 * xq
-            ay = az = np.zeros_like(xq)
+            ay = az = np.sqrt(A / (2 * np.pi))  # mass of a round section (no bending stiffness)
         else:
             Iy = _prop(b.Iy, xq, where, "Iy", allow_zero=True)
             Iz = _prop(b.Iz, xq, where, "Iz", allow_zero=True)

@@ -323,3 +323,24 @@ def test_closed_form_mass_matrix_equals_autodiff_hessian(mixed):
     M_ad, M_cf = jax.jit(jax.vmap(both))(jnp.arange(model.topo.S), kin.T, kin.D, kin.v, kin.coords.q[:, 6:])
     real = np.asarray(model.topo.mask)
     np.testing.assert_allclose(np.asarray(M_cf)[real], np.asarray(M_ad)[real], atol=1e-13 * float(jnp.abs(M_ad).max()))
+
+
+def test_hanging_tether_tension_from_the_nonlinear_strain():
+    """A tether hanging under gravity: its transverse stiffness comes only from the tension the
+    nonlinear strain supplies (axial stretch under its own weight). Exact (hanging chain):
+    w_n = (j_{0,n} / 2) sqrt(g / L), j_{0,1} = 2.404826; the string basis converges from above."""
+    Lt, g = 2.0, 9.81
+    rope = fm.Tether("rope", Lt, E=2e8, rho=1000, A=1e-5, bending_y=6, axial=4)
+    model = fm.compile_scene(fm.Scene([rope], [fm.Fixed("top", None, "rope")], fm.UniformGravity((g, 0, 0))))
+    names = model.coordinate_names()
+    ax = np.array([i for i, (_, c) in enumerate(names) if c.startswith("axial")])
+    tr = np.array([i for i, (_, c) in enumerate(names) if c.startswith("bend")])
+    u = jnp.zeros(model.nv)
+    acc = jax.jit(lambda q: fm.forward_dynamics(model, fm.State(q, u)).udot)
+    q = jnp.zeros(model.nq)
+    for _ in range(6):  # static stretch under its own weight
+        Jq = jax.jacfwd(acc)(q)
+        q = q.at[ax].add(-jnp.linalg.solve(Jq[np.ix_(ax, ax)], acc(q)[ax]))
+    Kt = np.asarray(jax.jacfwd(acc)(q))[np.ix_(tr, tr)]
+    w1 = np.sort(np.sqrt(-np.linalg.eigvals(Kt).real))[0] / np.sqrt(g / Lt)
+    assert 0.0 <= w1 / (2.404826 / 2) - 1 < 1e-2, w1
