@@ -18,6 +18,7 @@ import json
 import os
 import time
 
+import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,17 +43,18 @@ def model_for(n_bend, n_axial, strain):
     return fm.compile_scene(fm.Scene([beam], [hub]))
 
 
-def run(n_bend, n_axial, strain, t_end, n_save):
+def run(n_bend, n_axial, strain, t_end, n_save, solver="tsit5"):
     model = model_for(n_bend, n_axial, strain)
     t0 = time.perf_counter()
-    tr = fm.simulate(model, model.state(), t_end, n_save=n_save, rtol=1e-7, atol=1e-9,
+    slv = diffrax.Kvaerno5() if solver == "kvaerno5" else diffrax.Tsit5()
+    tr = fm.simulate(model, model.state(), t_end, n_save=n_save, rtol=1e-7, atol=1e-9, solver=slv,
                      max_steps=2_000_000, throw=False)
     tip = model.point_index("tip")
     defl = jax.vmap(lambda q, u, t: fm.deflections(model, fm.State(q, u), t)[0][tip, 1])(tr.q, tr.u, tr.ts)
     wall = time.perf_counter() - t0
     d = np.asarray(defl)
     ok = np.isfinite(d)
-    return {"n_bend": n_bend, "n_axial": n_axial, "strain": strain, "ts": np.asarray(tr.ts).tolist(),
+    return {"n_bend": n_bend, "n_axial": n_axial, "strain": strain, "solver": solver, "ts": np.asarray(tr.ts).tolist(),
             "tip_deflection": np.where(ok, d, np.nan).tolist(),
             "max_abs_tip": float(np.nanmax(np.abs(d))) if ok.any() else float("nan"),
             "final_tip": float(d[ok][-1]) if ok.any() else float("nan"),
@@ -65,20 +67,24 @@ def main():
     ap.add_argument("--t-end", type=float, default=None)
     ap.add_argument("--bend", type=int, nargs="+", default=None)
     ap.add_argument("--axial", type=int, nargs="+", default=None)
+    ap.add_argument("--pairs", nargs="+", default=None, help="bend,axial pairs (instead of the product)")
+    ap.add_argument("--solver", default="tsit5", choices=["tsit5", "kvaerno5"])
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args()
     t_end = args.t_end or (2.0 if args.quick else 30.0)
     bends = args.bend or ([1] if args.quick else [1, 2, 3])
     axials = args.axial or ([1] if args.quick else [1, 2, 4])
     n_save = 41 if args.quick else 301
+    pairs = ([tuple(int(v) for v in p.split(",")) for p in args.pairs] if args.pairs
+             else [(nb, na) for nb in bends for na in axials])
+    bends = [nb for nb, _ in pairs]
     runs = []
-    for nb in bends:
-        for na in axials:
-            r = run(nb, na, "nonlinear", t_end, n_save)
-            print(f"nonlinear bend={nb} axial={na}: max|tip| = {r['max_abs_tip']:.4f} m, "
-                  f"final {r['final_tip']:.4f} m, {r['num_steps']} steps, {r['wall_s']:.1f} s", flush=True)
-            runs.append(r)
-    r = run(max(bends), 0, "linear", t_end, n_save)
+    for nb, na in pairs:
+        r = run(nb, na, "nonlinear", t_end, n_save, args.solver)
+        print(f"nonlinear bend={nb} axial={na}: max|tip| = {r['max_abs_tip']:.4f} m, "
+              f"final {r['final_tip']:.4f} m, {r['num_steps']} steps, {r['wall_s']:.1f} s", flush=True)
+        runs.append(r)
+    r = run(max(bends), 0, "linear", t_end, n_save, args.solver)
     print(f"linear bend={max(bends)}: max|tip| = {r['max_abs_tip']:.4f} m (status {r['status']})", flush=True)
     runs.append(r)
     os.makedirs(args.out, exist_ok=True)
