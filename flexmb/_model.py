@@ -167,7 +167,7 @@ class Model(eqx.Module):
                 continue
             for jname, coords in vals.items():
                 if jname not in topo.joint_names and jname not in topo.flex_names:
-                    raise SceneError(f"state: unknown joint (or flexible body) '{jname}'")
+                    raise SceneError(f"state: unknown joint '{jname}' (and no flexible body has that name)")
                 if not isinstance(coords, dict):
                     raise SceneError(f"state: joint '{jname}': give {{coordinate: value}}")
                 for cname, val in coords.items():

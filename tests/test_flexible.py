@@ -123,10 +123,13 @@ def _rotating_beam(omega, n_bend=3, n_axial=4, strain="nonlinear"):
     return fm.compile_scene(fm.Scene([beam], [hub]))
 
 
-def _spinning_frequencies(omega, **kw):
+def _spinning_frequencies(omega, linear=False, **kw):
     """Flapwise (bend_z) and chordwise (bend_y) first frequencies about the steady stretched
-    state of a beam spinning at omega (axial equilibrium by Newton)."""
+    state of a beam spinning at omega (axial equilibrium by Newton). ``linear`` switches the
+    strain model off through its leaf (same compiled program)."""
     model = _rotating_beam(omega, **kw)
+    if linear:
+        model = eqx.tree_at(lambda m: m.strain_nonlinear, model, jnp.zeros_like(model.strain_nonlinear))
     names = model.coordinate_names()
     ax = np.array([i for i, (_, c) in enumerate(names) if c.startswith("axial")])
     q = jnp.zeros(model.nq)
@@ -163,7 +166,7 @@ def test_rotating_cantilever_southwell_stiffening():
     assert abs(S_flap - 1.193) < 0.01, S_flap
     assert abs(S_chord - 0.193) < 0.01, S_chord
     # the linear strain has no stiffening: the flapwise frequency stays put
-    f_lin = _spinning_frequencies(Om, strain="linear")
+    f_lin = _spinning_frequencies(Om, linear=True)
     assert abs(f_lin["bend_z"] / w0 - 1) < 1e-2
 
 
@@ -219,8 +222,9 @@ def test_flexible_energy_conservation_and_rayleigh_power():
             [beam, tip], [fm.Revolute("pivot", None, "beam", axis=(0, 0, 1)),
                           fm.Fixed("weld", "beam", "bob", position=(1.0, 0, 0))],
             fm.UniformGravity((0.0, -9.81, 0.0))))
-    for kw, conserve in (({}, True), ({"damping_ratio": 0.05}, False)):
-        model = pendulum(**kw)
+    damped = pendulum(damping_ratio=0.05)
+    undamped = eqx.tree_at(lambda m: m.modal_damping, damped, jnp.zeros_like(damped.modal_damping))
+    for model, conserve in ((undamped, True), (damped, False)):  # one compiled program
         s = model.state(q={"pivot": {"angle": 0.6}, "beam": {"bend_y1": 0.01}})
         tr = fm.simulate(model, s, 1.0, n_save=6, rtol=1e-10, atol=1e-10)
         total = np.asarray(tr.total)

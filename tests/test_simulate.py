@@ -127,7 +127,7 @@ def _loss_fn(model, state, adaptive, adjoint):
     return loss
 
 
-@pytest.mark.parametrize("adaptive,adjoint", [(True, "checkpoint"), (False, "checkpoint"), (True, "forward")])
+@pytest.mark.parametrize("adaptive,adjoint", [(True, "checkpoint"), (True, "forward")])  # fixed steps: flexible test
 def test_gradients_match_finite_differences(adaptive, adjoint):
     """d loss / d (mass, stiffness, damping, joint position, initial state), reverse and
     forward mode, against central differences."""
@@ -166,3 +166,44 @@ def test_gradients_match_finite_differences(adaptive, adjoint):
         minus = loss(jax.tree_util.tree_map(lambda p, d: p - h * d, params, direction), state.q - h * dq)
         fd = float(plus - minus) / (2 * h)
         assert abs(analytic - fd) <= 1e-6 * max(abs(fd), 1e-3), (analytic, fd)
+
+
+def test_flexible_gradients_match_finite_differences():
+    """Reverse mode (fixed steps) through a flexible pendulum: d loss / d (modal stiffness,
+    modal damping, joint position of the tip body, initial modal coordinate) vs central
+    differences; the modal coordinate history is read by name."""
+    beam = fm.Beam("beam", 1.0, E=5e8, rho=1200, A=4e-4, Iy=2e-8, Iz=2e-8, bending_y=2,
+                   damping_ratio=0.02, points={"tip": 1.0})
+    model = fm.compile_scene(fm.Scene(
+        [beam, fm.Body("bob", 0.3, inertia=1e-3)],
+        [fm.Revolute("pivot", None, "beam", axis=(0, 0, 1)),
+         fm.Fixed("weld", "beam", "bob", position=(1.0, 0, 0))], fm.UniformGravity((0.0, -9.81, 0.0))))
+    state = model.state(q={"pivot": {"angle": 0.6}, "beam": {"bend_y1": 0.01}})
+
+    def loss(params, q0):
+        m = eqx.tree_at(lambda m: (m.modal_stiffness, m.modal_damping, m.joint_position), model, params)
+        tr = fm.simulate(m, fm.State(q0, state.u), 0.3, ts=jnp.array([0.15, 0.3]), adaptive=False,
+                         dt0=0.002, adjoint="checkpoint")
+        return jnp.sum(tr.coordinate("beam", "bend_y1") ** 2) * 1e4 + jnp.sum(tr.point("tip")[:, 1])
+
+    params = (model.modal_stiffness, model.modal_damping, model.joint_position)
+    g_params, g_q = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, state.q)
+    sb = int(model.topo.slot_of_body[0])
+    sw = int(model.topo.slot_of_body[1])
+    picks = [(0, (sb, 0, 0)), (1, (sb, 1, 1)), (2, (sw, 0))]
+    f = jax.jit(loss)
+    h = 1e-3  # relative step, Richardson-extrapolated central differences
+    for which, idx in picks:
+        scale = float(jnp.abs(params[which][idx])) or 1.0
+        d = [jnp.zeros_like(p) for p in params]
+        d[which] = d[which].at[idx].set(scale)
+        def central(hh):
+            return float(f(tuple(p + hh * dd for p, dd in zip(params, d)), state.q)
+                         - f(tuple(p - hh * dd for p, dd in zip(params, d)), state.q)) / (2 * hh)
+        fd = (4 * central(h / 2) - central(h)) / 3  # Richardson: O(h^4)
+        an = float(g_params[which][idx]) * scale
+        assert abs(an - fd) <= 1e-6 * max(abs(fd), 1e-3), (which, an, fd)
+    k = model.topo.q_index[("beam", "bend_y1")][0]
+    e = jnp.zeros_like(state.q).at[k].set(1.0)
+    fd = float(f(params, state.q + 1e-5 * e) - f(params, state.q - 1e-5 * e)) / 2e-5
+    assert abs(float(g_q[k]) - fd) <= 1e-6 * max(abs(fd), 1e-3), (float(g_q[k]), fd)
