@@ -43,12 +43,12 @@ def model_for(n_bend, n_axial, strain):
     return fm.compile_scene(fm.Scene([beam], [hub]))
 
 
-def run(n_bend, n_axial, strain, t_end, n_save, solver="tsit5"):
+def run(n_bend, n_axial, strain, t_end, n_save, solver="tsit5", max_steps=2_000_000):
     model = model_for(n_bend, n_axial, strain)
     t0 = time.perf_counter()
     slv = diffrax.Kvaerno5() if solver == "kvaerno5" else diffrax.Tsit5()
     tr = fm.simulate(model, model.state(), t_end, n_save=n_save, rtol=1e-7, atol=1e-9, solver=slv,
-                     max_steps=2_000_000, throw=False)
+                     max_steps=max_steps, throw=False)
     tip = model.point_index("tip")
     defl = jax.vmap(lambda q, u, t: fm.deflections(model, fm.State(q, u), t)[0][tip, 1])(tr.q, tr.u, tr.ts)
     wall = time.perf_counter() - t0
@@ -59,6 +59,13 @@ def run(n_bend, n_axial, strain, t_end, n_save, solver="tsit5"):
             "max_abs_tip": float(np.nanmax(np.abs(d))) if ok.any() else float("nan"),
             "final_tip": float(d[ok][-1]) if ok.any() else float("nan"),
             "status": int(tr.status), "num_steps": int(tr.num_steps), "wall_s": wall}
+
+
+def save(out, t_end, runs):
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "spinup.json"), "w") as fh:
+        json.dump({"params": {"L": L, "E": E, "rho": RHO, "A": A, "I": I, "Omega_s": W, "T": T,
+                              "t_end": t_end}, "runs": runs}, fh, indent=1)
 
 
 def main():
@@ -84,13 +91,13 @@ def main():
         print(f"nonlinear bend={nb} axial={na}: max|tip| = {r['max_abs_tip']:.4f} m, "
               f"final {r['final_tip']:.4f} m, {r['num_steps']} steps, {r['wall_s']:.1f} s", flush=True)
         runs.append(r)
-    r = run(max(bends), 0, "linear", t_end, n_save, args.solver)
+        save(args.out, t_end, runs)  # finished runs are never lost
+    # the linear model diverges: once the deflection is astronomically large the solver's steps
+    # collapse, so its step budget is capped (the run then ends early with a non-zero status)
+    r = run(max(bends), 0, "linear", t_end, n_save, args.solver, max_steps=100_000)
     print(f"linear bend={max(bends)}: max|tip| = {r['max_abs_tip']:.4f} m (status {r['status']})", flush=True)
     runs.append(r)
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "spinup.json"), "w") as fh:
-        json.dump({"params": {"L": L, "E": E, "rho": RHO, "A": A, "I": I, "Omega_s": W, "T": T,
-                              "t_end": t_end}, "runs": runs}, fh, indent=1)
+    save(args.out, t_end, runs)
     import matplotlib
 
     matplotlib.use("Agg")

@@ -1,17 +1,20 @@
 """Simulation on Diffrax: the first-order system of the free coordinates and rates.
 
 The ODE state is ``y = (q, u, w)``: free coordinates (quaternions as four entries), their
-rates, and the work ``w`` dissipated by joint dampers and structural damping (``dw/dt = sum c qdot^2 + deltadot^T C deltadot``). Its vector
-field is
+rates, and the work ``w`` dissipated by joint dampers and structural damping
+(``dw/dt = sum c qdot^2 + deltadot^T C deltadot``). Its vector field is
 
     dq/dt = position_derivative(q, u)      (rates; quat * (0, omega) / 2 for quaternions)
     du/dt = forward_dynamics(q, u, t, loads = controls(t, state, args)).udot   (order-N)
 
-Solvers are data (any ``diffrax.AbstractSolver``). ``solver="auto"`` picks ``Tsit5`` (explicit,
-5th order) — the right default for rigid, non-stiff scenes; scenes with stiff flexible modes
-should pass an implicit solver such as ``diffrax.Kvaerno5()`` (the rule ``auto`` follows once
-modal coordinates exist: implicit if any body has modes). Steps are adaptive (PID controller)
-unless ``dt`` is given with ``adaptive=False``.
+Solvers are data (any ``diffrax.AbstractSolver``). The rule of ``solver="auto"``: ``Tsit5``
+(explicit, 5th order) for every scene, rigid or flexible. Stiff axial modes do limit an explicit
+solver's step, but on the spin-up benchmark (``experiments/spinup.py``: 2 bending + 3 axial
+modes, 3 s, rtol 1e-7) ``Tsit5`` took 22,422 steps and 57 s, ``diffrax.Kvaerno5()`` (implicit)
+61,703 steps and 519 s — the Newton iterations of an implicit solver with autodiff Jacobians
+cost more than they save at these sizes. Pass an implicit solver explicitly for scenes that
+are stiffer still. Steps are adaptive (PID controller) unless ``dt0`` is given with
+``adaptive=False``.
 
 Failure is loud: a failed solve (step limit, step-size collapse, non-finite state) raises
 :class:`SimulationError` saying when and why; ``throw=False`` returns the partial trajectory

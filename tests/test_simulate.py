@@ -183,8 +183,8 @@ def test_flexible_gradients_match_finite_differences():
     def loss(params, q0):
         m = eqx.tree_at(lambda m: (m.modal_stiffness, m.modal_damping, m.joint_position), model, params)
         tr = fm.simulate(m, fm.State(q0, state.u), 0.3, ts=jnp.array([0.15, 0.3]), adaptive=False,
-                         dt0=0.002, adjoint="checkpoint")
-        return jnp.sum(tr.coordinate("beam", "bend_y1") ** 2) * 1e4 + jnp.sum(tr.point("tip")[:, 1])
+                         dt0=0.002, adjoint="checkpoint", outputs=False)
+        return jnp.sum(tr.coordinate("beam", "bend_y1") ** 2) * 1e4 + jnp.sum(tr.coordinate("pivot", "angle"))
 
     params = (model.modal_stiffness, model.modal_damping, model.joint_position)
     g_params, g_q = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, state.q)
