@@ -22,10 +22,6 @@ from ._kinematics import joint_coordinates, kinematics
 from ._model import NDOF, Model, SceneError, State
 
 
-def _modes(model: Model, state: State, t):
-    return joint_coordinates(model, state, t)
-
-
 @eqx.filter_jit
 def deflections(model: Model, state: State, t=0.0):
     """Deflection ``Phi(r) delta`` of every named point in its body's (undeformed) frame, and the
@@ -47,7 +43,7 @@ def modal_energies(model: Model, state: State, t=0.0) -> dict:
     (the deformation rate alone) and the strain energy."""
     model.check_state(state)
     topo = model.topo
-    c = _modes(model, state, t)
+    c = joint_coordinates(model, state, t)
     out = {}
     for b in topo.flex_names:
         s = int(topo.slot_of_body[model.body_index(b)])
@@ -73,7 +69,7 @@ def beam_strain(model: Model, state: State, body: str, x: float, fibre=(0.0, 0.0
     sh = {k: jnp.asarray(v, state.q.dtype) for k, v in fd.strain_shapes(float(x)).items()}
     s = int(topo.slot_of_body[model.body_index(body)])
     n = fd.n_modes
-    d = _modes(model, state, t).q[s, NDOF:NDOF + n]
+    d = joint_coordinates(model, state, t).q[s, NDOF:NDOF + n]
     eps = sh["du"] @ d
     if fd.nonlinear:
         eps = eps + 0.5 * ((sh["dv"] @ d) ** 2 + (sh["dw"] @ d) ** 2)

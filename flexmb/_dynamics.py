@@ -121,13 +121,11 @@ def external_qt_forces(model: Model, kin: Kinematics, loads: Loads | None):
             raise SceneError(f"loads: field 'point_force' must have shape ({len(topo.point_names)}, 3), got {f.shape}")
         s = topo.point_slot
         fb = jnp.einsum("pji,pj->pi", kin.T[s], f)  # body-frame force
-        r = model.points
-        parts = [f]
         if topo.n_modes:  # on the deformed point; modal force Phi^T f_body
-            r = r + jnp.einsum("pin,pn->pi", model.point_modes, kin.coords.q[s, NDOF:])
+            r = model.points + jnp.einsum("pin,pn->pi", model.point_modes, kin.coords.q[s, NDOF:])
             parts = [f, jnp.cross(r, fb), jnp.einsum("pin,pi->pn", model.point_modes, fb)]
         else:
-            parts = [f, jnp.cross(r, fb)]
+            parts = [f, jnp.cross(model.points, fb)]
         Qt = Qt.at[s].add(jnp.concatenate(parts, -1))
     if loads.body_torque is not None:
         tau = jnp.asarray(loads.body_torque, dtype)

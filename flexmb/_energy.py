@@ -53,10 +53,7 @@ def flexible_kinetic_energy(mass, com, inertia, S1, A, B, pad, D, T, delta, Ddot
     ``pad`` marks padded modal coordinates (given unit mass, and no coupling, so the padded
     coordinates are inert).
     """
-    J0 = second_moment(mass, com, inertia)
-    s = mass * com + S1 @ delta
-    Asym = A + jnp.swapaxes(A, 0, 1)
-    J = J0 + Asym @ delta + jnp.einsum("klij,k,l->ij", B, delta, delta)
+    s, J = deformed_moments(mass, com, inertia, S1, A, B, delta)
     X = A @ deltadot + jnp.einsum("klij,k,l->ij", B, delta, deltadot)
     Mdd = jnp.trace(B, axis1=-2, axis2=-1)
     return (0.5 * mass * Ddot @ Ddot + Ddot @ (Tdot @ s + T @ (S1 @ deltadot))
@@ -64,11 +61,19 @@ def flexible_kinetic_energy(mass, com, inertia, S1, A, B, pad, D, T, delta, Ddot
             + 0.5 * deltadot @ (Mdd @ deltadot) + 0.5 * jnp.sum(pad * deltadot ** 2))
 
 
+def deformed_moments(mass, com, inertia, S1, A, B, delta):
+    """First and second moments of the deformed body about its frame origin, from the
+    invariants: ``s = m c + S1 delta`` and ``J = J0 + sum_k delta_k (A_k + A_k^T) +
+    sum_kl delta_k delta_l B_kl``."""
+    J = (second_moment(mass, com, inertia) + (A + jnp.swapaxes(A, 0, 1)) @ delta
+         + jnp.einsum("klij,k,l->ij", B, delta, delta))
+    return mass * com + S1 @ delta, J
+
+
 def deformed_mass_properties(mass, com, inertia, S1, A, B, delta):
     """Centre of mass and inertia about it of the deformed body, from the invariants."""
-    J0 = second_moment(mass, com, inertia)
-    J = J0 + (A + jnp.swapaxes(A, 0, 1)) @ delta + jnp.einsum("klij,k,l->ij", B, delta, delta)
-    c = (mass * com + S1 @ delta) / mass
+    s, J = deformed_moments(mass, com, inertia, S1, A, B, delta)
+    c = s / mass
     eye = jnp.eye(3, dtype=J.dtype)
     I_origin = jnp.trace(J) * eye - J
     return c, I_origin - mass * (c @ c * eye - jnp.outer(c, c))
@@ -177,12 +182,11 @@ def chart_mass_matrix(model: Model, s, T0, delta=None):
     m, c, I = model.mass[s], model.com[s], model.inertia[s]
     dtype = I.dtype
     eye = jnp.eye(3, dtype=dtype)
-    J = second_moment(m, c, I)
-    sv = m * c
     if model.topo.n_modes:
         S1, A, B = model.modal_S1[s], model.modal_A[s], model.modal_B[s]
-        sv = sv + S1 @ delta
-        J = J + (A + jnp.swapaxes(A, 0, 1)) @ delta + jnp.einsum("klij,k,l->ij", B, delta, delta)
+        sv, J = deformed_moments(m, c, I, S1, A, B, delta)
+    else:
+        sv, J = m * c, second_moment(m, c, I)
     Io = jnp.trace(J) * eye - J
     top = jnp.concatenate([m * eye, -T0 @ skew(sv)], 1)
     mid = jnp.concatenate([(-T0 @ skew(sv)).T, Io], 1)
@@ -199,9 +203,7 @@ def chart_mass_matrix(model: Model, s, T0, delta=None):
 
 
 def joint_generalized_forces(model: Model, coords, effort_slots):
-    """``Q_q`` on the joint coordinates, per slot ``[S, 6]``: springs, dampers and efforts."""
-    from ._model import NDOF
-
+    """``Q_q`` per slot ``[S, ndof]``: springs, dampers (joint and Rayleigh) and efforts."""
     topo = model.topo
     idx = jnp.arange(topo.S)
     dP = jax.vmap(jax.grad(lambda s, q, qu: spring_potential(model, s, q, qu), argnums=1))(

@@ -410,7 +410,7 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
 
     point_names, point_slot, point_pos, point_modes = [], [], [], []
     for b in body_names:
-        for pname, p in bodies[b].validated().points.items():
+        for pname, p in bodies[b].points.items():  # scene already validated
             point_names.append(pname)
             point_slot.append(slot_of[b])
             point_pos.append(p)
