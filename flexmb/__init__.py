@@ -3,7 +3,8 @@
 Pipeline (one module per idea): scene description (:mod:`._scene`) -> compiled level-ordered
 tree (:mod:`._model`; flexible bodies reduced by :mod:`._flexible` and :mod:`._shapes`) -> kinematics (:mod:`._kinematics`) -> energies (:mod:`._energy`) ->
 order-N dynamics (:mod:`._dynamics`) with the dense reference (:mod:`._dense`) -> integration
-(:mod:`._simulate`); flexible-body outputs in :mod:`._deformation`.
+(:mod:`._simulate`); closed loops through cut joints in :mod:`._loops`; flexible-body outputs
+in :mod:`._deformation`.
 """
 
 from ._deformation import beam_strain, deflections, modal_energies
@@ -13,16 +14,18 @@ from ._dynamics import (
     Dynamics, Energy, Loads, energy, forward_dynamics, inverse_dynamics, mass_matrix_t, points,
     transformation_matrix,
 )
+from ._loops import assemble, loop_residual, loop_velocity, project
 from ._kinematics import body_velocities, kinematics, position_derivative
 from ._model import Model, State, body_values, compile_scene, replace_body_param
 from ._simulate import SimulationError, Trajectory, simulate, vector_field
 from ._scene import (
-    Body, CentralGravity, Fixed, Free, General, Joint, NoGravity, Prismatic, Revolute, Scene,
+    Body, CentralGravity, Cut, Fixed, Free, General, Joint, NoGravity, Prismatic, Revolute, Scene,
     SceneError, Spherical, UniformGravity, Universal,
 )
 
 __all__ = [
     "Beam", "FlexData", "ModalBody", "Plate", "Tether", "beam_strain", "deflections", "modal_energies",
+    "Cut", "assemble", "loop_residual", "loop_velocity", "project",
     "Body", "CentralGravity", "SimulationError", "Trajectory", "simulate", "vector_field", "Dynamics", "Energy", "Fixed", "Free", "General", "Joint", "Loads",
     "Model", "NoGravity", "Prismatic", "Revolute", "Scene", "SceneError", "Spherical", "State",
     "UniformGravity", "Universal", "body_values", "body_velocities", "compile_scene",

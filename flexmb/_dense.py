@@ -87,7 +87,25 @@ def _system(model: Model, state: State, t, loads):
         Q = Q + V.T @ w.reshape(-1)
     cons = topo.constrained[sb].reshape(-1)
     a_c = c.qdd_prescribed[sb].reshape(-1)
-    return M, F, Q, V, cons, a_c, eff, (T, D)
+    cut = None
+    if topo.n_cut_rows:  # loop constraints g(x) = 0 through the same coordinate map
+        from ._loops import loop_residual_from_poses
+
+        def g_of(x):
+            Tb, Db, dlb = pose_fn(x)
+            Ts = jnp.zeros((topo.S, 3, 3), x.dtype).at[sb].set(Tb)
+            Ds = jnp.zeros((topo.S, 3), x.dtype).at[sb].set(Db)
+            ms = jnp.zeros((topo.S, nd - NDOF), x.dtype).at[sb].set(dlb)
+            return loop_residual_from_poses(model, Ts, Ds, ms)
+
+        g = g_of(x0)
+        Gx = jax.jacfwd(g_of)(x0)
+        first = lambda e: jax.jvp(g_of, (x0 + e * xd0,), (xd0,))[1]  # noqa: E731
+        gdot, quad = jax.jvp(first, (jnp.zeros((), x0.dtype),), (jnp.ones((), x0.dtype),))
+        # explicit time dependence of g through prescribed coordinates: x(t) moves along xd0,
+        # whose prescribed entries are the prescribed rates, so quad already holds it
+        cut = (g, gdot, Gx, quad)
+    return M, F, Q, V, cons, a_c, eff, (T, D), cut
 
 
 @eqx.filter_jit
@@ -108,11 +126,47 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
     """Reference forward dynamics by assembling ``M`` and ``F`` and solving densely."""
     model.check_state(state)
     topo = model.topo
-    M, F, Q, V, cons, a_c, eff, _ = _system(model, state, t, loads)
+    M, F, Q, V, cons, a_c, eff, (T, D), cut = _system(model, state, t, loads)
     n = M.shape[0]
     ci = np.nonzero(cons)[0]
     fi = np.nonzero(~cons)[0]
-    if method == "cholesky":
+    cut_f = cut_t = jnp.zeros((0, 3), M.dtype)
+    if cut is not None:
+        # KKT with the tree selectors C and the cut rows Gx:
+        #   M xdd - C lam - Gx^T lam_c = Q - F,  C^T xdd = a_c,
+        #   Gx xdd = -quad - 2 alpha gdot - beta^2 g
+        from ._loops import cut_wrench, row_gains
+
+        g, gdot, Gx, quad = cut
+        gains = row_gains(model)
+        gamma = -quad - 2.0 * gains[:, 0] * gdot - gains[:, 1] ** 2 * g
+        r = g.shape[0]
+        if method == "cholesky":  # minimal coordinates: Schur complement of M_ff by Cholesky
+            xdd_c = jnp.zeros(n, M.dtype).at[ci].set(a_c[ci])
+            Gf = Gx[:, fi]
+            chol = jsl.cho_factor(M[np.ix_(fi, fi)])
+            b = (Q - F - M @ xdd_c)[fi]
+            X0 = jsl.cho_solve(chol, b)
+            XG = jsl.cho_solve(chol, Gf.T)
+            lam_c = jnp.linalg.solve(Gf @ XG, gamma - Gx @ xdd_c - Gf @ X0)
+            xdd = xdd_c.at[fi].set(X0 + XG @ lam_c)
+        elif method == "kkt":
+            C = np.zeros((n, len(ci)))
+            C[ci, np.arange(len(ci))] = 1.0
+            C = jnp.asarray(C, M.dtype)
+            Bc = jnp.concatenate([C, Gx.T], 1)
+            K = jnp.block([[M, -Bc], [Bc.T, jnp.zeros((len(ci) + r, len(ci) + r), M.dtype)]])
+            sol = jnp.linalg.solve(K, jnp.concatenate([Q - F, a_c[ci], gamma]))
+            xdd, lam_c = sol[:n], sol[n + len(ci):]
+        else:
+            raise SceneError(f"dense_forward_dynamics: unknown method '{method}' (cholesky or kkt)")
+        lam = jnp.zeros(n, M.dtype).at[ci].set((M @ xdd + F - Q - Gx.T @ lam_c)[ci])
+        sb = topo.slot_of_body
+        Ts = jnp.zeros((topo.S, 3, 3), M.dtype).at[sb].set(T)
+        Ds = jnp.zeros((topo.S, 3), M.dtype).at[sb].set(D)
+        ms = jnp.zeros((topo.S, topo.ndof - NDOF), M.dtype).at[sb].set(_modes(model, state, t))
+        cut_f, cut_t = cut_wrench(model, Ts, Ds, ms, lam_c)
+    elif method == "cholesky":
         rhs = (Q - F)[fi] - M[np.ix_(fi, ci)] @ a_c[ci]
         chol = jsl.cho_factor(M[np.ix_(fi, fi)])
         xdd = jnp.zeros(n, M.dtype).at[fi].set(jsl.cho_solve(chol, rhs)).at[ci].set(a_c[ci])
@@ -138,5 +192,11 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
     sb_index = {int(s): i for i, s in enumerate(topo.slot_of_body)}
     rows = np.array([sb_index[int(s)] * nd + int(k) for s, k in src], int)
     udot = xdd[rows] if topo.nv else jnp.zeros(0, M.dtype)
-    return Dynamics(udot, xdd.reshape(N, nd), lam_b, w[:, :3], w[:, 3:], eff)
+    return Dynamics(udot, xdd.reshape(N, nd), lam_b, w[:, :3], w[:, 3:], eff, cut_f, cut_t)
+
+
+def _modes(model, state, t):
+    """Modal coordinates per body ``[N, n]`` (scene order)."""
+    c = joint_coordinates(model, state, t)
+    return c.q[model.topo.slot_of_body, NDOF:]
 

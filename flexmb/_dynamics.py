@@ -60,6 +60,8 @@ class Dynamics(eqx.Module):
             exerts on each body through its joint, inertial frame, torque about the joint point
             (the body frame's origin) ``[N, 3]``.
         effort: joint efforts on the free coordinates (inverse dynamics; input for forward).
+        cut_force, cut_torque: wrench each cut joint's parent side exerts on its child at the
+            child's frame B (inertial frame, torque about B's origin) ``[C, 3]``.
     """
 
     udot: jax.Array
@@ -68,6 +70,8 @@ class Dynamics(eqx.Module):
     reaction_force: jax.Array
     reaction_torque: jax.Array
     effort: jax.Array
+    cut_force: jax.Array | None = None
+    cut_torque: jax.Array | None = None
 
     def actuator_effort(self, model: Model) -> dict:
         """Efforts of prescribed coordinates: ``{(joint, coordinate): value}``."""
@@ -189,11 +193,13 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
 def _eliminate(topo, Mt, G, H, r, m):
     """Level-ordered elimination of the multipliers (see module docstring).
 
-    ``r`` [S,6] right-hand sides ``a_c - C^T qddot_0`` (zero off ``m``), ``m`` [S,6] the
-    constrained-coordinate mask. Returns ``Lambda`` [S,6] and ``x`` [S,6].
+    ``r`` [S,n,k] right-hand sides ``a_c - C^T qddot_0`` (zero off ``m``; ``k`` of them, all
+    eliminated with one factorisation), ``m`` [S,n] the constrained-coordinate mask. Returns
+    ``Lambda`` [S,n,k] and ``x`` [S,n,k].
     """
     L, W = topo.L, topo.W
     n = Mt.shape[-1]
+    k = r.shape[-1]
     dtype = Mt.dtype
     pw = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
     has_parent = (topo.parent < topo.S).reshape(L, W)
@@ -208,31 +214,31 @@ def _eliminate(topo, Mt, G, H, r, m):
         mm = m_l[:, :, None] * m_l[:, None, :]
         Dhat = mm * (GW @ jnp.swapaxes(G_l, -1, -2)) + (1.0 - m_l)[:, :, None] * eye
         Dinv = spd_inverse(Dhat) * mm
-        rhat = m_l * (r_l - jnp.einsum("wij,wj->wi", GW, sc))
+        rhat = m_l[..., None] * (r_l - GW @ sc)
         HtD = jnp.swapaxes(H_l, -1, -2) @ Dinv
         Kup = HtD @ H_l
-        sup = jnp.einsum("wij,wj->wi", HtD, rhat)
+        sup = HtD @ rhat
         keep = hp_l[:, None, None]
         Kp = jnp.zeros((W + 1, n, n), dtype).at[pw_l].add(jnp.where(keep, Kup, 0.0))[:W]
-        sp = jnp.zeros((W + 1, n), dtype).at[pw_l].add(jnp.where(keep[..., 0], sup, 0.0))[:W]
+        sp = jnp.zeros((W + 1, n, k), dtype).at[pw_l].add(jnp.where(keep, sup, 0.0))[:W]
         return (Kp, sp), (What, Dinv, rhat, sc)
 
-    init = (jnp.zeros((W, n, n), dtype), jnp.zeros((W, n), dtype))
+    init = (jnp.zeros((W, n, n), dtype), jnp.zeros((W, n, k), dtype))
     _, (What, Dinv, rhat, sc) = jax.lax.scan(
         back, init, (lv(Mt), lv(G), lv(H), lv(r), lv(m), pw, has_parent), reverse=True,
         unroll=SCAN_UNROLL)
 
     def fwd(xp_all, xs):
         What_l, Dinv_l, rhat_l, sc_l, G_l, H_l, m_l, pw_l = xs
-        xp = jnp.concatenate([xp_all, jnp.zeros((1, n), dtype)])[pw_l]
-        lam = jnp.einsum("wij,wj->wi", Dinv_l, rhat_l - m_l * jnp.einsum("wij,wj->wi", H_l, xp))
-        x = jnp.einsum("wij,wj->wi", What_l, jnp.einsum("wji,wj->wi", G_l, lam) + sc_l)
+        xp = jnp.concatenate([xp_all, jnp.zeros((1, n, k), dtype)])[pw_l]
+        lam = Dinv_l @ (rhat_l - m_l[..., None] * (H_l @ xp))
+        x = What_l @ (jnp.swapaxes(G_l, -1, -2) @ lam + sc_l)
         return x, (lam, x)
 
     _, (lam, x) = jax.lax.scan(
-        fwd, jnp.zeros((W, n), dtype), (What, Dinv, rhat, sc, lv(G), lv(H), lv(m), pw),
+        fwd, jnp.zeros((W, n, k), dtype), (What, Dinv, rhat, sc, lv(G), lv(H), lv(m), pw),
         unroll=SCAN_UNROLL)
-    return lam.reshape(topo.S, n), x.reshape(topo.S, n)
+    return lam.reshape(topo.S, n, k), x.reshape(topo.S, n, k)
 
 
 def _reactions(model, kin, G, lam):
@@ -242,26 +248,72 @@ def _reactions(model, kin, G, lam):
     return w[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], w[s, 3:6])
 
 
+def _tree_solve(topo, tm, W, Z, a_c):
+    """Tree forward dynamics for ``k`` right-hand sides at once: q^t-space forces ``Z``
+    [S,n,k] and constrained-coordinate accelerations ``a_c`` [S,n,k]. Returns ``qddot``,
+    ``J qddot`` and the tree multipliers, each [S,n,k]."""
+    WZ = W @ Z
+    qdd0 = jax.vmap(lambda x: apply_J_inv(topo, tm.G, tm.H, x), -1, -1)(WZ)
+    m = jnp.asarray(topo.constrained, Z.dtype)
+    lam, x = _eliminate(topo, tm.Mt, tm.G, tm.H, m[..., None] * (a_c - qdd0), m)
+    qdd = qdd0 + jax.vmap(lambda y: apply_J_inv(topo, tm.G, tm.H, y), -1, -1)(x)
+    return qdd, WZ + x, lam
+
+
+def _cut_solve(model, tm, W, qdd_p):
+    """Tree + cut-joint multipliers (Eq. 29, see :mod:`flexmb._loops`): solve the tree for the
+    applied loads and for each cut row's unit force, then ``A Lambda^c = b`` with
+    ``A = G_t (J qddot_k)`` and ``b = -bias - 2 alpha gdot - beta^2 g - G_t (J qddot_0)``."""
+    from . import _loops
+
+    topo = model.topo
+    ct = _loops.cut_terms(model, tm.kin)
+    Zc = _loops.unit_forces(topo, ct)
+    r = topo.n_cut_rows
+    Z = jnp.concatenate([tm.z[..., None], Zc], -1)
+    a_c = jnp.concatenate([qdd_p[..., None], jnp.zeros(qdd_p.shape + (r,), qdd_p.dtype)], -1)
+    qdd, Jqdd, lam = _tree_solve(topo, tm, W, Z, a_c)
+    Gq = _loops.row_accelerations(topo, ct, Jqdd)
+    gains = _loops.row_gains(model)
+    b = -ct.bias - 2.0 * gains[:, 0] * ct.gdot - gains[:, 1] ** 2 * ct.g - Gq[:, 0]
+    A = Gq[:, 1:]
+    ev = jnp.linalg.eigvalsh(jax.lax.stop_gradient(0.5 * (A + A.T)))
+    A = eqx.error_if(
+        A, ev[0] <= 1e-11 * jnp.maximum(ev[-1], 1e-300),
+        "cut joints " + ", ".join(repr(c) for c in topo.cut_names) + ": the loop constraints are "
+        "redundant or the loop is at a singular configuration (rank-deficient cut Jacobian); "
+        "flexmb.assemble names the dependent rows")
+    lam_c = jnp.linalg.solve(A, b)
+    coef = jnp.concatenate([jnp.ones(1, b.dtype), lam_c])
+    return qdd @ coef, lam @ coef, lam_c, ct
+
+
 @eqx.filter_jit
 def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
                      gimbal_tol: float = 1e-6) -> Dynamics:
-    """Order-N forward dynamics: accelerations of the free coordinates and joint reactions."""
+    """Order-N forward dynamics: accelerations of the free coordinates and joint reactions
+    (cut joints included: their multipliers by Eq. 29, see :mod:`flexmb._loops`)."""
     model.check_state(state)
     topo = model.topo
     tm = _terms(model, state, t, loads)
     W = spd_inverse(tm.Mt)
-    qdd0 = apply_J_inv(topo, tm.G, tm.H, jnp.einsum("sij,sj->si", W, tm.z))
-    m = jnp.asarray(topo.constrained, qdd0.dtype)
-    r = m * (tm.kin.coords.qdd_prescribed - qdd0)
-    lam, x = _eliminate(topo, tm.Mt, tm.G, tm.H, r, m)
-    qdd = qdd0 + apply_J_inv(topo, tm.G, tm.H, x)
+    qdd_p = tm.kin.coords.qdd_prescribed
+    cut_f = cut_t = jnp.zeros((0, 3), qdd_p.dtype)
+    if topo.n_cut_rows:
+        from ._loops import cut_wrench
+
+        qdd, lam, lam_c, _ = _cut_solve(model, tm, W, qdd_p)
+        cut_f, cut_t = cut_wrench(model, tm.kin.T, tm.kin.D, tm.kin.coords.q[:, NDOF:], lam_c)
+    else:
+        qdd, _, lam = _tree_solve(topo, tm, W, tm.z[..., None], qdd_p[..., None])
+        qdd, lam = qdd[..., 0], lam[..., 0]
     src = topo.v_source
     udot = qdd[src[:, 0], src[:, 1]] if topo.nv else jnp.zeros(0, qdd.dtype)
     udot = _check_euler(model, tm.kin, udot, gimbal_tol)
     f, tau = _reactions(model, tm.kin, tm.G, lam)
     _, eff = _effort_slots(model, loads, qdd.dtype)
     sb = topo.slot_of_body
-    return Dynamics(udot, qdd[sb], lam[sb], f, tau, eff)
+    return Dynamics(udot, qdd[sb], lam[sb], f, tau, eff, cut_f, cut_t)
 
 
 def apply_J_T(topo, Rn, R, w):
@@ -292,6 +344,9 @@ def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | Non
 
     model.check_state(state)
     topo = model.topo
+    if topo.n_cut_rows:
+        raise SceneError("inverse_dynamics: scenes with cut joints (closed loops) are not supported: "
+                         "the efforts of an over-actuated loop are not unique")
     udot = jnp.asarray(udot, state.u.dtype)
     if udot.shape != (topo.nv,):
         raise SceneError(f"inverse_dynamics: 'udot' must have shape ({topo.nv},), got {udot.shape}")

@@ -73,6 +73,8 @@ class Model(eqx.Module):
         quadrature), strain_nonlinear [S] (1 or 0), attach_disp / attach_rot [S,3,n] (the
         parent's translation / rotation shapes at this slot's joint), point_modes [P,3,n].
         Padded modes (rigid bodies, or bodies with fewer modes) carry zeros.
+
+    Cut joints (closed loops): ``cut`` (:class:`flexmb._loops.CutData`, one entry per cut).
     """
 
     mass: jax.Array
@@ -100,6 +102,7 @@ class Model(eqx.Module):
     attach_disp: jax.Array
     attach_rot: jax.Array
     point_modes: jax.Array
+    cut: "CutData"
     topo: Topology = eqx.field(static=True)
 
     # ---- sizes and names -------------------------------------------------------------------
@@ -263,6 +266,7 @@ class Model(eqx.Module):
 def compile_scene(scene: Scene, dtype=None) -> Model:
     """Validate ``scene`` and lay it out in level-ordered padded arrays (FORMULATION §1)."""
     from ._flexible import FLEXIBLE_TYPES, invariants
+    from ._loops import compile_cuts
 
     scene = scene.validated()
     dtype = dtype or jnp.result_type(float)
@@ -428,6 +432,7 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
         assert isinstance(g, NoGravity)
         grav = Gravity("none", jnp.zeros(3, dtype), jnp.asarray(0.0, dtype), jnp.zeros(3, dtype))
 
+    cut_data, cut_static = compile_cuts(scene.cuts, slot_of, flex, n_modes, S, dtype)
     constrained = mask[:, None] & ~free  # locked or prescribed coordinates carry multipliers
     constrained[:, NDOF:] = False  # padded modes are neither free nor constrained: inert
     topo = Topology(
@@ -444,6 +449,7 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
         point_slot=np.array(point_slot, int), joint_slot=np.array(slot_of_joint, int),
         rotation_kind=("quat" if is_quat[mask].all() else "seq" if not is_quat[mask].any() else "mixed"),
         euler_joints=tuple((s, joint_names[body_of_slot[s]]) for s in np.nonzero(is_euler3)[0]),
+        **cut_static,
     )
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     return Model(
@@ -454,7 +460,8 @@ def compile_scene(scene: Scene, dtype=None) -> Model:
         modal_S1=f(mS1), modal_A=f(mA), modal_B=f(mB), modal_stiffness=f(mK), modal_damping=f(mC),
         strain_weight=f(sw), strain_axial=f(sa), strain_slope=f(ss), strain_nonlinear=f(snl),
         attach_disp=f(att_d), attach_rot=f(att_r),
-        point_modes=f(np.array(point_modes) if point_modes else np.zeros((0, 3, n))), topo=topo,
+        point_modes=f(np.array(point_modes) if point_modes else np.zeros((0, 3, n))), cut=cut_data,
+        topo=topo,
     )
 
 

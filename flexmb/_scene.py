@@ -383,6 +383,80 @@ def _effects(coords, stiffness, damping, rest, prescribed, joint="?"):
 
 
 # --------------------------------------------------------------------------------------------
+# Cut joints (closed loops)
+# --------------------------------------------------------------------------------------------
+
+# rotation patterns a cut joint can lock, by the free rotation slots of its Joint
+_CUT_ROTATIONS = {(False, False, False): "all", (True, False, False): "axis",
+                  (True, False, True): "cross", (True, True, True): "none"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Cut:
+    """A loop-closing (cut) joint (FORMULATION §6; Eqs. 23, 29).
+
+    ``joint`` is any joint of this module (:func:`Revolute`, :func:`Spherical`, :func:`General`,
+    ...): its ``parent`` (a body, or ``None`` for the inertial frame) carries the joint frame A
+    at ``joint.position`` / ``joint.orientation``; its ``child`` carries frame B at
+    ``position`` / ``orientation`` (child body frame). Instead of adding coordinates, the cut
+    joint constrains the pose of B relative to A: the coordinates the joint type locks must be
+    zero, i.e. with ``p = R_A^T (x_B - x_A)`` and ``R = R_A^T R_B`` (A's axes ``a_k``, the
+    columns of ``rot_axes``; ``t_k`` those of ``trans_axes``)
+
+        translations:  t_k . p = 0 for each locked translation k;
+        rotations:     all locked: vee(R - R^T)/2 = 0 (3 rows); one free axis a_1 (revolute):
+                       a_2 . R a_1 = a_3 . R a_1 = 0; two free a_1, a_3 (universal):
+                       a_1 . R a_3 = 0; three free: none.
+
+    ``baumgarte = (alpha, beta)``: the acceleration constraint is enforced as
+    ``gddot + 2 alpha gdot + beta^2 g = 0`` (Baumgarte stabilisation of position drift). The
+    default ``(10, 10)`` is critically damped with a 0.1 s time constant; ``(0, 0)`` switches it
+    off (drift then grows). Springs, dampers and prescribed motion are not allowed on a cut joint.
+    """
+
+    joint: Joint
+    position: Sequence[float] = (0.0, 0.0, 0.0)
+    orientation: Sequence[Sequence[float]] = ((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))
+    baumgarte: tuple[float, float] = (10.0, 10.0)
+
+    @property
+    def name(self) -> str:
+        return self.joint.name
+
+    @property
+    def rotation_lock(self) -> str:
+        return _CUT_ROTATIONS[tuple(bool(f) for f in self.joint.free[3:])]
+
+    def validated(self) -> "Cut":
+        if not isinstance(self.joint, Joint):
+            raise SceneError(f"cut joint: field 'joint' must be a Joint, got {type(self.joint).__name__}")
+        j = self.joint.validated()
+        where = f"cut joint '{j.name}'"
+        if j.stiffness or j.damping or j.prescribed or j.rest:
+            raise SceneError(f"{where}: springs, dampers, rest values and prescribed motion are not "
+                             "supported on a cut joint; put them on a tree joint of the loop")
+        if tuple(bool(f) for f in j.free[3:]) not in _CUT_ROTATIONS:
+            raise SceneError(f"{where}: field 'free': rotation pattern {j.free[3:]} is not one a cut "
+                             "joint can lock (use Revolute, Universal, Spherical, Fixed or General)")
+        pos = _finite_array(self.position, (3,), f"{where}: field 'position'")
+        R = _finite_array(self.orientation, (3, 3), f"{where}: field 'orientation'")
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+            raise SceneError(f"{where}: field 'orientation' is not a rotation matrix")
+        gains = _finite_array(self.baumgarte, (2,), f"{where}: field 'baumgarte'")
+        if np.any(gains < 0):
+            raise SceneError(f"{where}: field 'baumgarte' must be non-negative, got {gains.tolist()}")
+        c = dataclasses.replace(self, joint=j, position=pos, orientation=R, baumgarte=tuple(gains))
+        if c.n_constraints == 0:
+            raise SceneError(f"{where}: the joint locks nothing (a free joint cannot close a loop)")
+        return c
+
+    @property
+    def n_constraints(self) -> int:
+        rot = {"all": 3, "axis": 2, "cross": 1, "none": 0}[self.rotation_lock]
+        return 3 - sum(bool(f) for f in self.joint.free[:3]) + rot
+
+
+# --------------------------------------------------------------------------------------------
 # Gravity
 # --------------------------------------------------------------------------------------------
 
@@ -416,11 +490,13 @@ class CentralGravity:
 
 @dataclasses.dataclass(frozen=True)
 class Scene:
-    """Bodies, the joints that make them a tree (or forest), and gravity."""
+    """Bodies, the joints that make them a tree (or forest), gravity, and the cut joints
+    (:class:`Cut`) that close loops."""
 
     bodies: Sequence[Body]
     joints: Sequence[Joint]
     gravity: NoGravity | UniformGravity | CentralGravity = dataclasses.field(default_factory=NoGravity)
+    cuts: Sequence[Cut] = ()
 
     def validated(self) -> "Scene":
         """Check everything and return a normalised copy; raise :class:`SceneError` otherwise."""
@@ -449,6 +525,22 @@ class Scene:
             if j.name in jseen:
                 raise SceneError(f"duplicate joint name '{j.name}'")
             jseen.add(j.name)
+        cuts = []
+        for i, c in enumerate(self.cuts):
+            if not isinstance(c, Cut):
+                raise SceneError(f"scene: field 'cuts' entry {i} ({getattr(c, 'name', c)!r}) is a "
+                                 f"{type(c).__name__}, not a Cut (wrap the joint: Cut(Revolute(...)))")
+            c = c.validated()
+            if c.name in jseen:
+                raise SceneError(f"duplicate joint name '{c.name}' (a cut joint and another joint)")
+            jseen.add(c.name)
+            for field in ("parent", "child"):
+                b = getattr(c.joint, field)
+                if b is not None and b not in seen:
+                    raise SceneError(f"cut joint '{c.name}': unknown {field} body '{b}'")
+            if c.joint.parent == c.joint.child:
+                raise SceneError(f"cut joint '{c.name}': parent and child are the same body '{c.joint.child}'")
+            cuts.append(c)
         parent_of = {}
         for j in joints:
             if j.child not in seen:
@@ -498,10 +590,10 @@ class Scene:
             g = CentralGravity(mu, _finite_array(g.center, (3,), "gravity: field 'center'"))
         elif not isinstance(g, NoGravity):
             raise SceneError(f"gravity: unknown model {g!r}")
-        return Scene(bodies, joints, g)
+        return Scene(bodies, joints, g, tuple(cuts))
 
 
 __all__ = [
     "Body", "Joint", "Fixed", "Revolute", "Prismatic", "Universal", "Spherical", "Free",
-    "General", "NoGravity", "UniformGravity", "CentralGravity", "Scene", "SceneError",
+    "General", "Cut", "NoGravity", "UniformGravity", "CentralGravity", "Scene", "SceneError",
 ]

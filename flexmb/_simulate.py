@@ -35,6 +35,7 @@ import numpy as np
 
 from ._dynamics import Loads, energy, forward_dynamics
 from ._kinematics import kinematics, point_kinematics, position_derivative
+from ._loops import loop_residual_from_poses, project
 from ._model import Model, SceneError, State
 
 
@@ -61,6 +62,8 @@ class Trajectory(eqx.Module):
             ``[T, N, 3, 3]``; point_position, point_velocity: named points ``[T, P, 3]``.
         udot: accelerations ``[T, nv]``; reaction_force, reaction_torque: joint constraint
             wrenches ``[T, N, 3]`` (inertial frame); effort: applied joint efforts ``[T, nv]``.
+        cut_force, cut_torque: cut-joint wrenches on each cut's child at its frame B ``[T, C, 3]``;
+        loop_residual: the cut-constraint rows ``g`` ``[T, r]`` (position drift of closed loops).
         status: 0 on success, else a Diffrax result code; failed_at: time reached.
     """
 
@@ -81,6 +84,9 @@ class Trajectory(eqx.Module):
     status: jax.Array
     failed_at: jax.Array
     num_steps: jax.Array
+    cut_force: jax.Array
+    cut_torque: jax.Array
+    loop_residual: jax.Array
     names: tuple = eqx.field(static=True)
 
     @property
@@ -121,10 +127,14 @@ class Trajectory(eqx.Module):
         return self.body_position[..., i, :], self.body_attitude[..., i, :, :]
 
     def reaction(self, joint: str):
-        """``(force [T, 3], torque [T, 3])`` the joint exerts on its child body."""
-        names = self.names[1]
+        """``(force [T, 3], torque [T, 3])`` the joint exerts on its child body (for a cut
+        joint: at the child's frame B)."""
+        names, cuts = self.names[1], self.names[5]
+        if joint in cuts:
+            i = cuts.index(joint)
+            return self.cut_force[..., i, :], self.cut_torque[..., i, :]
         if joint not in names:
-            raise SceneError(f"trajectory: unknown joint '{joint}' (joints: {list(names)})")
+            raise SceneError(f"trajectory: unknown joint '{joint}' (joints: {list(names) + list(cuts)})")
         i = names.index(joint)
         return self.reaction_force[..., i, :], self.reaction_torque[..., i, :]
 
@@ -173,8 +183,10 @@ def _outputs(model: Model, ts, q, u, controls, args):
         kin = kinematics(model, s, t)
         pp, pv = point_kinematics(model, kin)
         sb = topo.slot_of_body
+        g = loop_residual_from_poses(model, kin.T, kin.D, kin.coords.q[:, 6:]) if topo.n_cut_rows \
+            else jnp.zeros(0, q.dtype)
         return e.kinetic, e.potential, kin.D[sb], kin.T[sb], pp, pv, d.udot, d.reaction_force, \
-            d.reaction_torque, d.effort
+            d.reaction_torque, d.effort, d.cut_force, d.cut_torque, g
 
     return jax.vmap(one)(ts, q, u)
 
@@ -188,7 +200,7 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
              adaptive: bool = True, rtol: float = 1e-8, atol: float = 1e-8, dtmin=None,
              max_steps: int = 100_000, controls: Controls | None = None, args=None,
              adjoint: diffrax.AbstractAdjoint | str = "checkpoint", progress: bool = False,
-             throw: bool = True, outputs: bool = True) -> Trajectory:
+             throw: bool = True, outputs: bool = True, projection: bool = False) -> Trajectory:
     """Integrate the scene from ``state`` at ``t0`` to ``t1``.
 
     Args:
@@ -206,6 +218,9 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
         throw: raise :class:`SimulationError` on failure; ``False`` returns the partial
             trajectory with ``status`` and ``failed_at``.
         outputs: also compute energies, poses, points and reactions at the saved times.
+        projection: closed loops only: project the state onto the constraint manifold
+            (:func:`flexmb.project`) at ``t0`` and at every saved time, restarting the solver
+            there (in addition to the cut joints' Baumgarte terms). Needs ``ts[0] == t0``.
     """
     model.check_state(state)
     dtype = state.u.dtype
@@ -235,10 +250,14 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
                                            force_dtmin=False if dtmin is not None else True)
     else:
         controller = diffrax.ConstantStepSize()
+    if projection and not model.topo.n_cut_rows:
+        raise SceneError("simulate: projection=True needs cut joints (the scene has no closed loop)")
+    if projection and not _is_traced(ts, t0) and float(ts[0]) != float(t0):
+        raise SceneError("simulate: projection=True needs ts[0] == t0 (the segments start at saved times)")
     traced = _is_traced(state, model, ts, t0, t1, args)
     meter = diffrax.TqdmProgressMeter() if (progress and not traced) else diffrax.NoProgressMeter()
     traj = _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args,
-                  adjoint, meter, throw and traced, outputs)
+                  adjoint, meter, throw and traced, outputs, projection)
     if throw and not traced:
         _raise_if_failed(int(traj.status), float(traj.failed_at), int(traj.num_steps), max_steps)
     return traj
@@ -246,19 +265,25 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
 
 @eqx.filter_jit
 def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args, adjoint,
-           meter, throw_traced, outputs):
+           meter, throw_traced, outputs, projection=False):
     dtype = state.u.dtype
     y0 = (state.q, state.u, jnp.zeros((), dtype))
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(vector_field(model, controls)), solver, t0, t1, dt0, y0, args=args,
-        saveat=diffrax.SaveAt(ts=ts, t1=True), stepsize_controller=controller, max_steps=max_steps,
-        adjoint=adjoint, throw=False, progress_meter=meter,
-    )
-    t_reached = sol.ts[-1]  # the t1 save holds where the solver stopped
-    q, u, w = (y[:-1] for y in sol.ys)
-    sol_ts = sol.ts[:-1]
+    term = diffrax.ODETerm(vector_field(model, controls))
+    if projection:
+        sol_ts, (q, u, w), t_reached, result_code, num_steps = _solve_projected(
+            model, term, solver, y0, ts, dt0, controller, max_steps, adjoint, args)
+    else:
+        sol = diffrax.diffeqsolve(
+            term, solver, t0, t1, dt0, y0, args=args,
+            saveat=diffrax.SaveAt(ts=ts, t1=True), stepsize_controller=controller,
+            max_steps=max_steps, adjoint=adjoint, throw=False, progress_meter=meter,
+        )
+        t_reached = sol.ts[-1]  # the t1 save holds where the solver stopped
+        q, u, w = (y[:-1] for y in sol.ys)
+        sol_ts = sol.ts[:-1]
+        result_code = jnp.asarray(sol.result._value, jnp.int32)
+        num_steps = sol.stats["num_steps"]
     finite = jnp.all(jnp.isfinite(q), -1) & jnp.all(jnp.isfinite(u), -1)
-    result_code = jnp.asarray(sol.result._value, jnp.int32)
     nonfinite = ~jnp.all(finite | ~jnp.isfinite(sol_ts))  # a saved state went NaN
     status = jnp.where(nonfinite & (result_code == 0), 99, result_code)
     last_finite = jnp.where(jnp.isfinite(sol_ts) & finite, sol_ts, -jnp.inf).max()
@@ -273,18 +298,53 @@ def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, control
     if outputs:
         safe_q = jnp.where(finite[:, None], q, jnp.asarray(state.q))
         safe_u = jnp.where(finite[:, None], u, 0.0)
-        K, P, Dpos, T, pp, pv, udot, rf, rt, eff = _outputs(model, ts, safe_q, safe_u, controls, args)
+        outs = _outputs(model, ts, safe_q, safe_u, controls, args)
         bad = ~finite
         nan = lambda a: jnp.where(bad.reshape((-1,) + (1,) * (a.ndim - 1)), jnp.nan, a)  # noqa: E731
-        K, P, Dpos, T, pp, pv, udot, rf, rt, eff = map(nan, (K, P, Dpos, T, pp, pv, udot, rf, rt, eff))
+        K, P, Dpos, T, pp, pv, udot, rf, rt, eff, cf, ct, g = map(nan, outs)
     else:
         e0 = jnp.zeros((ts.shape[0], 0), dtype)
         K = P = jnp.zeros(ts.shape, dtype)
-        Dpos = T = pp = pv = udot = rf = rt = eff = e0
+        Dpos = T = pp = pv = udot = rf = rt = eff = cf = ct = g = e0
     topo = model.topo
-    names = (topo.body_names, topo.joint_names, topo.point_names, topo.q_index, topo.v_index)
+    names = (topo.body_names, topo.joint_names, topo.point_names, topo.q_index, topo.v_index,
+             topo.cut_names)
     return Trajectory(ts, q, u, w, K, P, Dpos, T, pp, pv, udot, rf, rt, eff, status, failed_at,
-                      sol.stats["num_steps"], names)
+                      num_steps, cf, ct, g, names)
+
+
+def _solve_projected(model, term, solver, y0, ts, dt0, controller, max_steps, adjoint, args):
+    """Integrate saved time to saved time, projecting onto the loop constraints at each one."""
+    dtype = y0[1].dtype
+
+    def proj(q, u, t):
+        s = project(model, State(q, u), t)
+        return s.q, s.u
+
+    q0, u0 = proj(y0[0], y0[1], ts[0])
+
+    def segment(carry, tt):
+        y, ok, t_reached, steps = carry  # y: the last good state
+        ta, tb = tt
+        sol = diffrax.diffeqsolve(
+            term, solver, ta, tb, dt0, y, args=args, saveat=diffrax.SaveAt(t1=True),
+            stepsize_controller=controller, max_steps=max_steps, adjoint=adjoint, throw=False)
+        code = jnp.asarray(sol.result._value, jnp.int32)
+        q1, u1, w1 = (a[-1] for a in sol.ys)
+        q1, u1 = proj(q1, u1, tb)
+        finite = jnp.all(jnp.isfinite(q1)) & jnp.all(jnp.isfinite(u1))
+        code = jnp.where((code == 0) & ~finite, 99, code)
+        failed = (ok != 0) | (code != 0)
+        out = tuple(jnp.where(failed, jnp.asarray(jnp.nan, dtype), a) for a in (q1, u1, w1))
+        y = tuple(jnp.where(failed, a, b) for a, b in zip(y, (q1, u1, w1)))
+        ok = jnp.where(ok != 0, ok, code)
+        t_reached = jnp.where(failed, t_reached, tb)
+        return (y, ok, t_reached, steps + sol.stats["num_steps"]), out
+
+    init = ((q0, u0, y0[2]), jnp.asarray(0, jnp.int32), ts[0], jnp.asarray(0, jnp.int32))
+    (_, code, t_reached, steps), ys = jax.lax.scan(segment, init, (ts[:-1], ts[1:]))
+    ys = tuple(jnp.concatenate([a[None], b]) for a, b in zip((q0, u0, y0[2]), ys))
+    return ts, ys, t_reached, code, steps
 
 
 def _raise_if_failed(status, t_fail, steps, max_steps):
