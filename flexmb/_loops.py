@@ -285,13 +285,13 @@ def _jacobian_u(model, state, t):
 def _project_step(model, state, t, hold_mask, iters):
     """Fixed-iteration Gauss-Newton onto ``g = 0`` (minimum-norm corrections of the coordinates
     not held), then the exact velocity projection ``u -> u - G^+ gdot``."""
-    q = state.q
-    for _ in range(iters):
+
+    def newton(_, q):
         s = State(q, state.u)
         G = _jacobian_u(model, s, t) * hold_mask
-        g = loop_residual(model, s, t)
-        du = -jnp.linalg.pinv(G, rtol=1e-10) @ g
-        q = _retract(model, q, du)
+        return _retract(model, q, -jnp.linalg.pinv(G, rtol=1e-10) @ loop_residual(model, s, t))
+
+    q = jax.lax.fori_loop(0, iters, newton, state.q)
     s = State(q, state.u)
     G = _jacobian_u(model, s, t) * hold_mask
     u = state.u - jnp.linalg.pinv(G, rtol=1e-10) @ loop_velocity(model, s, t)

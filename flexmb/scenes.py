@@ -1,4 +1,4 @@
-"""Ready-made scenes: chains, balanced binary trees, stars and random trees.
+"""Ready-made scenes: chains, balanced binary trees, stars, random trees and a four-bar loop.
 
 Used by the demo, the benchmarks and the tests; each returns a :class:`flexmb.Scene`.
 """
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from ._scene import (
-    Body, Fixed, Free, General, Prismatic, Revolute, Scene, Spherical, UniformGravity, Universal,
+    Body, Cut, Fixed, Free, General, Prismatic, Revolute, Scene, Spherical, UniformGravity, Universal,
     NoGravity,
 )
 
@@ -132,6 +132,40 @@ def random_tree(n: int, seed=0, topology="random", kinds=JOINT_TYPES, root="free
         kind = root if i == 0 else kinds[int(rng.integers(0, len(kinds)))]
         joints.append(random_joint(kind, f"j{i}", parent, f"b{i}", rng))
     return Scene(bodies, joints, UniformGravity(gravity) if gravity is not None else NoGravity())
+
+
+def four_bar(a=1.0, b=3.0, c=2.5, d=3.0, crank_speed=None, gravity=9.81, mass=1.0,
+             flexible_coupler=None, cut="planar", baumgarte=(10.0, 10.0)) -> Scene:
+    """Planar four-bar linkage in the x-y plane (hinges about z): crank ``a`` hinged at the
+    origin, coupler ``b`` on the crank's tip, rocker ``c`` hinged at ``(d, 0, 0)``, the loop
+    closed by a cut joint ``"pin"`` between the coupler's tip and the rocker's tip. The defaults
+    (1, 3, 2.5, 3) are a Grashof crank-rocker. Links are uniform rods along their local x.
+
+    Args:
+        crank_speed: if given, the crank angle is prescribed as ``crank_speed * t``.
+        flexible_coupler: a :class:`flexmb.Beam` of length ``b`` to use as the coupler.
+        cut: ``"planar"`` locks the in-plane translations only (two rows; a planar loop's other
+            constraints are implied), ``"revolute"`` a full hinge (five rows: redundant here).
+    """
+    def rod(name, L):
+        return Body(name, mass, com=(L / 2, 0.0, 0.0),
+                    inertia=np.diag([1e-4 * mass, mass * L * L / 12, mass * L * L / 12]),
+                    points={f"{name}_tip": (L, 0.0, 0.0)})
+
+    coupler = flexible_coupler if flexible_coupler is not None else rod("coupler", b)
+    presc = (lambda t: crank_speed * t) if crank_speed is not None else None
+    joints = [Revolute("j_crank", None, "crank", (0.0, 0.0, 1.0), prescribed=presc),
+              Revolute("j_coupler", "crank", coupler.name, (0.0, 0.0, 1.0), position=(a, 0.0, 0.0)),
+              Revolute("j_rocker", None, "rocker", (0.0, 0.0, 1.0), position=(d, 0.0, 0.0))]
+    if cut == "planar":
+        cj = General("pin", coupler.name, "rocker", translations="z", rotations="xyz", position=(b, 0.0, 0.0))
+    elif cut == "revolute":
+        cj = Revolute("pin", coupler.name, "rocker", (0.0, 0.0, 1.0), position=(b, 0.0, 0.0))
+    else:
+        raise ValueError(cut)
+    g = UniformGravity((0.0, -gravity, 0.0)) if gravity else NoGravity()
+    return Scene([rod("crank", a), coupler, rod("rocker", c)], joints, g,
+                 cuts=[Cut(cj, position=(c, 0.0, 0.0), baumgarte=baumgarte)])
 
 
 def random_state(model, seed=0, scale=1.0):
