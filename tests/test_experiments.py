@@ -11,7 +11,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.mark.parametrize("script,args", [
-    ("scaling.py", ["--quick", "--sizes", "4", "6", "--vmap-sizes", "4", "--no-compare", "--repeats", "1"]),
+    ("scaling.py", ["--quick", "--sizes", "3", "--vmap-sizes", "3", "--no-compare", "--repeats", "1"]),
     ("profile.py", ["--quick", "--n", "4", "--batch", "8"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):

@@ -123,27 +123,33 @@ def _rotating_beam(omega, n_bend=3, n_axial=4, strain="nonlinear"):
     return fm.compile_scene(fm.Scene([beam], [hub]))
 
 
-def _spinning_frequencies(omega, linear=False, **kw):
-    """Flapwise (bend_z) and chordwise (bend_y) first frequencies about the steady stretched
-    state of a beam spinning at omega (axial equilibrium by Newton). ``linear`` switches the
-    strain model off through its leaf (same compiled program)."""
-    model = _rotating_beam(omega, **kw)
-    if linear:
-        model = eqx.tree_at(lambda m: m.strain_nonlinear, model, jnp.zeros_like(model.strain_nonlinear))
-    names = model.coordinate_names()
-    ax = np.array([i for i, (_, c) in enumerate(names) if c.startswith("axial")])
-    q = jnp.zeros(model.nq)
-    u = jnp.zeros(model.nv)
-    acc = lambda qa: fm.forward_dynamics(model, fm.State(q.at[ax].set(qa), u)).udot[ax]  # noqa: E731
-    qa = jnp.zeros(len(ax))
-    for _ in range(8):
-        qa = qa - jnp.linalg.solve(jax.jacfwd(acc)(qa), acc(qa))
-    q = q.at[ax].set(qa)
+@eqx.filter_jit
+def _axial_residual_and_jacobian(model, q, ax):
+    acc = lambda qa: fm.forward_dynamics(model, fm.State(q.at[ax].set(qa), jnp.zeros(model.nv))).udot[ax]  # noqa: E731
+    return acc(q[ax]), jax.jacfwd(acc)(q[ax])
 
+
+@eqx.filter_jit
+def _state_jacobian(model, x):
     def f(x):
         n = model.nv
         return jnp.concatenate([x[n:], fm.forward_dynamics(model, fm.State(x[:n], x[n:])).udot])
-    Jx = np.asarray(jax.jacfwd(f)(jnp.concatenate([q, u])))
+    return jax.jacfwd(f)(x)
+
+
+def _spinning_frequencies(model, linear=False):
+    """Flapwise (bend_z) and chordwise (bend_y) first frequencies about the steady stretched
+    state of a spinning beam (axial equilibrium by Newton). ``linear`` switches the strain
+    model off through its leaf (same compiled programs)."""
+    if linear:
+        model = eqx.tree_at(lambda m: m.strain_nonlinear, model, jnp.zeros_like(model.strain_nonlinear))
+    names = model.coordinate_names()
+    ax = jnp.asarray([i for i, (_, c) in enumerate(names) if c.startswith("axial")])
+    q = jnp.zeros(model.nq)
+    for _ in range(8):
+        r, Jr = _axial_residual_and_jacobian(model, q, ax)
+        q = q.at[ax].add(-jnp.linalg.solve(Jr, r))
+    Jx = np.asarray(_state_jacobian(model, jnp.concatenate([q, jnp.zeros(model.nv)])))
     out = {}
     for kind in ("bend_y", "bend_z"):
         idx = np.array([i for i, (_, c) in enumerate(names) if c.startswith(kind)])
@@ -160,13 +166,14 @@ def test_rotating_cantilever_southwell_stiffening():
     less (w^2 ~ w0^2 + (S - 1) Omega^2: the centrifugal softening of in-plane motion)."""
     w0 = (CF_BETA_L[0] / L) ** 2 * np.sqrt(E * I / (RHO * A))
     Om = 0.5 * w0  # Southwell's relation is the small-spin limit (S drifts down at higher spin)
-    f = _spinning_frequencies(Om)
+    model = _rotating_beam(Om)
+    f = _spinning_frequencies(model)
     S_flap = (f["bend_z"] ** 2 - w0**2) / Om**2
     S_chord = (f["bend_y"] ** 2 - w0**2) / Om**2
     assert abs(S_flap - 1.193) < 0.01, S_flap
     assert abs(S_chord - 0.193) < 0.01, S_chord
     # the linear strain has no stiffening: the flapwise frequency stays put
-    f_lin = _spinning_frequencies(Om, linear=True)
+    f_lin = _spinning_frequencies(model, linear=True)
     assert abs(f_lin["bend_z"] / w0 - 1) < 1e-2
 
 

@@ -92,19 +92,21 @@ def test_prescribed_hub_follows_law():
 
 
 def test_failure_modes_are_loud(pendulum):
+    # calls share compiled programs: same save grid, dtmin given as an array throughout
     s = pendulum.state(q={"pivot": {"angle": 1.0}})
+    kw = dict(n_save=11, dtmin=1e-8)
     with pytest.raises(fm.SimulationError, match=r"failed at t = .* step limit"):
-        fm.simulate(pendulum, s, 5.0, max_steps=4)
-    tr = fm.simulate(pendulum, s, 5.0, max_steps=4, throw=False, n_save=11)
+        fm.simulate(pendulum, s, 5.0, max_steps=4, **kw)
+    tr = fm.simulate(pendulum, s, 5.0, max_steps=4, throw=False, **kw)
     assert int(tr.status) != 0 and 0.0 < float(tr.failed_at) < 5.0
     assert np.isfinite(np.asarray(tr.q[0])).all() and np.isnan(np.asarray(tr.q[-1])).all()
     # a control law that blows up: the state becomes non-finite at t = 0.5
     blow = lambda t, s, a: fm.Loads(effort=jnp.where(t > 0.5, jnp.inf, 0.0) * jnp.ones(1))  # noqa: E731
     with pytest.raises(fm.SimulationError, match=r"failed at t = 0\.5.*(NaN|non-finite|collapsed|step)"):
-        fm.simulate(pendulum, s, 1.0, controls=blow, dtmin=1e-8)
-    # step-size collapse below dtmin
+        fm.simulate(pendulum, s, 1.0, controls=blow, **kw)
+    # step-size collapse below dtmin (the control law is inactive before t = 0.5)
     with pytest.raises(fm.SimulationError, match="step size collapsed"):
-        fm.simulate(pendulum, s, 1.0, rtol=1e-14, atol=1e-14, dtmin=0.05)
+        fm.simulate(pendulum, s, 0.4, controls=blow, rtol=1e-14, atol=1e-14, n_save=11, dtmin=0.05)
 
 
 def test_vmap_equals_loop(pendulum):
