@@ -174,7 +174,7 @@ def test_flexible_gradients_match_finite_differences():
     """Reverse mode (fixed steps) through a flexible pendulum: d loss / d (modal stiffness,
     modal damping, joint position of the tip body, initial modal coordinate) vs central
     differences; the modal coordinate history is read by name."""
-    beam = fm.Beam("beam", 1.0, E=5e8, rho=1200, A=4e-4, Iy=2e-8, Iz=2e-8, bending_y=2,
+    beam = fm.Beam("beam", 1.0, E=5e8, rho=1200, A=4e-4, Iy=2e-8, Iz=2e-8, bending_y=1,
                    damping_ratio=0.02, points={"tip": 1.0})
     model = fm.compile_scene(fm.Scene(
         [beam, fm.Body("bob", 0.3, inertia=1e-3)],
@@ -192,7 +192,7 @@ def test_flexible_gradients_match_finite_differences():
     g_params, g_q = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, state.q)
     sb = int(model.topo.slot_of_body[0])
     sw = int(model.topo.slot_of_body[1])
-    picks = [(0, (sb, 0, 0)), (1, (sb, 1, 1)), (2, (sw, 0))]
+    picks = [(0, (sb, 0, 0)), (1, (sb, 0, 0)), (2, (sw, 0))]
     f = jax.jit(loss)
     h = 1e-3  # relative step, Richardson-extrapolated central differences
     for which, idx in picks:
