@@ -67,8 +67,8 @@ def main():
     model = fm.compile_scene(scenes.four_bar())
     s0 = initial_state(model)
     cases = [(0.0, False), (1.0, False), (10.0, False), (100.0, False), (0.0, True)]
-    if args.quick:
-        cases = [(0.0, False), (10.0, False), (0.0, True)]
+    if args.quick:  # one compiled program (the gains are array leaves)
+        cases = [(0.0, False), (10.0, False)]
     os.makedirs(args.out, exist_ok=True)
     runs = []
     for gains, proj in cases:

@@ -13,6 +13,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 @pytest.mark.parametrize("script,args", [
     ("scaling.py", ["--quick", "--sizes", "3", "--vmap-sizes", "3", "--no-compare", "--repeats", "1"]),
     ("profile.py", ["--quick", "--n", "4", "--batch", "8"]),
+    ("loops.py", ["--quick", "--t-end", "1.0"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]
