@@ -336,7 +336,8 @@ def rank_check(model: Model, G, tol=1e-9):
     raise SceneError(
         f"cut joints: the loop constraints are redundant (rank {rank} of {G.shape[0]} rows); the "
         f"dependent rows are {rows}. Lock fewer coordinates at the cut (e.g. a planar loop closes "
-        "with General(..., translations='z', rotations='xyz') or a Spherical cut, not a Revolute)")
+        "with General(..., translations='z', rotations='xyz'), which locks only the two in-plane "
+        "translations; a Revolute or Spherical cut over-constrains it)")
 
 
 def assemble(model: Model, state: State, t=0.0, hold=(), tol: float = 1e-10,
