@@ -92,11 +92,7 @@ def _system(model: Model, state: State, t, loads):
         from ._loops import loop_residual_from_poses
 
         def g_of(x):
-            Tb, Db, dlb = pose_fn(x)
-            Ts = jnp.zeros((topo.S, 3, 3), x.dtype).at[sb].set(Tb)
-            Ds = jnp.zeros((topo.S, 3), x.dtype).at[sb].set(Db)
-            ms = jnp.zeros((topo.S, nd - NDOF), x.dtype).at[sb].set(dlb)
-            return loop_residual_from_poses(model, Ts, Ds, ms)
+            return loop_residual_from_poses(model, *_slot_order(topo, *pose_fn(x)))
 
         g = g_of(x0)
         Gx = jax.jacfwd(g_of)(x0)
@@ -105,7 +101,7 @@ def _system(model: Model, state: State, t, loads):
         # explicit time dependence of g through prescribed coordinates: x(t) moves along xd0,
         # whose prescribed entries are the prescribed rates, so quad already holds it
         cut = (g, gdot, Gx, quad)
-    return M, F, Q, V, cons, a_c, eff, (T, D), cut
+    return M, F, Q, V, cons, a_c, eff, (T, D, x0.reshape(N, nd)[:, NDOF:]), cut
 
 
 @eqx.filter_jit
@@ -126,7 +122,7 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
     """Reference forward dynamics by assembling ``M`` and ``F`` and solving densely."""
     model.check_state(state)
     topo = model.topo
-    M, F, Q, V, cons, a_c, eff, (T, D), cut = _system(model, state, t, loads)
+    M, F, Q, V, cons, a_c, eff, poses_b, cut = _system(model, state, t, loads)
     n = M.shape[0]
     ci = np.nonzero(cons)[0]
     fi = np.nonzero(~cons)[0]
@@ -161,11 +157,7 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
         else:
             raise SceneError(f"dense_forward_dynamics: unknown method '{method}' (cholesky or kkt)")
         lam = jnp.zeros(n, M.dtype).at[ci].set((M @ xdd + F - Q - Gx.T @ lam_c)[ci])
-        sb = topo.slot_of_body
-        Ts = jnp.zeros((topo.S, 3, 3), M.dtype).at[sb].set(T)
-        Ds = jnp.zeros((topo.S, 3), M.dtype).at[sb].set(D)
-        ms = jnp.zeros((topo.S, topo.ndof - NDOF), M.dtype).at[sb].set(_modes(model, state, t))
-        cut_f, cut_t = cut_wrench(model, Ts, Ds, ms, lam_c)
+        cut_f, cut_t = cut_wrench(model, *_slot_order(topo, *poses_b), lam_c)
     elif method == "cholesky":
         rhs = (Q - F)[fi] - M[np.ix_(fi, ci)] @ a_c[ci]
         chol = jsl.cho_factor(M[np.ix_(fi, fi)])
@@ -195,8 +187,9 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
     return Dynamics(udot, xdd.reshape(N, nd), lam_b, w[:, :3], w[:, 3:], eff, cut_f, cut_t)
 
 
-def _modes(model, state, t):
-    """Modal coordinates per body ``[N, n]`` (scene order)."""
-    c = joint_coordinates(model, state, t)
-    return c.q[model.topo.slot_of_body, NDOF:]
 
+def _slot_order(topo, T, D, modes):
+    """Scene-order poses and modal coordinates ``[N, ...]`` scattered into slots ``[S, ...]``."""
+    sb = topo.slot_of_body
+    put = lambda a: jnp.zeros((topo.S,) + a.shape[1:], a.dtype).at[sb].set(a)  # noqa: E731
+    return put(T), put(D), put(modes)

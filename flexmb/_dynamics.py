@@ -285,7 +285,7 @@ def _cut_solve(model, tm, W, qdd_p):
         "flexmb.assemble names the dependent rows")
     lam_c = jnp.linalg.solve(A, b)
     coef = jnp.concatenate([jnp.ones(1, b.dtype), lam_c])
-    return qdd @ coef, lam @ coef, lam_c, ct
+    return qdd @ coef, lam @ coef, lam_c
 
 
 @eqx.filter_jit
@@ -302,7 +302,7 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
     if topo.n_cut_rows:
         from ._loops import cut_wrench
 
-        qdd, lam, lam_c, _ = _cut_solve(model, tm, W, qdd_p)
+        qdd, lam, lam_c = _cut_solve(model, tm, W, qdd_p)
         cut_f, cut_t = cut_wrench(model, tm.kin.T, tm.kin.D, tm.kin.coords.q[:, NDOF:], lam_c)
     else:
         qdd, _, lam = _tree_solve(topo, tm, W, tm.z[..., None], qdd_p[..., None])

@@ -131,14 +131,19 @@ def _ground(x, identity):
     return jnp.concatenate([x, identity[None]], 0)
 
 
+def _poses_with_ground(T, D, modes):
+    """Per-slot poses and modal coordinates with one extra slot ``S`` for the inertial frame
+    (identity attitude, zero position, no modes), which a cut's missing parent points at."""
+    dtype = D.dtype
+    return (_ground(T, jnp.eye(3, dtype=dtype)), _ground(D, jnp.zeros(3, dtype)),
+            _ground(modes, jnp.zeros(modes.shape[-1], dtype)))
+
+
 def loop_residual_from_poses(model: Model, T, D, modes):
     """Active constraint rows ``g`` ``[n_rows]`` from per-slot poses ``T [S,3,3]``, ``D [S,3]``
     and modal coordinates ``[S, n]`` (the inertial frame stands in for a missing parent)."""
     topo = model.topo
-    dtype = D.dtype
-    Tx = _ground(T, jnp.eye(3, dtype=dtype))
-    Dx = _ground(D, jnp.zeros(3, dtype))
-    mx = _ground(modes, jnp.zeros(modes.shape[-1], dtype))
+    Tx, Dx, mx = _poses_with_ground(T, D, modes)
     a, b = topo.cut_slot_a, topo.cut_slot_b
 
     def one(c, Ta, Da, da, Tb, Db, db):
@@ -165,9 +170,7 @@ def cut_terms(model: Model, kin) -> CutTerms:
     topo = model.topo
     dtype = kin.D.dtype
     nd = topo.ndof
-    Tx = _ground(kin.T, jnp.eye(3, dtype=dtype))
-    Dx = _ground(kin.D, jnp.zeros(3, dtype))
-    mx = _ground(kin.coords.q[:, NDOF:], jnp.zeros(nd - NDOF, dtype))
+    Tx, Dx, mx = _poses_with_ground(kin.T, kin.D, kin.coords.q[:, NDOF:])
     vx = _ground(kin.v, jnp.zeros(nd, dtype))
     ax = _ground(kin.a, jnp.zeros(nd, dtype))
     a, b = topo.cut_slot_a, topo.cut_slot_b
@@ -224,9 +227,7 @@ def cut_wrench(model: Model, T, D, modes, lam_rows):
     topo = model.topo
     dtype = D.dtype
     C = len(topo.cut_names)
-    Tx = _ground(T, jnp.eye(3, dtype=dtype))
-    Dx = _ground(D, jnp.zeros(3, dtype))
-    mx = _ground(modes, jnp.zeros(modes.shape[-1], dtype))
+    Tx, Dx, mx = _poses_with_ground(T, D, modes)
     a, b = topo.cut_slot_a, topo.cut_slot_b
     lam = jnp.zeros((C, len(ROW_NAMES)), dtype).at[topo.cut_row_cut, topo.cut_row_k].set(lam_rows)
 

@@ -22,8 +22,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from typing import TYPE_CHECKING
+
 from ._rotation import matrix_to_quat
 from ._scene import CentralGravity, NoGravity, Scene, SceneError, UniformGravity
+
+if TYPE_CHECKING:
+    from ._loops import CutData
 
 NDOF = 6  # rigid joint coordinates per body; a body's modal coordinates follow them
 
