@@ -7,6 +7,10 @@ order-N dynamics (:mod:`._dynamics`) with the dense reference (:mod:`._dense`) -
 in :mod:`._deformation`.
 """
 
+from ._xla import apply_xla_defaults as _apply_xla_defaults
+
+_apply_xla_defaults()
+
 from ._deformation import beam_strain, deflections, modal_energies
 from ._flexible import Beam, FlexData, ModalBody, Plate, Tether
 from ._dense import dense_bias, dense_forward_dynamics, dense_mass_matrix

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._energy import body_energy_terms, joint_generalized_forces, spring_energy
+from ._linalg import mm, mtv, mv, spd_inverse, transpose
 from ._kinematics import SCAN_UNROLL, Kinematics, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
 
@@ -80,20 +81,6 @@ class Dynamics(eqx.Module):
                 for s, k, _, j, c in model.topo.prescribed}
 
 
-def spd_inverse(A):
-    """Inverse of a batch of small symmetric positive definite matrices by unrolled
-    Gauss-Jordan elimination (no pivoting is needed for SPD). Plain elementwise ops that XLA
-    fuses, instead of a LAPACK call per scan step."""
-    n = A.shape[-1]
-    eye = jnp.eye(n, dtype=A.dtype)
-    M = jnp.concatenate([A, jnp.broadcast_to(eye, A.shape)], -1)
-    rows = jnp.arange(n)[:, None]
-    for k in range(n):
-        piv = M[..., k:k + 1, :] / M[..., k:k + 1, k:k + 1]
-        M = jnp.where(rows == k, piv, M - M[..., :, k:k + 1] * piv)
-    return M[..., n:]
-
-
 def _parent_index(topo):
     return np.where(topo.parent < topo.S, topo.parent, topo.S)
 
@@ -101,13 +88,13 @@ def _parent_index(topo):
 def apply_J_inv(topo, G, H, x):
     """``(J^{-1} x)_j = G_j x_j + H_j x_p`` (Eq. 22: diagonal and parent blocks only)."""
     xp = jnp.concatenate([x, jnp.zeros((1, x.shape[-1]), x.dtype)])[_parent_index(topo)]
-    return jnp.einsum("sij,sj->si", G, x) + jnp.einsum("sij,sj->si", H, xp)
+    return mv(G, x) + mv(H, xp)
 
 
 def apply_J_inv_T(topo, G, H, w):
     """``(J^{-T} w)_j = G_j^T w_j + sum_children H_c^T w_c``."""
-    own = jnp.einsum("sji,sj->si", G, w)
-    up = jnp.einsum("sji,sj->si", H, w)
+    own = mtv(G, w)
+    up = mtv(H, w)
     acc = jnp.zeros((topo.S + 1, w.shape[-1]), w.dtype).at[_parent_index(topo)].add(up)
     return own + acc[:-1]
 
@@ -183,7 +170,7 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
     Mt, y, _, _ = jax.vmap(lambda s, T, D, v, a, d: body_energy_terms(model, s, T, D, v, a, d))(
         jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
     G = kin.G
-    H = -G @ kin.Rn
+    H = -mm(G, kin.Rn)
     eslots, _ = _effort_slots(model, loads, dtype)
     Qq = joint_generalized_forces(model, kin.coords, eslots)
     z = apply_J_inv_T(topo, G, H, Qq) + external_qt_forces(model, kin, loads) - y
@@ -210,14 +197,14 @@ def _eliminate(topo, Mt, G, H, r, m):
         Kc, sc = carry
         Mt_l, G_l, H_l, r_l, m_l, pw_l, hp_l = xs
         What = spd_inverse(Mt_l + Kc)
-        GW = G_l @ What
-        mm = m_l[:, :, None] * m_l[:, None, :]
-        Dhat = mm * (GW @ jnp.swapaxes(G_l, -1, -2)) + (1.0 - m_l)[:, :, None] * eye
-        Dinv = spd_inverse(Dhat) * mm
-        rhat = m_l[..., None] * (r_l - GW @ sc)
-        HtD = jnp.swapaxes(H_l, -1, -2) @ Dinv
-        Kup = HtD @ H_l
-        sup = HtD @ rhat
+        GW = mm(G_l, What)
+        mask2 = m_l[:, :, None] * m_l[:, None, :]
+        Dhat = mask2 * mm(GW, transpose(G_l)) + (1.0 - m_l)[:, :, None] * eye
+        Dinv = spd_inverse(Dhat) * mask2
+        rhat = m_l[..., None] * (r_l - mm(GW, sc))
+        HtD = mm(transpose(H_l), Dinv)
+        Kup = mm(HtD, H_l)
+        sup = mm(HtD, rhat)
         keep = hp_l[:, None, None]
         Kp = jnp.zeros((W + 1, n, n), dtype).at[pw_l].add(jnp.where(keep, Kup, 0.0))[:W]
         sp = jnp.zeros((W + 1, n, k), dtype).at[pw_l].add(jnp.where(keep, sup, 0.0))[:W]
@@ -231,8 +218,8 @@ def _eliminate(topo, Mt, G, H, r, m):
     def fwd(xp_all, xs):
         What_l, Dinv_l, rhat_l, sc_l, G_l, H_l, m_l, pw_l = xs
         xp = jnp.concatenate([xp_all, jnp.zeros((1, n, k), dtype)])[pw_l]
-        lam = Dinv_l @ (rhat_l - m_l[..., None] * (H_l @ xp))
-        x = What_l @ (jnp.swapaxes(G_l, -1, -2) @ lam + sc_l)
+        lam = mm(Dinv_l, rhat_l - m_l[..., None] * mm(H_l, xp))
+        x = mm(What_l, mm(transpose(G_l), lam) + sc_l)
         return x, (lam, x)
 
     _, (lam, x) = jax.lax.scan(
@@ -243,7 +230,7 @@ def _eliminate(topo, Mt, G, H, r, m):
 
 def _reactions(model, kin, G, lam):
     """Constraint wrench on each body from its joint: ``G_j^T C_j Lambda_j`` in q^t space."""
-    w = jnp.einsum("sji,sj->si", G, lam)
+    w = mtv(G, lam)
     s = model.topo.slot_of_body
     return w[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], w[s, 3:6])
 
@@ -252,7 +239,7 @@ def _tree_solve(topo, tm, W, Z, a_c):
     """Tree forward dynamics for ``k`` right-hand sides at once: q^t-space forces ``Z``
     [S,n,k] and constrained-coordinate accelerations ``a_c`` [S,n,k]. Returns ``qddot``,
     ``J qddot`` and the tree multipliers, each [S,n,k]."""
-    WZ = W @ Z
+    WZ = mm(W, Z)
     qdd0 = jax.vmap(lambda x: apply_J_inv(topo, tm.G, tm.H, x), -1, -1)(WZ)
     m = jnp.asarray(topo.constrained, Z.dtype)
     lam, x = _eliminate(topo, tm.Mt, tm.G, tm.H, m[..., None] * (a_c - qdd0), m)
@@ -326,13 +313,13 @@ def apply_J_T(topo, Rn, R, w):
     def back(acc, xs):
         Rn_l, w_l, pw_l = xs
         z = w_l + acc
-        up = jnp.einsum("wji,wj->wi", Rn_l, z)
+        up = mtv(Rn_l, z)
         acc_p = jnp.zeros((W + 1, n), w.dtype).at[pw_l].add(up)[:W]
         return acc_p, z
 
     _, z = jax.lax.scan(back, jnp.zeros((W, n), w.dtype), (lv(Rn), lv(w), pw), reverse=True,
                         unroll=SCAN_UNROLL)
-    return jnp.einsum("sji,sj->si", R, z.reshape(topo.S, n))
+    return mtv(R, z.reshape(topo.S, n))
 
 
 @eqx.filter_jit
@@ -355,11 +342,11 @@ def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | Non
     src = topo.v_source
     if topo.nv:
         qdd = qdd.at[src[:, 0], src[:, 1]].set(udot)
-    Jqdd = linear_sweep(topo, tm.kin.Rn, jnp.einsum("sij,sj->si", tm.kin.R, qdd))
+    Jqdd = linear_sweep(topo, tm.kin.Rn, mv(tm.kin.R, qdd))
     eslots, eff_in = _effort_slots(model, loads, qdd.dtype)
     Qq = joint_generalized_forces(model, tm.kin.coords, eslots)
     ext = external_qt_forces(model, tm.kin, loads)
-    tau = apply_J_T(topo, tm.kin.Rn, tm.kin.R, jnp.einsum("sij,sj->si", tm.Mt, Jqdd) + tm.y - ext) - Qq
+    tau = apply_J_T(topo, tm.kin.Rn, tm.kin.R, mv(tm.Mt, Jqdd) + tm.y - ext) - Qq
     m = jnp.asarray(topo.constrained, tau.dtype)
     lam = m * tau
     effort = (tau[src[:, 0], src[:, 1]] if topo.nv else jnp.zeros(0, tau.dtype)) + eff_in

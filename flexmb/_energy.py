@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from ._model import NDOF, Model
+from ._linalg import mm, mv
 from ._rotation import expm2, quat_multiply, skew
 
 
@@ -37,8 +38,8 @@ def second_moment(mass, com, inertia):
 def kinetic_energy(mass, com, inertia, D, T, Ddot, Tdot):
     """Eq. 16 for one rigid body, from its pose and pose rates."""
     J2 = second_moment(mass, com, inertia)
-    return (0.5 * mass * Ddot @ Ddot + Ddot @ (Tdot @ (mass * com))
-            + 0.5 * jnp.trace(Tdot @ J2 @ Tdot.T))
+    return (0.5 * mass * jnp.sum(Ddot * Ddot) + jnp.sum(Ddot * mv(Tdot, mass * com))
+            + 0.5 * jnp.sum(mm(Tdot, J2) * Tdot))
 
 
 def flexible_kinetic_energy(mass, com, inertia, S1, A, B, pad, D, T, delta, Ddot, Tdot, deltadot):
@@ -94,7 +95,7 @@ def strain_energy(model: Model, s, delta):
 def gravity_potential(gravity, mass, com, inertia, D, T):
     """Gravitational potential of one body (uniform or central field)."""
     if gravity.kind == "uniform":
-        return -mass * gravity.g @ (D + T @ com)
+        return -mass * jnp.sum(gravity.g * (D + mv(T, com)))
     if gravity.kind == "central":
         rho_v = D + T @ com - gravity.center
         rho = jnp.sqrt(rho_v @ rho_v)
@@ -146,7 +147,7 @@ def body_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
     """
 
     def pose(qt):
-        return qt[:3], T0 @ expm2(qt[3:6]), qt[6:]
+        return qt[:3], mm(T0, expm2(qt[3:6])), qt[6:]
 
     def K(qt, qtd):
         (D, T, dl), (Dd, Td, dld) = jax.jvp(pose, (qt,), (qtd,))
@@ -188,8 +189,9 @@ def chart_mass_matrix(model: Model, s, T0, delta=None):
     else:
         sv, J = m * c, second_moment(m, c, I)
     Io = jnp.trace(J) * eye - J
-    top = jnp.concatenate([m * eye, -T0 @ skew(sv)], 1)
-    mid = jnp.concatenate([(-T0 @ skew(sv)).T, Io], 1)
+    TS = -mm(T0, skew(sv))
+    top = jnp.concatenate([m * eye, TS], 1)
+    mid = jnp.concatenate([TS.T, Io], 1)
     if not model.topo.n_modes:
         return jnp.concatenate([top, mid], 0)
     Y = A + jnp.einsum("k,klij->ijl", delta, B)  # integral rho Phi_l^T dm  [3, 3, n]

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._linalg import mm, mtv, mv
 from ._model import Model, State
 from ._rotation import axis_rotation, chart_of, expm2, inverse3, quat_to_matrix, rotvec_to_matrix, skew
 
@@ -90,15 +91,15 @@ def relative_transform(model: Model, s, qj, quat, delta_p=None):
     R_J = model.joint_orientation[s]
     p_J = model.joint_position[s]
     if delta_p is not None and model.topo.n_modes:
-        p_J = p_J + model.attach_disp[s] @ delta_p
-        R_J = rotvec_to_matrix(model.attach_rot[s] @ delta_p) @ R_J
-    d = p_J + R_J @ (A_t @ qj[:3])
+        p_J = p_J + mv(model.attach_disp[s], delta_p)
+        R_J = mm(rotvec_to_matrix(mv(model.attach_rot[s], delta_p)), R_J)
+    d = p_J + mv(R_J, mv(A_t, qj[:3]))
     eta = qj[3:6]
     R_rel = select_rotation(
-        model, s, lambda: quat_to_matrix(quat) @ expm2(eta),
-        lambda: (axis_rotation(A_r[:, 0], eta[0]) @ axis_rotation(A_r[:, 1], eta[1])
-                 @ axis_rotation(A_r[:, 2], eta[2])))
-    return d, R_J @ R_rel
+        model, s, lambda: mm(quat_to_matrix(quat), expm2(eta)),
+        lambda: mm(mm(axis_rotation(A_r[:, 0], eta[0]), axis_rotation(A_r[:, 1], eta[1])),
+                   axis_rotation(A_r[:, 2], eta[2])))
+    return d, mm(R_J, R_rel)
 
 
 def parent_modes(topo, qj):
@@ -152,8 +153,8 @@ def poses(model: Model, qj, quat):
         d_l, R_l, pw = xs
         Tp = jnp.concatenate([Tp_all, jnp.eye(3, dtype=dtype)[None]], 0)[pw]
         Dp = jnp.concatenate([Dp_all, jnp.zeros((1, 3), dtype)], 0)[pw]
-        T = Tp @ R_l
-        D = Dp + jnp.einsum("wij,wj->wi", Tp, d_l)
+        T = mm(Tp, R_l)
+        D = Dp + mv(Tp, d_l)
         return (T, D), (T, D)
 
     init = (jnp.tile(jnp.eye(3, dtype=dtype), (W, 1, 1)), jnp.zeros((W, 3), dtype))
@@ -170,7 +171,7 @@ def linear_sweep(topo, B, x, reverse=False):
     def step(yp_all, xs):
         B_l, x_l, pw = xs
         yp = jnp.concatenate([yp_all, jnp.zeros((1, n), x.dtype)], 0)[pw]
-        y = jnp.einsum("wij,wj->wi", B_l, yp) + x_l
+        y = mv(B_l, yp) + x_l
         return y, y
 
     _, y = jax.lax.scan(step, jnp.zeros((W, n), x.dtype),
@@ -209,15 +210,15 @@ def _joint_blocks(model: Model, s, Tp0, qj, qd, quat, vp):
                          lambda: jax.jacfwd(lambda ed: _sequence_rates(A_r, eta, ed))(etad))
     Jdot = select_rotation(model, s, lambda: jnp.zeros(3, dtype),
                            lambda: jax.jvp(lambda e: _sequence_rates(A_r, e, etad), (eta,), (etad,))[1])
-    P = Tp0 @ R_J @ A_t
+    P = mm(mm(Tp0, R_J), A_t)
     Z = jnp.zeros((3, 3), dtype)
-    Rn = jnp.block([[jnp.eye(3, dtype=dtype), -Tp0 @ skew(d)], [Z, C.T]])
+    Rn = jnp.block([[jnp.eye(3, dtype=dtype), -mm(Tp0, skew(d))], [Z, C.T]])
     R = jnp.block([[P, Z], [Z, Jr]])
     G = jnp.block([[P.T, Z], [Z, inverse3(Jr)]])
     w = vp[3:6]
-    ddot = R_J @ (A_t @ qd[:3])
-    bD = Tp0 @ (jnp.cross(w, jnp.cross(w, d)) + 2.0 * jnp.cross(w, ddot))
-    bpsi = jnp.cross(C.T @ w, Jr @ etad) + Jdot
+    ddot = mv(R_J, mv(A_t, qd[:3]))
+    bD = mv(Tp0, jnp.cross(w, jnp.cross(w, d)) + 2.0 * jnp.cross(w, ddot))
+    bpsi = jnp.cross(mtv(C, w), mv(Jr, etad)) + Jdot
     return Rn, R, G, jnp.concatenate([bD, bpsi])
 
 
@@ -237,7 +238,7 @@ def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
     blocks = jax.vmap(lambda s, Tp0, qj, qd, qu: _joint_blocks(model, s, Tp0, qj, qd, qu, zero6)[:2])
     Rn, R = blocks(S, Tp, c.q, c.qd, c.quat)
     Rn = jnp.where(root[:, None, None], 0.0, Rn)
-    v = linear_sweep(topo, Rn, jnp.einsum("sij,sj->si", R, c.qd))
+    v = linear_sweep(topo, Rn, mv(R, c.qd))
     vp = _gather_parent(topo, v, zero6)
     _, _, G, b = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))(
         S, Tp, c.q, c.qd, c.quat, vp)
@@ -250,9 +251,9 @@ def _phi(model, s, T0, Tp0, qtp, qj, quat):
     coordinates: ``q^t = (D, psi, delta)``; ``delta_j`` passes through, ``delta_p`` moves and
     turns the joint frame (:func:`relative_transform`)."""
     d, Rrel = relative_transform(model, s, qj, quat, qtp[6:])
-    Tp = Tp0 @ expm2(qtp[3:6])
-    D = qtp[:3] + Tp @ d
-    psi = chart_of(T0, Tp @ Rrel)
+    Tp = mm(Tp0, expm2(qtp[3:6]))
+    D = qtp[:3] + mv(Tp, d)
+    psi = chart_of(T0, mm(Tp, Rrel))
     return jnp.concatenate([D, psi, qj[6:]])
 
 
@@ -275,7 +276,7 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
     Rn, R = jax.vmap(blocks)(S, T, Tp, Dp, dp, c.q, c.quat)
     root = jnp.asarray(topo.parent >= topo.S)
     Rn = jnp.where(root[:, None, None], 0.0, Rn)
-    v = linear_sweep(topo, Rn, jnp.einsum("sij,sj->si", R, c.qd))
+    v = linear_sweep(topo, Rn, mv(R, c.qd))
     vp = _gather_parent(topo, v, jnp.zeros(nd, dtype))
 
     def second(s, T0, Tp0, Dp0, dp0, qj, quat, vp, qd):

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from ._linalg import mm
+
 
 def skew(v):
     """Cross-product matrix ``[v]x`` with ``[v]x w = v x w``."""
@@ -40,18 +42,18 @@ def vee(S):
 def expm2(psi):
     """Second-order exponential ``I + [psi] + [psi]^2 / 2`` (exact to 2nd order at psi = 0)."""
     S = skew(psi)
-    return jnp.eye(3, dtype=psi.dtype) + S + 0.5 * S @ S
+    return jnp.eye(3, dtype=psi.dtype) + S + 0.5 * mm(S, S)
 
 
 def chart_of(R0, R):
     """Local rotation-vector coordinates of ``R`` about ``R0`` (to second order)."""
-    return vee(jnp.swapaxes(R0, -1, -2) @ R)
+    return vee(mm(jnp.swapaxes(R0, -1, -2), R))
 
 
 def axis_rotation(axis, angle):
     """Rodrigues rotation about a unit ``axis`` by ``angle`` (smooth in the angle)."""
     K = skew(axis)
-    return jnp.eye(3, dtype=K.dtype) + jnp.sin(angle) * K + (1.0 - jnp.cos(angle)) * (K @ K)
+    return jnp.eye(3, dtype=K.dtype) + jnp.sin(angle) * K + (1.0 - jnp.cos(angle)) * mm(K, K)
 
 
 def quat_to_matrix(q):

@@ -1,0 +1,57 @@
+"""Small dense linear algebra for the per-body blocks (6x6, or 6 + modes).
+
+XLA:CPU runs every ``dot`` as its own kernel, and the blocks here are tiny, so the time of a
+sweep step is the number of kernels it launches, not its arithmetic. The products below are
+written as broadcast-multiply-reduce, which XLA fuses with the elementwise work around them
+(and their derivatives are again multiply-reduce): fewer kernels forward and in reverse mode.
+``spd_inverse`` is unrolled Gauss-Jordan elimination with the derivative rule of the inverse.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def mm(a, b):
+    """``a @ b`` for (batches of) small matrices, ``[..., i, j] x [..., j, k]``."""
+    return jnp.sum(a[..., :, None, :] * jnp.swapaxes(b, -1, -2)[..., None, :, :], axis=-1)
+
+
+def mv(a, x):
+    """``a @ x`` for (batches of) small matrices and vectors, ``[..., i, j] x [..., j]``."""
+    return jnp.sum(a * x[..., None, :], axis=-1)
+
+
+def mtv(a, x):
+    """``a^T @ x``, ``[..., j, i] x [..., j]``."""
+    return jnp.sum(jnp.swapaxes(a, -1, -2) * x[..., None, :], axis=-1)
+
+
+def transpose(a):
+    return jnp.swapaxes(a, -1, -2)
+
+
+@jax.custom_jvp
+def spd_inverse(A):
+    """Inverse of a batch of small symmetric positive definite matrices by unrolled
+    Gauss-Jordan elimination (no pivoting is needed for SPD). Plain elementwise ops that XLA
+    fuses, instead of a LAPACK call per scan step.
+
+    Derivative by its rule, ``d(A^{-1}) = -A^{-1} dA A^{-1}`` (two products, also when
+    transposed for reverse mode), not by differentiating the elimination step by step."""
+    n = A.shape[-1]
+    eye = jnp.eye(n, dtype=A.dtype)
+    M = jnp.concatenate([A, jnp.broadcast_to(eye, A.shape)], -1)
+    rows = jnp.arange(n)[:, None]
+    for k in range(n):
+        piv = M[..., k:k + 1, :] / M[..., k:k + 1, k:k + 1]
+        M = jnp.where(rows == k, piv, M - M[..., :, k:k + 1] * piv)
+    return M[..., n:]
+
+
+@spd_inverse.defjvp
+def _spd_inverse_jvp(primals, tangents):
+    (A,), (dA,) = primals, tangents
+    X = spd_inverse(A)
+    return X, -mm(mm(X, dA), X)
