@@ -36,7 +36,7 @@ import numpy as np
 
 from ._energy import body_energy_terms, joint_generalized_forces, spring_energy
 from ._linalg import mm, mtv, mv, spd_inverse, transpose
-from ._kinematics import SCAN_UNROLL, Kinematics, kinematics, point_kinematics
+from ._kinematics import Kinematics, level_unroll, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
 
 
@@ -213,7 +213,7 @@ def _eliminate(topo, Mt, G, H, r, m):
     init = (jnp.zeros((W, n, n), dtype), jnp.zeros((W, n, k), dtype))
     _, (What, Dinv, rhat, sc) = jax.lax.scan(
         back, init, (lv(Mt), lv(G), lv(H), lv(r), lv(m), pw, has_parent), reverse=True,
-        unroll=SCAN_UNROLL)
+        unroll=level_unroll(topo))
 
     def fwd(xp_all, xs):
         What_l, Dinv_l, rhat_l, sc_l, G_l, H_l, m_l, pw_l = xs
@@ -224,7 +224,7 @@ def _eliminate(topo, Mt, G, H, r, m):
 
     _, (lam, x) = jax.lax.scan(
         fwd, jnp.zeros((W, n, k), dtype), (What, Dinv, rhat, sc, lv(G), lv(H), lv(m), pw),
-        unroll=SCAN_UNROLL)
+        unroll=level_unroll(topo))
     return lam.reshape(topo.S, n, k), x.reshape(topo.S, n, k)
 
 
@@ -318,7 +318,7 @@ def apply_J_T(topo, Rn, R, w):
         return acc_p, z
 
     _, z = jax.lax.scan(back, jnp.zeros((W, n), w.dtype), (lv(Rn), lv(w), pw), reverse=True,
-                        unroll=SCAN_UNROLL)
+                        unroll=level_unroll(topo))
     return mtv(R, z.reshape(topo.S, n))
 
 
