@@ -1,0 +1,82 @@
+"""The small-block linear algebra (flexmb/_linalg.py) and the XLA:CPU option (flexmb/_xla.py)."""
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from flexmb import _linalg, _xla
+
+
+def _spd(rng, *batch, n=6):
+    a = rng.normal(size=batch + (n, n))
+    return a @ np.swapaxes(a, -1, -2) + n * np.eye(n)
+
+
+def test_products_match_numpy():
+    rng = np.random.default_rng(0)
+    a, b, x = rng.normal(size=(4, 3, 6, 5)), rng.normal(size=(4, 3, 5, 2)), rng.normal(size=(4, 3, 5))
+    np.testing.assert_allclose(_linalg.mm(a, b), a @ b, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(_linalg.mv(a, x), np.einsum("...ij,...j->...i", a, x), rtol=1e-13, atol=1e-13)
+    y = rng.normal(size=(4, 3, 6))
+    np.testing.assert_allclose(_linalg.mtv(a, y), np.einsum("...ji,...j->...i", a, y), rtol=1e-13, atol=1e-13)
+
+
+def test_spd_inverse_value_and_derivative_rule():
+    rng = np.random.default_rng(1)
+    A = jnp.asarray(_spd(rng, 3))
+    np.testing.assert_allclose(_linalg.spd_inverse(A), np.linalg.inv(A), rtol=1e-12, atol=1e-14)
+    dA = jnp.asarray(rng.normal(size=A.shape))
+    dA = dA + jnp.swapaxes(dA, -1, -2)
+    # forward mode vs a central difference of the inverse itself
+    _, tangent = jax.jvp(_linalg.spd_inverse, (A,), (dA,))
+    h = 1e-6
+    fd = (np.linalg.inv(A + h * dA) - np.linalg.inv(A - h * dA)) / (2 * h)
+    np.testing.assert_allclose(tangent, fd, rtol=1e-7, atol=1e-9)
+    # reverse mode (the transposed rule) agrees with forward mode: <W, dX> = <dX/dA^T W, dA>
+    W = jnp.asarray(rng.normal(size=A.shape))
+    g = jax.grad(lambda A: jnp.sum(W * _linalg.spd_inverse(A)))(A)
+    np.testing.assert_allclose(jnp.sum(g * dA), jnp.sum(W * tangent), rtol=1e-12)
+
+
+@pytest.fixture
+def env(monkeypatch):
+    monkeypatch.delenv("FLEXMB_XLA_DEFAULTS", raising=False)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    return monkeypatch
+
+
+def test_xla_option_appended_before_backend_start(env):
+    env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: False)
+    assert _xla.apply_xla_defaults()
+    import os
+
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false " + _xla.FLAG
+
+
+def test_xla_option_user_setting_and_opt_out_win(env):
+    import os
+
+    env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: False)
+    env.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=dot")
+    assert _xla.apply_xla_defaults()
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_experimental_ynn_fusion_type=dot"
+    env.setenv("XLA_FLAGS", "")
+    env.setenv("FLEXMB_XLA_DEFAULTS", "0")
+    assert not _xla.apply_xla_defaults()
+    assert os.environ["XLA_FLAGS"] == ""
+
+
+def test_xla_option_too_late_warns(env):
+    import os
+
+    env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: True)
+    with pytest.warns(UserWarning, match="imported after JAX created its backends"):
+        assert not _xla.apply_xla_defaults()
+    assert _xla.FLAG not in os.environ["XLA_FLAGS"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env.setenv("FLEXMB_XLA_DEFAULTS", "0")
+        assert not _xla.apply_xla_defaults()
