@@ -187,7 +187,6 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
     return Dynamics(udot, xdd.reshape(N, nd), lam_b, w[:, :3], w[:, 3:], eff, cut_f, cut_t)
 
 
-
 def _slot_order(topo, T, D, modes):
     """Scene-order poses and modal coordinates ``[N, ...]`` scattered into slots ``[S, ...]``."""
     sb = topo.slot_of_body

@@ -13,9 +13,14 @@ import jax
 import jax.numpy as jnp
 
 
+def transpose(a):
+    """Swap the last two axes (a batch of matrix transposes)."""
+    return jnp.swapaxes(a, -1, -2)
+
+
 def mm(a, b):
     """``a @ b`` for (batches of) small matrices, ``[..., i, j] x [..., j, k]``."""
-    return jnp.sum(a[..., :, None, :] * jnp.swapaxes(b, -1, -2)[..., None, :, :], axis=-1)
+    return jnp.sum(a[..., :, None, :] * transpose(b)[..., None, :, :], axis=-1)
 
 
 def mv(a, x):
@@ -25,11 +30,7 @@ def mv(a, x):
 
 def mtv(a, x):
     """``a^T @ x``, ``[..., j, i] x [..., j]``."""
-    return jnp.sum(jnp.swapaxes(a, -1, -2) * x[..., None, :], axis=-1)
-
-
-def transpose(a):
-    return jnp.swapaxes(a, -1, -2)
+    return mv(transpose(a), x)
 
 
 @jax.custom_jvp

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from ._linalg import mm
+from ._linalg import mm, transpose
 
 
 def skew(v):
@@ -47,7 +47,7 @@ def expm2(psi):
 
 def chart_of(R0, R):
     """Local rotation-vector coordinates of ``R`` about ``R0`` (to second order)."""
-    return vee(mm(jnp.swapaxes(R0, -1, -2), R))
+    return vee(mm(transpose(R0), R))
 
 
 def axis_rotation(axis, angle):

@@ -20,7 +20,8 @@ from __future__ import annotations
 import os
 import warnings
 
-FLAG = "--xla_cpu_experimental_ynn_fusion_type=-reduce"
+OPTION = "xla_cpu_experimental_ynn_fusion_type"
+FLAG = f"--{OPTION}=-reduce"
 
 
 def apply_xla_defaults() -> bool:
@@ -28,7 +29,7 @@ def apply_xla_defaults() -> bool:
     if os.environ.get("FLEXMB_XLA_DEFAULTS", "1") == "0":
         return False
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_experimental_ynn_fusion_type" in flags:
+    if OPTION in flags:
         return True
     try:
         from jax._src import xla_bridge

@@ -1,5 +1,6 @@
 """The small-block linear algebra (flexmb/_linalg.py) and the XLA:CPU option (flexmb/_xla.py)."""
 
+import os
 import warnings
 
 import jax
@@ -51,14 +52,10 @@ def env(monkeypatch):
 def test_xla_option_appended_before_backend_start(env):
     env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: False)
     assert _xla.apply_xla_defaults()
-    import os
-
     assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false " + _xla.FLAG
 
 
 def test_xla_option_user_setting_and_opt_out_win(env):
-    import os
-
     env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: False)
     env.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=dot")
     assert _xla.apply_xla_defaults()
@@ -70,8 +67,6 @@ def test_xla_option_user_setting_and_opt_out_win(env):
 
 
 def test_xla_option_too_late_warns(env):
-    import os
-
     env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: True)
     with pytest.warns(UserWarning, match="imported after JAX created its backends"):
         assert not _xla.apply_xla_defaults()
