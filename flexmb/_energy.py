@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 from ._model import NDOF, Model
-from ._linalg import mm, mv
+from ._linalg import mm, mtv, mv
 from ._rotation import expm2, quat_multiply, skew
 
 
@@ -144,7 +144,59 @@ def body_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
 
     ``M^t_j = d^2 K_j / dqtdot^2`` and ``y_j = Mdot^t qtdot + M^t a - d(K - P)/dq^t`` (§4).
     Also returns ``K_j`` and ``P_j`` (gravity and strain).
+
+    Rigid scenes take the closed form of :func:`rigid_energy_terms`; flexible ones (and the
+    reference of the tests, ``autodiff=True``) differentiate the energies of Eq. 16 and 18.
     """
+    if not model.topo.n_modes:
+        return rigid_energy_terms(model, s, T0, D0, qtd, a)
+    return autodiff_energy_terms(model, s, T0, D0, qtd, a, delta0)
+
+
+def rigid_energy_terms(model: Model, s, T0, D0, qtd, a):
+    """``M^t``, ``y``, ``K``, ``P`` of a rigid body in closed form. With ``qtdot = (v, w)``
+    (origin velocity, inertial; body angular velocity), ``a = (a_D, a_w)``, first moment
+    ``h = m c`` and inertia about the origin ``I_o`` (body frame), Lagrange's equations of
+    Eq. 16 in the chart ``T = T0 expm2([psi])`` at ``psi = 0`` (``psidot = w``,
+    ``d/dt (dK/dpsidot) = hdot + w x h/2``, ``dK/dpsi = -w x h/2 + (w x m c) x T^T v``) reduce,
+    by the Jacobi identity, to the Newton-Euler form about the moving origin:
+
+        y_D   = m a_D + T (a_w x h + w x (w x h)) + dP/dD,
+        y_psi = I_o a_w + h x (T^T a_D) + w x (I_o w) + dP/dpsi,
+
+    with ``dP/dD = -m g``, ``dP/dpsi = -h x (T^T g)`` in a uniform field (central gravity by
+    ``jax.grad`` of its potential). Equal to :func:`autodiff_energy_terms` to round-off
+    (tested); its derivatives are a fraction of the cost of differentiating a jvp of a grad.
+    """
+    m, c, I = model.mass[s], model.com[s], model.inertia[s]
+    h = m * c
+    J2 = second_moment(m, c, I)
+    Io = jnp.trace(J2) * jnp.eye(3, dtype=I.dtype) - J2
+    v, w, aD, aw = qtd[:3], qtd[3:6], a[:3], a[3:6]
+    wh = jnp.cross(w, h)
+    Iw = mv(Io, w)
+    yD = m * aD + mv(T0, jnp.cross(aw, h) + jnp.cross(w, wh))
+    yR = mv(Io, aw) + jnp.cross(h, mtv(T0, aD)) + jnp.cross(w, Iw)
+    kind = model.gravity.kind
+    if kind == "uniform":
+        g = model.gravity.g
+        dPD, dPR = -m * g, -jnp.cross(h, mtv(T0, g))
+    elif kind == "central":
+        dPD, dPR = jnp.split(jax.grad(lambda qt: gravity_potential(
+            model.gravity, m, c, I, qt[:3], mm(T0, expm2(qt[3:6]))))(
+                jnp.concatenate([D0, jnp.zeros(3, D0.dtype)])), 2)
+    else:
+        dPD = dPR = jnp.zeros(3, I.dtype)
+    y = jnp.concatenate([yD + dPD, yR + dPR])
+    K = 0.5 * m * jnp.sum(v * v) + jnp.sum(mtv(T0, v) * wh) + 0.5 * jnp.sum(w * Iw)
+    P = gravity_potential(model.gravity, m, c, I, D0, T0)
+    return chart_mass_matrix(model, s, T0), y, K, P
+
+
+def autodiff_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
+    """``M^t``, ``y``, ``K``, ``P`` by automatic differentiation of the body's energies:
+    ``Mdot^t qtdot + M^t a`` as one jvp of ``dK/dqtdot`` along ``(qtdot, a)`` and
+    ``d(K - P)/dq^t`` by ``jax.grad`` (any body, rigid or flexible)."""
 
     def pose(qt):
         return qt[:3], mm(T0, expm2(qt[3:6])), qt[6:]

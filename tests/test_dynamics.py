@@ -328,3 +328,29 @@ def test_gradient_with_respect_to_parameters():
     e = jnp.zeros_like(model.mass).at[s].set(h)
     fd = (f(model.mass + e) - f(model.mass - e)) / (2 * h)
     assert abs(float(g[s]) - float(fd)) < 1e-6 * abs(float(fd))
+
+
+@pytest.mark.parametrize("gravity", ["none", "uniform", "central"])
+def test_rigid_terms_closed_form_match_autodiff(gravity):
+    """The Newton-Euler closed form of ``y_j`` (and ``M^t_j``, ``K_j``, ``P_j``) equals the
+    derivatives of Eq. 16 by autodiff (jvp of dK/dqtdot, grad of K - P), at random charts,
+    rates and accelerations of bodies with off-diagonal inertia and offset centres of mass."""
+    from flexmb._energy import autodiff_energy_terms, rigid_energy_terms
+    from flexmb._rotation import quat_to_matrix
+
+    rng = np.random.default_rng(["none", "uniform", "central"].index(gravity))
+    field = {"none": fm.NoGravity(), "uniform": fm.UniformGravity([0.3, -1.0, -9.81]),
+             "central": fm.CentralGravity(3.986e14, [1e3, -2e3, -7e6])}[gravity]
+    Q = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    bodies = [fm.Body("b0", 2.5, com=rng.normal(size=3), inertia=Q @ np.diag([1.0, 1.5, 2.2]) @ Q.T),
+              fm.Body("b1", 0.7, com=rng.normal(size=3), inertia=np.diag([0.3, 0.4, 0.5]))]
+    joints = [fm.Free("j0", "b0"), fm.Spherical("j1", "b0", "b1", position=[0.1, 0.2, 0.3])]
+    model = fm.compile_scene(fm.Scene(bodies, joints, field))
+    for s in model.topo.slot_of_body:
+        T0 = quat_to_matrix(jnp.asarray(rng.normal(size=4)))
+        D0 = jnp.asarray(rng.normal(size=3))
+        qtd, a = jnp.asarray(rng.normal(size=6)), jnp.asarray(rng.normal(size=6))
+        closed = rigid_energy_terms(model, int(s), T0, D0, qtd, a)
+        ref = autodiff_energy_terms(model, int(s), T0, D0, qtd, a)
+        for x, r in zip(closed, ref):
+            assert rel_err(x, r) < 1e-13
