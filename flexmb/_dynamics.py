@@ -36,7 +36,7 @@ import numpy as np
 
 from ._energy import body_energy_terms, joint_generalized_forces, spring_energy
 from ._linalg import mm, mtv, mv, spd_inverse, transpose
-from ._kinematics import Kinematics, level_unroll, kinematics, point_kinematics
+from ._kinematics import Kinematics, joint_coordinates, level_unroll, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
 
 
@@ -142,10 +142,11 @@ def _effort_slots(model: Model, loads: Loads | None, dtype):
     return e, eff
 
 
-def _check_euler(model: Model, kin: Kinematics, out, tol):
-    """Raise (at run time, inside jit too) if an Euler-angle joint is at gimbal lock."""
+def _check_euler(model: Model, q, out, tol):
+    """Raise (at run time, inside jit too) if an Euler-angle joint is at gimbal lock (``q``:
+    the joint coordinates per slot)."""
     for s, jname in model.topo.euler_joints:
-        c = jnp.abs(jnp.cos(kin.coords.q[s, 4]))
+        c = jnp.abs(jnp.cos(q[s, 4]))
         out = eqx.error_if(
             out, c < tol,
             f"joint '{jname}': Euler-angle attitude is singular (middle angle at +-90 degrees, "
@@ -177,43 +178,75 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
     return _Terms(kin, Mt, y, G, H, z)
 
 
-def _eliminate(topo, Mt, G, H, r, m):
-    """Level-ordered elimination of the multipliers (see module docstring).
+class _Factors(eqx.Module):
+    """Per-level factors of the elimination (they depend on ``M^t``, ``G``, ``H`` and the
+    constraint mask only, not on the right-hand sides): ``What``, ``G What``, ``Dhat^{-1}``
+    and ``H^T Dhat^{-1}``, each ``[L, W, n, n]``."""
 
-    ``r`` [S,n,k] right-hand sides ``a_c - C^T qddot_0`` (zero off ``m``; ``k`` of them, all
-    eliminated with one factorisation), ``m`` [S,n] the constrained-coordinate mask. Returns
-    ``Lambda`` [S,n,k] and ``x`` [S,n,k].
-    """
-    L, W = topo.L, topo.W
+    What: jax.Array
+    GW: jax.Array
+    Dinv: jax.Array
+    HtD: jax.Array
+
+
+def _levels(topo, a):
+    return a.reshape((topo.L, topo.W) + a.shape[1:])
+
+
+def _parent_in_level(topo):
+    W = topo.W
+    pw = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(topo.L, W)
+    return pw, (topo.parent < topo.S).reshape(topo.L, W)
+
+
+def _factor(topo, Mt, G, H, m) -> _Factors:
+    """Leaf-to-root factorisation of the elimination (see module docstring): ``What_j``,
+    ``Dhat_j^{-1}`` level by level, with ``K_p`` of each sibling group folded into its parent."""
+    W = topo.W
     n = Mt.shape[-1]
-    k = r.shape[-1]
     dtype = Mt.dtype
-    pw = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
-    has_parent = (topo.parent < topo.S).reshape(L, W)
+    pw, has_parent = _parent_in_level(topo)
     eye = jnp.eye(n, dtype=dtype)
-    lv = lambda a: a.reshape((L, W) + a.shape[1:])  # noqa: E731
 
-    def back(carry, xs):
-        Kc, sc = carry
-        Mt_l, G_l, H_l, r_l, m_l, pw_l, hp_l = xs
+    def back(Kc, xs):
+        Mt_l, G_l, H_l, m_l, pw_l, hp_l = xs
         What = spd_inverse(Mt_l + Kc)
         GW = mm(G_l, What)
         mask2 = m_l[:, :, None] * m_l[:, None, :]
         Dhat = mask2 * mm(GW, transpose(G_l)) + (1.0 - m_l)[:, :, None] * eye
         Dinv = spd_inverse(Dhat) * mask2
-        rhat = m_l[..., None] * (r_l - mm(GW, sc))
         HtD = mm(transpose(H_l), Dinv)
-        Kup = mm(HtD, H_l)
-        sup = mm(HtD, rhat)
-        keep = hp_l[:, None, None]
-        Kp = jnp.zeros((W + 1, n, n), dtype).at[pw_l].add(jnp.where(keep, Kup, 0.0))[:W]
-        sp = jnp.zeros((W + 1, n, k), dtype).at[pw_l].add(jnp.where(keep, sup, 0.0))[:W]
-        return (Kp, sp), (What, Dinv, rhat, sc)
+        Kup = jnp.where(hp_l[:, None, None], mm(HtD, H_l), 0.0)
+        Kp = jnp.zeros((W + 1, n, n), dtype).at[pw_l].add(Kup)[:W]
+        return Kp, _Factors(What, GW, Dinv, HtD)
 
-    init = (jnp.zeros((W, n, n), dtype), jnp.zeros((W, n, k), dtype))
-    _, (What, Dinv, rhat, sc) = jax.lax.scan(
-        back, init, (lv(Mt), lv(G), lv(H), lv(r), lv(m), pw, has_parent), reverse=True,
-        unroll=level_unroll(topo))
+    lv = lambda a: _levels(topo, a)  # noqa: E731
+    _, fac = jax.lax.scan(back, jnp.zeros((W, n, n), dtype),
+                          (lv(Mt), lv(G), lv(H), lv(m), pw, has_parent), reverse=True,
+                          unroll=level_unroll(topo))
+    return fac
+
+
+def _sweep(topo, fac: _Factors, G, H, r, m):
+    """Multipliers and their q^t accelerations for right-hand sides ``r`` [S,n,k] (zero off
+    the constrained mask ``m`` [S,n]) given the factors: ``s_p`` leaf to root, then
+    ``Lambda_j`` and ``x_j`` root to leaf. Linear in ``r``. Returns ``Lambda``, ``x`` [S,n,k]."""
+    W = topo.W
+    n, k = r.shape[-2], r.shape[-1]
+    dtype = r.dtype
+    pw, has_parent = _parent_in_level(topo)
+    lv = lambda a: _levels(topo, a)  # noqa: E731
+
+    def back(sc, xs):
+        GW_l, HtD_l, r_l, m_l, pw_l, hp_l = xs
+        rhat = m_l[..., None] * (r_l - mm(GW_l, sc))
+        sup = jnp.where(hp_l[:, None, None], mm(HtD_l, rhat), 0.0)
+        sp = jnp.zeros((W + 1, n, k), dtype).at[pw_l].add(sup)[:W]
+        return sp, (rhat, sc)
+
+    _, (rhat, sc) = jax.lax.scan(
+        back, jnp.zeros((W, n, k), dtype), (fac.GW, fac.HtD, lv(r), lv(m), pw, has_parent),
+        reverse=True, unroll=level_unroll(topo))
 
     def fwd(xp_all, xs):
         What_l, Dinv_l, rhat_l, sc_l, G_l, H_l, m_l, pw_l = xs
@@ -223,26 +256,39 @@ def _eliminate(topo, Mt, G, H, r, m):
         return x, (lam, x)
 
     _, (lam, x) = jax.lax.scan(
-        fwd, jnp.zeros((W, n, k), dtype), (What, Dinv, rhat, sc, lv(G), lv(H), lv(m), pw),
-        unroll=level_unroll(topo))
+        fwd, jnp.zeros((W, n, k), dtype),
+        (fac.What, fac.Dinv, rhat, sc, lv(G), lv(H), lv(m), pw), unroll=level_unroll(topo))
     return lam.reshape(topo.S, n, k), x.reshape(topo.S, n, k)
 
 
-def _reactions(model, kin, G, lam):
+def _eliminate(topo, Mt, G, H, r, m):
+    """Level-ordered elimination of the multipliers (see module docstring).
+
+    ``r`` [S,n,k] right-hand sides ``a_c - C^T qddot_0`` (zero off ``m``; ``k`` of them, all
+    eliminated with one factorisation), ``m`` [S,n] the constrained-coordinate mask. Returns
+    ``Lambda`` [S,n,k] and ``x`` [S,n,k].
+    """
+    return _sweep(topo, _factor(topo, Mt, G, H, m), G, H, r, m)
+
+
+def _reactions(model, T, G, lam):
     """Constraint wrench on each body from its joint: ``G_j^T C_j Lambda_j`` in q^t space."""
     w = mtv(G, lam)
     s = model.topo.slot_of_body
-    return w[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], w[s, 3:6])
+    return w[s, :3], jnp.einsum("bij,bj->bi", T[s], w[s, 3:6])
 
 
-def _tree_solve(topo, tm, W, Z, a_c):
+def _tree_solve(topo, tm, W, Z, a_c, fac: _Factors | None = None):
     """Tree forward dynamics for ``k`` right-hand sides at once: q^t-space forces ``Z``
-    [S,n,k] and constrained-coordinate accelerations ``a_c`` [S,n,k]. Returns ``qddot``,
-    ``J qddot`` and the tree multipliers, each [S,n,k]."""
+    [S,n,k] and constrained-coordinate accelerations ``a_c`` [S,n,k] (``fac``: the
+    elimination's factors, computed here if not given). Returns ``qddot``, ``J qddot`` and the
+    tree multipliers, each [S,n,k]."""
     WZ = mm(W, Z)
     qdd0 = jax.vmap(lambda x: apply_J_inv(topo, tm.G, tm.H, x), -1, -1)(WZ)
     m = jnp.asarray(topo.constrained, Z.dtype)
-    lam, x = _eliminate(topo, tm.Mt, tm.G, tm.H, m[..., None] * (a_c - qdd0), m)
+    if fac is None:
+        fac = _factor(topo, tm.Mt, tm.G, tm.H, m)
+    lam, x = _sweep(topo, fac, tm.G, tm.H, m[..., None] * (a_c - qdd0), m)
     qdd = qdd0 + jax.vmap(lambda y: apply_J_inv(topo, tm.G, tm.H, y), -1, -1)(x)
     return qdd, WZ + x, lam
 
@@ -275,30 +321,93 @@ def _cut_solve(model, tm, W, qdd_p):
     return qdd @ coef, lam @ coef, lam_c
 
 
+def _tree_primal(model: Model, state: State, t, loads):
+    """Tree forward dynamics (no cut joints): ``udot``, ``Lambda`` [S,n], the body blocks
+    ``G`` and attitudes ``T`` (for the reactions), and what the derivative rule reuses."""
+    topo = model.topo
+    tm = _terms(model, state, t, loads)
+    W = spd_inverse(tm.Mt)
+    m = jnp.asarray(topo.constrained, W.dtype)
+    fac = _factor(topo, tm.Mt, tm.G, tm.H, m)
+    qdd, _, lam = _tree_solve(topo, tm, W, tm.z[..., None], tm.kin.coords.qdd_prescribed[..., None], fac)
+    out = (_free_part(topo, qdd[..., 0]), lam[..., 0], tm.G, tm.kin.T)
+    return out, (tm, W, fac)
+
+
+def _free_part(topo, x):
+    src = topo.v_source
+    return x[src[:, 0], src[:, 1]] if topo.nv else jnp.zeros(0, x.dtype)
+
+
+@eqx.filter_custom_jvp
+def _tree_dynamics(model: Model, state: State, t, loads):
+    """:func:`_tree_primal`'s outputs, differentiated implicitly (see :func:`_tree_dynamics_jvp`)."""
+    return _tree_primal(model, state, t, loads)[0]
+
+
+@_tree_dynamics.def_jvp
+def _tree_dynamics_jvp(primals, tangents):
+    """Derivatives of the forward dynamics by the implicit function theorem instead of through
+    the solve. ``udot`` is the root of the inverse-dynamics residual ``tau_f(udot; theta) = 0``
+    (``tau = M qddot + F - Q``, Eq. 21, on the free coordinates; ``theta`` = model, state, time
+    and loads) and the multipliers are ``Lambda = tau_c``. With ``dtau = (d tau/d theta) dtheta``
+    at fixed ``udot`` (one jvp of the order-N inverse dynamics) and ``M_ff = d tau_f/d udot``:
+
+        d udot = -M_ff^{-1} dtau_f,        d Lambda = dtau_c + M_cf d udot,
+
+    and ``M_ff^{-1}`` applied with the primal's own factors: the tree solve with force
+    ``-dtau_f`` on the free coordinates and ``a_c = 0`` returns ``d udot`` and ``M_cf d udot``
+    as its multipliers. Reverse mode transposes this linear map (a solve with the same factors)
+    and takes the VJP of the inverse dynamics, which has no inverses or elimination in it."""
+    model, state, t, loads = primals
+    topo = model.topo
+    out, (tm, W, fac) = _tree_primal(model, state, t, loads)
+    udot = out[0]
+
+    def residual(model, state, t, loads):
+        tau, kin = _inverse_tau(model, state, udot, t, loads)
+        return tau, kin.G, kin.T
+
+    _, d = eqx.filter_jvp(residual, primals, tangents)
+    dtau, dG, dT = [jnp.zeros(shape, W.dtype) if dx is None else dx
+                    for shape, dx in zip([(topo.S, topo.ndof), out[2].shape, out[3].shape], d)]
+    free = jnp.asarray(topo.free, W.dtype)
+    Z = apply_J_inv_T(topo, tm.G, tm.H, -free * dtau)
+    dqdd, _, dlam = _tree_solve(topo, tm, W, Z[..., None], jnp.zeros_like(Z)[..., None], fac)
+    m = jnp.asarray(topo.constrained, W.dtype)
+    return out, (_free_part(topo, dqdd[..., 0]), m * dtau + dlam[..., 0], dG, dT)
+
+
 @eqx.filter_jit
 def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
                      gimbal_tol: float = 1e-6) -> Dynamics:
     """Order-N forward dynamics: accelerations of the free coordinates and joint reactions
-    (cut joints included: their multipliers by Eq. 29, see :mod:`flexmb._loops`)."""
+    (cut joints included: their multipliers by Eq. 29, see :mod:`flexmb._loops`).
+
+    Differentiable in every input; without cut joints its derivatives come from the implicit
+    function theorem (:func:`_tree_dynamics_jvp`), forward and reverse mode."""
     model.check_state(state)
     topo = model.topo
-    tm = _terms(model, state, t, loads)
-    W = spd_inverse(tm.Mt)
-    qdd_p = tm.kin.coords.qdd_prescribed
-    cut_f = cut_t = jnp.zeros((0, 3), qdd_p.dtype)
+    coords = joint_coordinates(model, state, t)
+    dtype = coords.q.dtype
+    cut_f = cut_t = jnp.zeros((0, 3), dtype)
     if topo.n_cut_rows:
         from ._loops import cut_wrench
 
-        qdd, lam, lam_c = _cut_solve(model, tm, W, qdd_p)
+        tm = _terms(model, state, t, loads)
+        W = spd_inverse(tm.Mt)
+        qdd, lam, lam_c = _cut_solve(model, tm, W, tm.kin.coords.qdd_prescribed)
         cut_f, cut_t = cut_wrench(model, tm.kin.T, tm.kin.D, tm.kin.coords.q[:, NDOF:], lam_c)
+        udot, G, T = _free_part(topo, qdd), tm.G, tm.kin.T
     else:
-        qdd, _, lam = _tree_solve(topo, tm, W, tm.z[..., None], qdd_p[..., None])
-        qdd, lam = qdd[..., 0], lam[..., 0]
-    src = topo.v_source
-    udot = qdd[src[:, 0], src[:, 1]] if topo.nv else jnp.zeros(0, qdd.dtype)
-    udot = _check_euler(model, tm.kin, udot, gimbal_tol)
-    f, tau = _reactions(model, tm.kin, tm.G, lam)
-    _, eff = _effort_slots(model, loads, qdd.dtype)
+        udot, lam, G, T = _tree_dynamics(model, state, t, loads)
+        qdd = coords.qdd_prescribed
+        if topo.nv:
+            src = topo.v_source
+            qdd = qdd.at[src[:, 0], src[:, 1]].set(udot)
+    udot = _check_euler(model, coords.q, udot, gimbal_tol)
+    f, tau = _reactions(model, T, G, lam)
+    _, eff = _effort_slots(model, loads, dtype)
     sb = topo.slot_of_body
     return Dynamics(udot, qdd[sb], lam[sb], f, tau, eff, cut_f, cut_t)
 
@@ -322,13 +431,30 @@ def apply_J_T(topo, Rn, R, w):
     return mtv(R, z.reshape(topo.S, n))
 
 
+def _inverse_tau(model: Model, state: State, udot, t, loads):
+    """``tau = J^T (M^t J qddot + y - Q^t) - Q_q`` per slot coordinate ``[S, n]`` (Eq. 21 as
+    products): on free coordinates the effort still to apply, on constrained ones the
+    multiplier. Also returns the kinematics."""
+    from ._kinematics import linear_sweep
+
+    topo = model.topo
+    tm = _terms(model, state, t, loads)
+    qdd = tm.kin.coords.qdd_prescribed
+    if topo.nv:
+        src = topo.v_source
+        qdd = qdd.at[src[:, 0], src[:, 1]].set(udot)
+    Jqdd = linear_sweep(topo, tm.kin.Rn, mv(tm.kin.R, qdd))
+    eslots, _ = _effort_slots(model, loads, qdd.dtype)
+    Qq = joint_generalized_forces(model, tm.kin.coords, eslots)
+    ext = external_qt_forces(model, tm.kin, loads)
+    return apply_J_T(topo, tm.kin.Rn, tm.kin.R, mv(tm.Mt, Jqdd) + tm.y - ext) - Qq, tm.kin
+
+
 @eqx.filter_jit
 def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | None = None) -> Dynamics:
     """Order-N inverse dynamics: joint efforts on the free coordinates for given accelerations,
     and the reactions. ``tau = J^T (M^t J qddot + y - Q^t) - Q_q`` per coordinate; on free
     coordinates it is the effort to apply, on constrained ones the multiplier."""
-    from ._kinematics import linear_sweep
-
     model.check_state(state)
     topo = model.topo
     if topo.n_cut_rows:
@@ -337,20 +463,16 @@ def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | Non
     udot = jnp.asarray(udot, state.u.dtype)
     if udot.shape != (topo.nv,):
         raise SceneError(f"inverse_dynamics: 'udot' must have shape ({topo.nv},), got {udot.shape}")
-    tm = _terms(model, state, t, loads)
-    qdd = tm.kin.coords.qdd_prescribed
-    src = topo.v_source
+    tau, kin = _inverse_tau(model, state, udot, t, loads)
+    qdd = kin.coords.qdd_prescribed
     if topo.nv:
+        src = topo.v_source
         qdd = qdd.at[src[:, 0], src[:, 1]].set(udot)
-    Jqdd = linear_sweep(topo, tm.kin.Rn, mv(tm.kin.R, qdd))
-    eslots, eff_in = _effort_slots(model, loads, qdd.dtype)
-    Qq = joint_generalized_forces(model, tm.kin.coords, eslots)
-    ext = external_qt_forces(model, tm.kin, loads)
-    tau = apply_J_T(topo, tm.kin.Rn, tm.kin.R, mv(tm.Mt, Jqdd) + tm.y - ext) - Qq
+    _, eff_in = _effort_slots(model, loads, qdd.dtype)
     m = jnp.asarray(topo.constrained, tau.dtype)
     lam = m * tau
-    effort = (tau[src[:, 0], src[:, 1]] if topo.nv else jnp.zeros(0, tau.dtype)) + eff_in
-    f, torque = _reactions(model, tm.kin, tm.G, lam)
+    effort = _free_part(topo, tau) + eff_in
+    f, torque = _reactions(model, kin.T, kin.G, lam)
     sb = topo.slot_of_body
     return Dynamics(udot, qdd[sb], lam[sb], f, torque, effort)
 

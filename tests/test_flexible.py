@@ -218,6 +218,27 @@ def test_order_n_matches_dense_on_mixed_rigid_flexible_tree(mixed):
     np.testing.assert_allclose(inv.reaction_force, on.reaction_force, atol=1e-8 * np.abs(de.reaction_force).max())
 
 
+def test_derivatives_on_mixed_tree_match_dense(mixed):
+    """The implicit derivative rule of the order-N dynamics on a flexible tree: Jacobians of
+    the accelerations and reactions w.r.t. coordinates, rates, modal stiffness and damping
+    (reverse mode) equal forward-mode autodiff through the dense solve."""
+    model = mixed
+    s = scenes.random_state(model, 5, scale=0.3)
+
+    def outputs(fn):
+        def f(q, u, k, c):
+            m = eqx.tree_at(lambda m: (m.modal_stiffness, m.modal_damping), model, (k, c))
+            d = fn(m, fm.State(q, u))
+            return d.udot, d.reaction_force
+        return f
+
+    args = (s.q, s.u, model.modal_stiffness, model.modal_damping)
+    rev = jax.jacrev(outputs(fm.forward_dynamics), (0, 1, 2, 3))(*args)
+    ref = jax.jacfwd(outputs(fm.dense_forward_dynamics), (0, 1, 2, 3))(*args)
+    for r, d in zip(jax.tree_util.tree_leaves(rev), jax.tree_util.tree_leaves(ref)):
+        assert np.abs(np.asarray(r - d)).max() <= 1e-9 * max(float(np.abs(np.asarray(d)).max()), 1e-300)
+
+
 def test_flexible_energy_conservation_and_rayleigh_power():
     """Undamped: total energy is conserved. Damped (modal ratio, Rayleigh): the energy lost
     equals the integrated Rayleigh power delta-dot^T C delta-dot."""
