@@ -145,10 +145,10 @@ def body_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
     ``M^t_j = d^2 K_j / dqtdot^2`` and ``y_j = Mdot^t qtdot + M^t a - d(K - P)/dq^t`` (§4).
     Also returns ``K_j`` and ``P_j`` (gravity and strain).
 
-    Rigid scenes take the closed form of :func:`rigid_energy_terms`; flexible ones (and the
-    reference of the tests, ``autodiff=True``) differentiate the energies of Eq. 16 and 18.
+    Rigid scenes take the closed form of :func:`rigid_energy_terms` unless compiled with
+    ``rigid_terms="autodiff"``; flexible ones differentiate the energies of Eq. 16 and 18.
     """
-    if not model.topo.n_modes:
+    if not model.topo.n_modes and model.topo.rigid_terms == "closed-form":
         return rigid_energy_terms(model, s, T0, D0, qtd, a)
     return autodiff_energy_terms(model, s, T0, D0, qtd, a, delta0)
 

@@ -406,3 +406,17 @@ def test_time_derivative_with_prescribed_motion_matches_dense():
     state = scenes.random_state(model, 1)
     loads = fm.Loads(effort=jnp.asarray(np.random.default_rng(1).normal(size=model.nv)))
     _jacobians_vs_dense(model, state, loads, 0.7, ["mass", "inertia", "q", "u", "effort", "t"])
+
+
+def test_rigid_terms_options_agree():
+    """``compile_scene(..., rigid_terms="autodiff")`` (jvp of jax.grad of Eq. 16) and the
+    closed-form default give the same dynamics; an unknown option is named in the error."""
+    scene = scenes.random_tree(6, seed=8, topology="random")
+    closed, auto = (fm.compile_scene(scene, rigid_terms=k) for k in ("closed-form", "autodiff"))
+    state = scenes.random_state(closed, 8)
+    loads = random_loads(closed, 8)
+    a, b = fm.forward_dynamics(closed, state, loads=loads), fm.forward_dynamics(auto, state, loads=loads)
+    assert rel_err(a.udot, b.udot) < 1e-12
+    assert rel_err(a.multipliers, b.multipliers) < 1e-12
+    with pytest.raises(fm.SceneError, match="rigid_terms"):
+        fm.compile_scene(scene, rigid_terms="numeric")
