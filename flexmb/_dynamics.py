@@ -24,7 +24,14 @@ depend only on its parent's ``x_p``:
 and then ``x_j = What_j (G_j^T C_j Lambda_j + s_j)`` root to leaf. ``K_p`` is the sibling
 group's Schur complement folded into its parent (the Woodbury form of FORMULATION §5), so a
 level is eliminated with per-body work only: O(N) work, O(depth) sequential steps, no fill and
-no dense sibling blocks. Finally ``qddot = qddot_0 + J^{-1} x``.
+no dense sibling blocks. Finally ``qddot = qddot_0 + J^{-1} x``. The factors (``What``,
+``Dhat^{-1}``) do not depend on the right-hand sides, so they are computed once
+(:func:`_factor`) and reused by every solve (:func:`_sweep`).
+
+Derivatives (tree scenes): ``udot`` is the root of the inverse-dynamics residual
+``tau_f(udot; theta) = 0``, so ``d udot = -M_ff^{-1} d tau_f`` and ``d Lambda = d tau_c +
+M_cf d udot`` (:func:`_tree_dynamics_jvp`): a jvp of the inverse dynamics (no inverses or
+elimination in it) and one more solve with the same factors. Reverse mode transposes that.
 """
 
 from __future__ import annotations

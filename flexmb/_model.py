@@ -272,8 +272,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form") ->
     """Validate ``scene`` and lay it out in level-ordered padded arrays (FORMULATION §1).
 
     ``rigid_terms``: how a rigid scene's ``y_j = Mdot^t qtdot + M^t a - d(K - P)/dq^t`` is
-    evaluated: ``"closed-form"`` (the Newton-Euler form derived from Eq. 16, default; 16 %
-    faster forward and in reverse mode on a 4-link chain) or ``"autodiff"`` (a jvp of
+    evaluated: ``"closed-form"`` (the Newton-Euler form derived from Eq. 16, default; fewer
+    operations forward and in reverse mode) or ``"autodiff"`` (a jvp of
     ``jax.grad`` of the body's kinetic energy and ``jax.grad`` of its potential, the route
     flexible bodies always take). Both give the same numbers to round-off."""
     from ._flexible import FLEXIBLE_TYPES, invariants
