@@ -33,16 +33,23 @@ def mtv(a, x):
     return mv(transpose(a), x)
 
 
+CHOLESKY_FROM = 10
+
+
 @jax.custom_jvp
 def spd_inverse(A):
     """Inverse of a batch of small symmetric positive definite matrices by unrolled
     Gauss-Jordan elimination (no pivoting is needed for SPD). Plain elementwise ops that XLA
-    fuses, instead of a LAPACK call per scan step.
+    fuses, instead of a LAPACK call per scan step. From ``CHOLESKY_FROM`` rows on (flexible
+    bodies' blocks) LAPACK's Cholesky measured faster than the unrolled elimination and is
+    used instead (a 16-body chain with two 8-mode beams, 14x14 blocks: 1.43 -> 0.98 ms).
 
     Derivative by its rule, ``d(A^{-1}) = -A^{-1} dA A^{-1}`` (two products, also when
     transposed for reverse mode), not by differentiating the elimination step by step."""
     n = A.shape[-1]
     eye = jnp.eye(n, dtype=A.dtype)
+    if n >= CHOLESKY_FROM:
+        return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A), jnp.broadcast_to(eye, A.shape))
     M = jnp.concatenate([A, jnp.broadcast_to(eye, A.shape)], -1)
     rows = jnp.arange(n)[:, None]
     for k in range(n):

@@ -25,9 +25,10 @@ def test_products_match_numpy():
     np.testing.assert_allclose(_linalg.mtv(a, y), np.einsum("...ji,...j->...i", a, y), rtol=1e-13, atol=1e-13)
 
 
-def test_spd_inverse_value_and_derivative_rule():
+@pytest.mark.parametrize("n", [6, 14])  # unrolled elimination, Cholesky
+def test_spd_inverse_value_and_derivative_rule(n):
     rng = np.random.default_rng(1)
-    A = jnp.asarray(_spd(rng, 3))
+    A = jnp.asarray(_spd(rng, 3, n=n))
     np.testing.assert_allclose(_linalg.spd_inverse(A), np.linalg.inv(A), rtol=1e-12, atol=1e-14)
     dA = jnp.asarray(rng.normal(size=A.shape))
     dA = dA + jnp.swapaxes(dA, -1, -2)
