@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._energy import body_energy_terms, joint_generalized_forces, spring_energy
+from ._energy import joint_generalized_forces, slot_energy_terms, spring_energy
 from ._linalg import mm, mtv, mv, spd_inverse, transpose
 from ._kinematics import Kinematics, joint_coordinates, level_unroll, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
@@ -175,8 +175,7 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
     topo = model.topo
     kin = kinematics(model, state, t)
     dtype = kin.T.dtype
-    Mt, y, _, _ = jax.vmap(lambda s, T, D, v, a, d: body_energy_terms(model, s, T, D, v, a, d))(
-        jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
+    Mt, y, _, _ = slot_energy_terms(model, kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
     G = kin.G
     H = -mm(G, kin.Rn)
     eslots, _ = _effort_slots(model, loads, dtype)
@@ -499,8 +498,7 @@ def energy(model: Model, state: State, t=0.0) -> Energy:
     model.check_state(state)
     topo = model.topo
     kin = kinematics(model, state, t)
-    _, _, K, P = jax.vmap(lambda s, T, D, v, a, d: body_energy_terms(model, s, T, D, v, a, d))(
-        jnp.arange(topo.S), kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
+    _, _, K, P = slot_energy_terms(model, kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
     mask = jnp.asarray(topo.mask)
     return Energy(jnp.sum(jnp.where(mask, K, 0.0)),
                   jnp.sum(jnp.where(mask, P, 0.0)) + spring_energy(model, kin.coords))

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._model import NDOF, Model
 from ._linalg import mm, mtv, mv
@@ -153,6 +154,33 @@ def body_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
     return autodiff_energy_terms(model, s, T0, D0, qtd, a, delta0)
 
 
+def slot_energy_terms(model: Model, T, D, v, a, delta):
+    """:func:`body_energy_terms` of every slot, ``M^t`` ``[S, n, n]``, ``y`` ``[S, n]``, ``K``,
+    ``P`` ``[S]``, from the poses ``T``, ``D``, rates ``v``, ``J-dot qdot`` ``a`` and modal
+    coordinates ``delta``.
+
+    In a flexible scene the rigid bodies take the closed form on their 6x6 block (their padded
+    modal coordinates are inert: unit mass, no coupling, no force) and only the flexible bodies
+    the autodiff route: bodies are gathered by kind (static slot lists), so rigid bodies carry
+    no modal work."""
+    topo = model.topo
+    S = jnp.arange(topo.S)
+    terms = jax.vmap(lambda s, T, D, v, a, d: body_energy_terms(model, s, T, D, v, a, d))
+    if not topo.n_modes or topo.rigid_terms != "closed-form":
+        return terms(S, T, D, v, a, delta)
+    fs, rs = np.nonzero(topo.flex_slot)[0], np.nonzero(~topo.flex_slot)[0]
+    nd, dtype = topo.ndof, T.dtype
+    Mt_f, y_f, K_f, P_f = terms(fs, T[fs], D[fs], v[fs], a[fs], delta[fs])
+    Mt6, y6, K_r, P_r = jax.vmap(lambda s, T, D, v, a: rigid_energy_terms(model, s, T, D, v, a))(
+        rs, T[rs], D[rs], v[rs], a[rs])
+    pad = jnp.eye(nd, dtype=dtype).at[:6, :6].set(0.0)
+    Mt_r = jnp.zeros((len(rs), nd, nd), dtype).at[:, :6, :6].set(Mt6) + pad
+    y_r = jnp.concatenate([y6, jnp.zeros((len(rs), nd - 6), dtype)], -1)
+    order = np.argsort(np.concatenate([rs, fs]))
+    join = lambda r, f: jnp.concatenate([r, f])[order]  # noqa: E731
+    return join(Mt_r, Mt_f), join(y_r, y_f), join(K_r, K_f), join(P_r, P_f)
+
+
 def rigid_energy_terms(model: Model, s, T0, D0, qtd, a):
     """``M^t``, ``y``, ``K``, ``P`` of a rigid body in closed form. With ``qtdot = (v, w)``
     (origin velocity, inertial; body angular velocity), ``a = (a_D, a_w)``, first moment
@@ -230,12 +258,14 @@ def chart_mass_matrix(model: Model, s, T0, delta=None):
     ``s = m c + S1 delta``, ``I_o = tr(J) U - J`` (inertia about the body origin of the deformed
     body), ``Y_l = integral rho x Phi_l dm`` from ``A_l + sum_k delta_k B_kl``, ``M_dd = tr B``.
     It equals ``d^2 K / dqtdot^2`` (checked against autodiff in the tests) at a fraction of its
-    cost: ``O(n^2)`` for ``n`` modes instead of ``n`` Hessian-vector products.
+    cost: ``O(n^2)`` for ``n`` modes instead of ``n`` Hessian-vector products. Without
+    ``delta`` it is the rigid body's 6x6 block.
     """
     m, c, I = model.mass[s], model.com[s], model.inertia[s]
     dtype = I.dtype
     eye = jnp.eye(3, dtype=dtype)
-    if model.topo.n_modes:
+    flexible = delta is not None and model.topo.n_modes
+    if flexible:
         S1, A, B = model.modal_S1[s], model.modal_A[s], model.modal_B[s]
         sv, J = deformed_moments(m, c, I, S1, A, B, delta)
     else:
@@ -244,7 +274,7 @@ def chart_mass_matrix(model: Model, s, T0, delta=None):
     TS = -mm(T0, skew(sv))
     top = jnp.concatenate([m * eye, TS], 1)
     mid = jnp.concatenate([TS.T, Io], 1)
-    if not model.topo.n_modes:
+    if not flexible:
         return jnp.concatenate([top, mid], 0)
     Y = A + jnp.einsum("k,klij->ijl", delta, B)  # integral rho Phi_l^T dm  [3, 3, n]
     Ycross = jnp.stack([Y[1, 2] - Y[2, 1], Y[2, 0] - Y[0, 2], Y[0, 1] - Y[1, 0]], 0)  # [3, n]

@@ -268,7 +268,9 @@ def _phi(model, s, T0, Tp0, qtp, qj, quat):
 
 def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kinematics:
     """Kinematics of a model with flexible bodies: ``R^n``, ``R`` by ``jax.jacfwd`` of ``phi_j``
-    and ``J-dot qdot`` by its second directional derivative (FORMULATION §2)."""
+    and ``J-dot qdot`` by its second directional derivative (FORMULATION §2), for the slots
+    whose map involves modal coordinates (a flexible body or a flexible parent); the others
+    take the rigid closed form (:func:`_joint_blocks`) on their 6x6 part."""
     topo = model.topo
     dtype = T.dtype
     nd = topo.ndof
@@ -282,7 +284,22 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
         f = lambda qtp, q: _phi(model, s, T0, Tp0, qtp, q, quat)  # noqa: E731
         return jax.jacfwd(f, argnums=(0, 1))(qtp_of(Dp0, dp0), qj)
 
-    Rn, R = jax.vmap(blocks)(S, T, Tp, Dp, dp, c.q, c.quat)
+    # slots whose map involves no modal coordinates (rigid body, rigid parent) take the
+    # closed-form joint blocks on their 6x6 part; their padded modal coordinates pass through
+    fs, rs = np.nonzero(topo.modal_path)[0], np.nonzero(~topo.modal_path)[0]
+    order = np.argsort(np.concatenate([rs, fs]))
+    join = lambda r, f: jnp.concatenate([r, f])[order]  # noqa: E731
+    zero6 = jnp.zeros(6, dtype)
+    rigid_blocks = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))
+
+    def embed(x6, diag):
+        out = jnp.zeros((len(rs), nd, nd), dtype).at[:, :6, :6].set(x6)
+        return out + diag * jnp.eye(nd, dtype=dtype).at[:6, :6].set(0.0)
+
+    Rn_f, R_f = jax.vmap(blocks)(fs, T[fs], Tp[fs], Dp[fs], dp[fs], c.q[fs], c.quat[fs])
+    Rn6, R6, _, _ = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], jnp.zeros((len(rs), 6), dtype))
+    Rn = join(embed(Rn6, 0.0), Rn_f)
+    R = join(embed(R6, 1.0), R_f)
     root = jnp.asarray(topo.parent >= topo.S)
     Rn = jnp.where(root[:, None, None], 0.0, Rn)
     v = linear_sweep(topo, Rn, mv(R, c.qd))
@@ -294,7 +311,9 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
         g = lambda e: jax.jvp(f, (q0 + e * vp, qj + e * qd), (vp, qd))[1]  # noqa: E731
         return jax.jvp(g, (jnp.zeros((), dtype),), (jnp.ones((), dtype),))[1]
 
-    b = jax.vmap(second)(S, T, Tp, Dp, dp, c.q, c.quat, vp, c.qd)
+    b_f = jax.vmap(second)(fs, T[fs], Tp[fs], Dp[fs], dp[fs], c.q[fs], c.quat[fs], vp[fs], c.qd[fs])
+    b6 = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], vp[rs, :6])[3]
+    b = join(jnp.concatenate([b6, jnp.zeros((len(rs), nd - 6), dtype)], -1), b_f)
     a = linear_sweep(topo, Rn, b)
     # R = blockdiag(P, J_r, U) with P orthogonal: its inverse block by block
     G = jnp.zeros_like(R)

@@ -218,6 +218,30 @@ def test_order_n_matches_dense_on_mixed_rigid_flexible_tree(mixed):
     np.testing.assert_allclose(inv.reaction_force, on.reaction_force, atol=1e-8 * np.abs(de.reaction_force).max())
 
 
+def test_rigid_bodies_of_a_flexible_scene_match_dense():
+    """Rigid bodies with rigid parents in a flexible scene take the closed-form kinematics and
+    energy terms on their 6x6 block (no modal work); a chain rigid-rigid-beam-rigid-rigid with
+    several joint types agrees with the dense Lagrangian."""
+    rng = np.random.default_rng(7)
+    rigid = lambda name: fm.Body(name, 0.5 + rng.random(), com=rng.normal(size=3) * 0.2,  # noqa: E731
+                                 inertia=np.diag([0.02, 0.03, 0.04]))
+    beam = fm.Beam("beam", 1.0, E=2e9, rho=1500, A=3e-4, Iy=4e-9, Iz=6e-9, bending_y=2, bending_z=1,
+                   axial=1, torsion=1)
+    joints = [fm.Revolute("j0", None, "b0", axis=(0, 1, 0)),
+              fm.Universal("j1", "b0", "b1", (0, 0, 1), (1, 0, 0), position=(0.3, 0, 0)),
+              fm.Revolute("j2", "b1", "beam", axis=(0, 0, 1), position=(0.2, 0.1, 0)),
+              fm.Spherical("j3", "beam", "b3", position=(1.0, 0, 0)),
+              fm.Prismatic("j4", "b3", "b4", axis=(1, 0, 0), position=(0.1, 0, 0))]
+    model = fm.compile_scene(fm.Scene([rigid("b0"), rigid("b1"), beam, rigid("b3"), rigid("b4")], joints,
+                                      fm.UniformGravity((0.0, 0.0, -9.81))))
+    assert model.topo.modal_path.sum() == 2  # the beam and its child
+    s = scenes.random_state(model, 2, scale=0.3)
+    on, de = fm.forward_dynamics(model, s), fm.dense_forward_dynamics(model, s)
+    scale = np.abs(np.asarray(de.udot)).max()
+    assert np.abs(np.asarray(on.udot - de.udot)).max() <= 1e-10 * scale
+    np.testing.assert_allclose(on.multipliers, de.multipliers, atol=1e-9 * np.abs(de.multipliers).max())
+
+
 def test_derivatives_on_mixed_tree_match_dense(mixed):
     """The implicit derivative rule of the order-N dynamics on a flexible tree: Jacobians of
     the accelerations and reactions w.r.t. coordinates, rates, modal stiffness and damping
