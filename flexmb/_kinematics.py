@@ -274,7 +274,6 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
     topo = model.topo
     dtype = T.dtype
     nd = topo.ndof
-    S = jnp.arange(topo.S)
     dp = parent_modes(topo, c.q)
 
     def qtp_of(Dp0, dp0):
@@ -289,7 +288,6 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
     fs, rs = np.nonzero(topo.modal_path)[0], np.nonzero(~topo.modal_path)[0]
     order = np.argsort(np.concatenate([rs, fs]))
     join = lambda r, f: jnp.concatenate([r, f])[order]  # noqa: E731
-    zero6 = jnp.zeros(6, dtype)
     rigid_blocks = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))
 
     def embed(x6, diag):
