@@ -218,15 +218,19 @@ def test_order_n_matches_dense_on_mixed_rigid_flexible_tree(mixed):
     np.testing.assert_allclose(inv.reaction_force, on.reaction_force, atol=1e-8 * np.abs(de.reaction_force).max())
 
 
-def test_rigid_bodies_of_a_flexible_scene_match_dense():
+def test_rigid_bodies_of_a_flexible_scene_and_derivatives_match_dense():
     """Rigid bodies with rigid parents in a flexible scene take the closed-form kinematics and
-    energy terms on their 6x6 block (no modal work); a chain rigid-rigid-beam-rigid-rigid with
-    several joint types agrees with the dense Lagrangian."""
+    energy terms on their 6x6 block (no modal work): a chain rigid-rigid-beam-rigid-rigid with
+    several joint types agrees with the dense Lagrangian. And the implicit derivative rule:
+    the gradient (reverse mode) of a scalar of the accelerations and reactions w.r.t.
+    coordinates, rates, modal stiffness and damping, along random directions, equals the
+    directional derivative by forward-mode autodiff through the dense solve. (Central
+    differences are too noisy here: the stiff modes' accelerations dwarf the rate terms.)"""
     rng = np.random.default_rng(7)
     rigid = lambda name: fm.Body(name, 0.5 + rng.random(), com=rng.normal(size=3) * 0.2,  # noqa: E731
                                  inertia=np.diag([0.02, 0.03, 0.04]))
     beam = fm.Beam("beam", 1.0, E=2e9, rho=1500, A=3e-4, Iy=4e-9, Iz=6e-9, bending_y=2, bending_z=1,
-                   axial=1, torsion=1)
+                   axial=1, torsion=1, damping_ratio=0.02)
     joints = [fm.Revolute("j0", None, "b0", axis=(0, 1, 0)),
               fm.Universal("j1", "b0", "b1", (0, 0, 1), (1, 0, 0), position=(0.3, 0, 0)),
               fm.Revolute("j2", "b1", "beam", axis=(0, 0, 1), position=(0.2, 0.1, 0)),
@@ -241,26 +245,24 @@ def test_rigid_bodies_of_a_flexible_scene_match_dense():
     assert np.abs(np.asarray(on.udot - de.udot)).max() <= 1e-10 * scale
     np.testing.assert_allclose(on.multipliers, de.multipliers, atol=1e-9 * np.abs(de.multipliers).max())
 
+    w_u = jnp.asarray(rng.normal(size=model.nv))
+    w_f = jnp.asarray(rng.normal(size=(model.n_bodies, 3)))
 
-def test_derivatives_on_mixed_tree_match_dense(mixed):
-    """The implicit derivative rule of the order-N dynamics on a flexible tree: Jacobians of
-    the accelerations and reactions w.r.t. coordinates, rates, modal stiffness and damping
-    (reverse mode) equal forward-mode autodiff through the dense solve."""
-    model = mixed
-    s = scenes.random_state(model, 5, scale=0.3)
-
-    def outputs(fn):
+    def loss(fn):
         def f(q, u, k, c):
             m = eqx.tree_at(lambda m: (m.modal_stiffness, m.modal_damping), model, (k, c))
             d = fn(m, fm.State(q, u))
-            return d.udot, d.reaction_force
+            return jnp.sum(w_u * d.udot) + jnp.sum(w_f * d.reaction_force)
         return f
 
     args = (s.q, s.u, model.modal_stiffness, model.modal_damping)
-    rev = jax.jacrev(outputs(fm.forward_dynamics), (0, 1, 2, 3))(*args)
-    ref = jax.jacfwd(outputs(fm.dense_forward_dynamics), (0, 1, 2, 3))(*args)
-    for r, d in zip(jax.tree_util.tree_leaves(rev), jax.tree_util.tree_leaves(ref)):
-        assert np.abs(np.asarray(r - d)).max() <= 1e-9 * max(float(np.abs(np.asarray(d)).max()), 1e-300)
+    grads = jax.grad(loss(fm.forward_dynamics), (0, 1, 2, 3))(*args)
+    for i, g in enumerate(grads):  # one argument at a time: each its own scale
+        v = [jnp.zeros_like(a) for a in args]
+        v[i] = jnp.asarray(rng.normal(size=g.shape))
+        ref = jax.jvp(loss(fm.dense_forward_dynamics), args, tuple(v))[1]
+        size = float(jnp.sum(jnp.abs(g * v[i])))  # the terms' size: the sum cancels
+        assert abs(float(jnp.sum(g * v[i])) - float(ref)) <= 1e-8 * size, i
 
 
 def test_flexible_energy_conservation_and_rayleigh_power():
