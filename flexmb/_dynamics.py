@@ -341,8 +341,15 @@ def _tree_primal(model: Model, state: State, t, loads):
 
 
 def _free_part(topo, x):
+    """The free coordinates' entries of a per-slot array ``[S, n]`` (``u``-shaped)."""
     src = topo.v_source
     return x[src[:, 0], src[:, 1]] if topo.nv else jnp.zeros(0, x.dtype)
+
+
+def _with_free(topo, x, free):
+    """``x`` [S, n] with the free coordinates' entries set to ``free`` (inverse of :func:`_free_part`)."""
+    src = topo.v_source
+    return x.at[src[:, 0], src[:, 1]].set(free) if topo.nv else x
 
 
 @eqx.filter_custom_jvp
@@ -407,10 +414,7 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
         udot, G, T = _free_part(topo, qdd), tm.G, tm.kin.T
     else:
         udot, lam, G, T = _tree_dynamics(model, state, t, loads)
-        qdd = coords.qdd_prescribed
-        if topo.nv:
-            src = topo.v_source
-            qdd = qdd.at[src[:, 0], src[:, 1]].set(udot)
+        qdd = _with_free(topo, coords.qdd_prescribed, udot)
     udot = _check_euler(model, coords.q, udot, gimbal_tol)
     f, tau = _reactions(model, T, G, lam)
     _, eff = _effort_slots(model, loads, dtype)
@@ -420,10 +424,10 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
 
 def apply_J_T(topo, Rn, R, w):
     """``J^T w = R^T (U - R^n)^{-T} w``: leaf-to-root recursion ``z_j = w_j + sum_c R^n_c^T z_c``."""
-    L, W = topo.L, topo.W
+    W = topo.W
     n = w.shape[-1]
-    pw = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
-    lv = lambda a: a.reshape((L, W) + a.shape[1:])  # noqa: E731
+    pw, _ = _parent_in_level(topo)
+    lv = lambda a: _levels(topo, a)  # noqa: E731
 
     def back(acc, xs):
         Rn_l, w_l, pw_l = xs
@@ -445,10 +449,7 @@ def _inverse_tau(model: Model, state: State, udot, t, loads):
 
     topo = model.topo
     tm = _terms(model, state, t, loads)
-    qdd = tm.kin.coords.qdd_prescribed
-    if topo.nv:
-        src = topo.v_source
-        qdd = qdd.at[src[:, 0], src[:, 1]].set(udot)
+    qdd = _with_free(topo, tm.kin.coords.qdd_prescribed, udot)
     Jqdd = linear_sweep(topo, tm.kin.Rn, mv(tm.kin.R, qdd))
     eslots, _ = _effort_slots(model, loads, qdd.dtype)
     Qq = joint_generalized_forces(model, tm.kin.coords, eslots)
@@ -470,10 +471,7 @@ def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | Non
     if udot.shape != (topo.nv,):
         raise SceneError(f"inverse_dynamics: 'udot' must have shape ({topo.nv},), got {udot.shape}")
     tau, kin = _inverse_tau(model, state, udot, t, loads)
-    qdd = kin.coords.qdd_prescribed
-    if topo.nv:
-        src = topo.v_source
-        qdd = qdd.at[src[:, 0], src[:, 1]].set(udot)
+    qdd = _with_free(topo, kin.coords.qdd_prescribed, udot)
     _, eff_in = _effort_slots(model, loads, qdd.dtype)
     m = jnp.asarray(topo.constrained, tau.dtype)
     lam = m * tau

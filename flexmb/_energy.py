@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._model import NDOF, Model
-from ._linalg import mm, mtv, mv
+from ._linalg import embed_block, interleave, mm, mtv, mv
 from ._rotation import expm2, quat_multiply, skew
 
 
@@ -169,16 +169,14 @@ def slot_energy_terms(model: Model, T, D, v, a, delta):
     if not topo.n_modes or topo.rigid_terms != "closed-form":
         return terms(S, T, D, v, a, delta)
     fs, rs = np.nonzero(topo.flex_slot)[0], np.nonzero(~topo.flex_slot)[0]
-    nd, dtype = topo.ndof, T.dtype
+    nd = topo.ndof
     Mt_f, y_f, K_f, P_f = terms(fs, T[fs], D[fs], v[fs], a[fs], delta[fs])
     Mt6, y6, K_r, P_r = jax.vmap(lambda s, T, D, v, a: rigid_energy_terms(model, s, T, D, v, a))(
         rs, T[rs], D[rs], v[rs], a[rs])
-    pad = jnp.eye(nd, dtype=dtype).at[:6, :6].set(0.0)
-    Mt_r = jnp.zeros((len(rs), nd, nd), dtype).at[:, :6, :6].set(Mt6) + pad
-    y_r = jnp.concatenate([y6, jnp.zeros((len(rs), nd - 6), dtype)], -1)
-    order = np.argsort(np.concatenate([rs, fs]))
-    join = lambda r, f: jnp.concatenate([r, f])[order]  # noqa: E731
-    return join(Mt_r, Mt_f), join(y_r, y_f), join(K_r, K_f), join(P_r, P_f)
+    join = lambda r, f: interleave([r, f], [rs, fs])  # noqa: E731
+    # padded modal coordinates of a rigid body: unit mass, no force
+    return (join(embed_block(Mt6, nd, 1.0), Mt_f), join(embed_block(y6, nd), y_f),
+            join(K_r, K_f), join(P_r, P_f))
 
 
 def rigid_energy_terms(model: Model, s, T0, D0, qtd, a):

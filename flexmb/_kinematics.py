@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._linalg import mm, mtv, mv
+from ._linalg import embed_block, interleave, mm, mtv, mv
 from ._model import Model, State
 from ._rotation import axis_rotation, chart_of, expm2, inverse3, quat_to_matrix, rotvec_to_matrix, skew
 
@@ -286,18 +286,13 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
     # slots whose map involves no modal coordinates (rigid body, rigid parent) take the
     # closed-form joint blocks on their 6x6 part; their padded modal coordinates pass through
     fs, rs = np.nonzero(topo.modal_path)[0], np.nonzero(~topo.modal_path)[0]
-    order = np.argsort(np.concatenate([rs, fs]))
-    join = lambda r, f: jnp.concatenate([r, f])[order]  # noqa: E731
+    join = lambda r, f: interleave([r, f], [rs, fs])  # noqa: E731
     rigid_blocks = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))
-
-    def embed(x6, diag):
-        out = jnp.zeros((len(rs), nd, nd), dtype).at[:, :6, :6].set(x6)
-        return out + diag * jnp.eye(nd, dtype=dtype).at[:6, :6].set(0.0)
 
     Rn_f, R_f = jax.vmap(blocks)(fs, T[fs], Tp[fs], Dp[fs], dp[fs], c.q[fs], c.quat[fs])
     Rn6, R6, _, _ = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], jnp.zeros((len(rs), 6), dtype))
-    Rn = join(embed(Rn6, 0.0), Rn_f)
-    R = join(embed(R6, 1.0), R_f)
+    Rn = join(embed_block(Rn6, nd), Rn_f)
+    R = join(embed_block(R6, nd, 1.0), R_f)
     root = jnp.asarray(topo.parent >= topo.S)
     Rn = jnp.where(root[:, None, None], 0.0, Rn)
     v = linear_sweep(topo, Rn, mv(R, c.qd))
@@ -311,7 +306,7 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
 
     b_f = jax.vmap(second)(fs, T[fs], Tp[fs], Dp[fs], dp[fs], c.q[fs], c.quat[fs], vp[fs], c.qd[fs])
     b6 = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], vp[rs, :6])[3]
-    b = join(jnp.concatenate([b6, jnp.zeros((len(rs), nd - 6), dtype)], -1), b_f)
+    b = join(embed_block(b6, nd), b_f)
     a = linear_sweep(topo, Rn, b)
     # R = blockdiag(P, J_r, U) with P orthogonal: its inverse block by block
     G = jnp.zeros_like(R)

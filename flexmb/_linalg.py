@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def transpose(a):
@@ -31,6 +32,24 @@ def mv(a, x):
 def mtv(a, x):
     """``a^T @ x``, ``[..., j, i] x [..., j]``."""
     return mv(transpose(a), x)
+
+
+def embed_block(x, n, diag=0.0):
+    """Blocks ``x`` [k, m, m] (or vectors [k, m]) placed in the leading part of [k, n, n]
+    ([k, n]), ``diag`` on the rest of the diagonal (the padded coordinates of a rigid body:
+    identity where they pass through, zero where they are inert)."""
+    k, m = x.shape[0], x.shape[1]
+    if x.ndim == 2:
+        return jnp.concatenate([x, jnp.zeros((k, n - m), x.dtype)], -1)
+    rest = diag * jnp.eye(n, dtype=x.dtype).at[:m, :m].set(0.0)
+    return jnp.zeros((k, n, n), x.dtype).at[:, :m, :m].set(x) + rest
+
+
+def interleave(parts, indices):
+    """Rows of ``parts`` (arrays whose rows belong to the static slot lists ``indices``, which
+    together cover ``0..S-1`` once) back in slot order ``[S, ...]``."""
+    order = np.argsort(np.concatenate(indices))
+    return jnp.concatenate(parts)[order]
 
 
 CHOLESKY_FROM = 10
