@@ -11,7 +11,7 @@ from ._xla import apply_xla_defaults as _apply_xla_defaults
 
 _apply_xla_defaults()
 
-from ._deformation import beam_strain, deflections, modal_energies
+from ._deformation import beam_strain, deflections, modal_energies, plate_strain
 from ._flexible import Beam, FlexData, ModalBody, Plate, Tether
 from ._dense import dense_bias, dense_forward_dynamics, dense_mass_matrix
 from ._dynamics import (
@@ -28,7 +28,7 @@ from ._scene import (
 )
 
 __all__ = [
-    "Beam", "FlexData", "ModalBody", "Plate", "Tether", "beam_strain", "deflections", "modal_energies",
+    "Beam", "FlexData", "ModalBody", "Plate", "Tether", "beam_strain", "deflections", "modal_energies", "plate_strain",
     "Cut", "assemble", "loop_residual", "loop_velocity", "project",
     "Body", "CentralGravity", "SimulationError", "Trajectory", "simulate", "vector_field", "Dynamics", "Energy", "Fixed", "Free", "General", "Joint", "Loads",
     "Model", "NoGravity", "Prismatic", "Revolute", "Scene", "SceneError", "Spherical", "State",

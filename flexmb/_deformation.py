@@ -8,7 +8,11 @@ With ``delta`` a body's modal coordinates and ``Phi(r)`` its shapes (FORMULATION
   energy ``U(delta)`` of Eq. 18 per flexible body;
 * beam strain at station ``x``: axial strain ``eps = u' + (v'^2 + w'^2)/2`` (or ``u'`` with the
   linear model), curvatures ``v''`` and ``w''``, twist rate ``theta'``, and the largest surface
-  bending strain ``|v''| c_y + |w''| c_z`` for given fibre distances.
+  bending strain ``|v''| c_y + |w''| c_z`` for given fibre distances;
+* plate strain at a mid-plane point ``(x, y)``: von Karman membrane strains
+  ``eps_m = (u_x + w_x^2/2, v_y + w_y^2/2, u_y + v_x + w_x w_y)`` (linear parts with the linear
+  model), curvatures ``kappa = (w_xx, w_yy, 2 w_xy)`` and the strain ``eps_m - z kappa`` of the
+  fibre at height ``z`` (Kirchhoff).
 """
 
 from __future__ import annotations
@@ -61,8 +65,9 @@ def beam_strain(model: Model, state: State, body: str, x: float, fibre=(0.0, 0.0
     if body not in topo.flex:
         raise SceneError(f"beam_strain: body '{body}' is not flexible (flexible: {list(topo.flex_names)})")
     fd = topo.flex[body]
-    if fd.strain_shapes is None:
-        raise SceneError(f"beam_strain: body '{body}' is a modal body without strain shapes")
+    if fd.kind != "beam":
+        raise SceneError(f"beam_strain: body '{body}' is a {fd.kind} body, not a beam or tether"
+                         + (" (use plate_strain)" if fd.kind == "plate" else ""))
     if not (0.0 <= float(x) <= fd.length):
         raise SceneError(f"beam_strain: station x = {x} is off body '{body}' [0, {fd.length}]")
     model.check_state(state)
@@ -77,3 +82,29 @@ def beam_strain(model: Model, state: State, body: str, x: float, fibre=(0.0, 0.0
     cy, cz = (float(v) for v in np.asarray(fibre, float))
     return {"axial": eps, "curvature_y": ky, "curvature_z": kz, "twist": tw,
             "surface": jnp.abs(eps) + jnp.abs(ky) * cy + jnp.abs(kz) * cz}
+
+
+def plate_strain(model: Model, state: State, body: str, point, z: float = 0.0, t=0.0) -> dict:
+    """Strains of plate ``body`` at mid-plane point ``point = (x, y)``: ``membrane``
+    ``(eps_xx, eps_yy, gamma_xy)`` (von Karman, or the linear parts with ``strain="linear"``),
+    ``curvature`` ``(w_xx, w_yy, 2 w_xy)`` and ``fibre`` = ``membrane - z curvature``, the
+    strain at height ``z`` above the mid-plane (``z = +-h/2``: the surfaces)."""
+    topo = model.topo
+    if body not in topo.flex or topo.flex[body].kind != "plate":
+        raise SceneError(f"plate_strain: body '{body}' is not a plate")
+    fd = topo.flex[body]
+    xy = np.asarray(point, float)
+    if xy.shape != (2,) or not np.all(np.isfinite(xy)):
+        raise SceneError(f"plate_strain: point must be (x, y), got {point!r}")
+    if not (0.0 <= xy[0] <= fd.length and abs(xy[1]) <= fd.width / 2):
+        raise SceneError(f"plate_strain: point {xy.tolist()} is off plate '{body}'")
+    model.check_state(state)
+    sh = {k: jnp.asarray(v, state.q.dtype) for k, v in fd.strain_shapes(xy).items()}
+    s = int(topo.slot_of_body[model.body_index(body)])
+    d = joint_coordinates(model, state, t).q[s, NDOF:NDOF + fd.n_modes]
+    g = {k: v @ d for k, v in sh.items()}
+    eps = jnp.stack([g["u_x"], g["v_y"], g["u_y"] + g["v_x"]])
+    if fd.nonlinear:
+        eps = eps + jnp.stack([0.5 * g["w_x"] ** 2, 0.5 * g["w_y"] ** 2, g["w_x"] * g["w_y"]])
+    kappa = jnp.stack([g["w_xx"], g["w_yy"], 2 * g["w_xy"]])
+    return {"membrane": eps, "curvature": kappa, "fibre": eps - float(z) * kappa}

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._flexible import nonlinear_strain_energy
 from ._model import NDOF, Model
 from ._linalg import embed_block, interleave, mm, mtv, mv
 from ._rotation import expm2, quat_multiply, skew
@@ -83,14 +84,14 @@ def deformed_mass_properties(mass, com, inertia, S1, A, B, delta):
 
 def strain_energy(model: Model, s, delta):
     """Strain energy of Eq. 18 for slot ``s`` (FORMULATION §3): ``1/2 delta^T K delta`` plus the
-    nonlinear-strain part ``integral EA (u' s/2 + s^2/8) dx``, ``s = v'^2 + w'^2``."""
+    nonlinear-strain part (:func:`flexmb._flexible.nonlinear_strain_energy`: for beams
+    ``integral EA (u' s/2 + s^2/8) dx``, ``s = v'^2 + w'^2``; for plates the von Karman terms)."""
     U = 0.5 * delta @ (model.modal_stiffness[s] @ delta)
-    if model.strain_weight.shape[-1] == 0:
+    if model.strain_weight.shape[1] == 0:
         return U
-    du = model.strain_axial[s] @ delta
-    slopes = jnp.einsum("qin,n->qi", model.strain_slope[s], delta)
-    sq = jnp.sum(slopes ** 2, -1)
-    return U + model.strain_nonlinear[s] * jnp.sum(model.strain_weight[s] * (0.5 * du * sq + 0.125 * sq ** 2))
+    U_nl = nonlinear_strain_energy(model.strain_weight[s], model.strain_axial[s], model.strain_slope[s],
+                                   model.strain_quad[s], delta, xp=jnp)
+    return U + model.strain_nonlinear[s] * U_nl
 
 
 def gravity_potential(gravity, mass, com, inertia, D, T):

@@ -50,11 +50,18 @@ class FlexData:
         r, m, Phi: mass points ``[Q, 3]``, masses ``[Q]``, translation shapes ``[Q, 3, n]``.
         stiffness: linear stiffness ``K`` ``[n, n]``.
         damping: Rayleigh dissipation matrix ``C`` ``[n, n]``.
-        strain_weight, strain_axial, strain_slope: nonlinear strain quadrature (``EA w_q``
-            ``[nq]``, ``u'`` shapes ``[nq, n]``, ``(v', w')`` shapes ``[nq, 2, n]``); empty if none.
+        strain_weight, strain_axial, strain_slope, strain_quad: quadrature of the nonlinear
+            strain (see :func:`nonlinear_strain_energy`): weighted stiffness ``w_q D_q``
+            ``[nq, c, c]``, linear strain shapes ``[nq, c, n]`` (``c`` strain components: ``u'``
+            of a beam; ``u_x, v_y, u_y + v_x`` of a plate), slope shapes ``[nq, 2, n]``
+            (``v', w'`` of a beam; ``w_x, w_y`` of a plate) and the quadratic forms ``P_c``
+            ``[c, 2, 2]`` of the slopes in each strain component; ``nq = 0`` if none.
         nonlinear: whether the nonlinear strain is used.
         shape_at: ``r -> (Phi(r) [3, n], Psi(r) [3, n])`` for a material point.
-        strain_shapes: ``x -> dict of [n]`` shape derivatives at station ``x`` (beams), or None.
+        strain_shapes: ``x -> dict of [n]`` shape derivatives at station ``x`` (beams),
+            ``(x, y) -> dict`` (plates), or None (user-supplied modes).
+        length, width: beam length; plate sides ``a``, ``b`` (None otherwise).
+        kind: ``"beam"`` (beams and tethers), ``"plate"`` or ``"modal"``.
     """
 
     name: str
@@ -67,10 +74,13 @@ class FlexData:
     strain_weight: np.ndarray
     strain_axial: np.ndarray
     strain_slope: np.ndarray
+    strain_quad: np.ndarray
     nonlinear: bool
     shape_at: Callable
     strain_shapes: Callable | None
     length: float | None = None
+    width: float | None = None
+    kind: str = "modal"
 
     @property
     def n_modes(self) -> int:
@@ -100,6 +110,31 @@ def invariants(fd: FlexData):
     A = np.einsum("q,qi,qjn->ijn", fd.m, fd.r, fd.Phi)
     B = np.einsum("q,qik,qjl->klij", fd.m, fd.Phi, fd.Phi)
     return S1, A, B
+
+
+BEAM_STRAIN_QUAD = np.eye(2)[None]  # eps = u' + (v'^2 + w'^2) / 2
+PLATE_STRAIN_QUAD = np.array([[[1.0, 0.0], [0.0, 0.0]],   # eps_xx = u_x + w_x^2 / 2
+                              [[0.0, 0.0], [0.0, 1.0]],   # eps_yy = v_y + w_y^2 / 2
+                              [[0.0, 1.0], [1.0, 0.0]]])  # gamma_xy = u_y + v_x + w_x w_y
+
+
+def nonlinear_strain_energy(weight, linear, slope, quad, delta, xp=np):
+    """The part of the strain energy beyond ``1/2 delta^T K delta`` (FORMULATION §3):
+
+    with strain components ``eps = E delta + N/2``, ``N_c = g^T P_c g``, ``g = G delta`` the
+    slopes, and ``U = 1/2 integral eps^T D eps``, the quadratic part ``E^T D E`` is in ``K`` and
+
+        U_nl = sum_q [ 1/2 (E delta)^T (w D) N + 1/8 N^T (w D) N ]_q.
+
+    Beams: ``eps = u' + (v'^2 + w'^2)/2`` and ``D = EA``. Plates (von Karman):
+    ``eps = (u_x + w_x^2/2, v_y + w_y^2/2, u_y + v_x + w_x w_y)`` and ``D`` the membrane
+    stiffness ``E h / (1 - nu^2) [[1, nu, 0], [nu, 1, 0], [0, 0, (1 - nu)/2]]``.
+    """
+    e = xp.einsum("qcn,n->qc", linear, delta)
+    g = xp.einsum("qin,n->qi", slope, delta)
+    N = xp.einsum("cij,qi,qj->qc", quad, g, g)
+    DN = xp.einsum("qcd,qd->qc", weight, N)
+    return xp.sum(0.5 * e * DN + 0.125 * N * DN)
 
 
 def _prop(value, x, where, field, positive=True, allow_zero=False):
@@ -241,13 +276,9 @@ class Beam:
         have ``u'(L) = 0``, but the nonlinear strain's natural condition is
         ``u' + (v'^2 + w'^2)/2 = 0`` there, and a basis that cannot foreshorten the tip locks the
         beam (a cantilever with one axial eigenfunction is twice too stiff at 1 % deflection)."""
-        L = self.length
-        x = np.atleast_1d(np.asarray(x, float))
         if self.strain != "nonlinear" or fam != "fixed-free":
-            return harmonic_shapes(fam, self.axial, L, x, order)
-        stretch = np.sqrt(3.0) * {0: x / L, 1: np.ones_like(x) / L}.get(order, np.zeros_like(x))
-        rest = harmonic_shapes(fam, self.axial - 1, L, x, order) if self.axial > 1 else np.zeros((x.size, 0))
-        return np.concatenate([stretch[:, None], rest], 1)
+            return harmonic_shapes(fam, self.axial, self.length, x, order)
+        return _stretch_and_fixed_free(self.axial, self.length, x, order)
 
     def _mode_layout(self):
         names, kinds = [], []
@@ -317,11 +348,12 @@ class Beam:
         # the nonlinear strain's coupling needs axial freedom: without axial modes the quartic
         # term alone would lock the beam (it cannot foreshorten), so it is dropped there
         nonlinear = b.strain == "nonlinear" and b.axial > 0
-        sw, sa, ss = wq * EA, c1[:, 0], np.stack([c1[:, 1], c1[:, 2]], 1)
+        sw, sa, ss = (wq * EA)[:, None, None], c1[:, :1], np.stack([c1[:, 1], c1[:, 2]], 1)
         fd = FlexData(
             name=b.name, mode_names=names, r=r, m=m, Phi=Phi, stiffness=0.5 * (K + K.T),
             damping=np.zeros((n, n)), strain_weight=sw, strain_axial=sa, strain_slope=ss,
-            nonlinear=nonlinear, shape_at=b.shape_at, strain_shapes=b.strain_shapes, length=L,
+            strain_quad=BEAM_STRAIN_QUAD, nonlinear=nonlinear, shape_at=b.shape_at,
+            strain_shapes=b.strain_shapes, length=L, kind="beam",
         )
         M = fd.mass_matrix()
         if n and np.linalg.eigvalsh(M)[0] <= 0:
@@ -362,6 +394,14 @@ class Tether(Beam):
     _boundaries = ("fixed-free", "fixed-fixed")
 
 
+def _stretch_and_fixed_free(n, L, x, order):
+    """``sqrt(3) x / L`` then the first ``n - 1`` fixed-free harmonics (order-th derivative)."""
+    x = np.atleast_1d(np.asarray(x, float))
+    stretch = np.sqrt(3.0) * {0: x / L, 1: np.ones_like(x) / L}.get(order, np.zeros_like(x))
+    rest = harmonic_shapes("fixed-free", n - 1, L, x, order) if n > 1 else np.zeros((x.size, 0))
+    return np.concatenate([stretch[:, None], rest], 1)[:, :n]
+
+
 def _free_free_with_rigid(n, L, x, order):
     """``1``, ``sqrt(3)(2x/L - 1)``, then the elastic free-free beam modes (order-th derivative)."""
     x = np.atleast_1d(np.asarray(x, float))
@@ -377,25 +417,41 @@ def _free_free_with_rigid(n, L, x, order):
 
 @dataclasses.dataclass(frozen=True)
 class Plate:
-    """A thin rectangular Kirchhoff plate in the body ``x-y`` plane, deflecting along ``z``.
+    """A thin rectangular Kirchhoff plate in the body ``x-y`` plane: transverse deflection ``w``
+    along ``z`` and, optionally, in-plane (membrane) displacements ``u``, ``v``.
 
     The plate covers ``0 <= x <= a``, ``-b/2 <= y <= b/2`` (the joint at the middle of the edge
-    ``x = 0``). Its modes are products ``w = X_i(x) Y_j(y)`` of beam functions: with
+    ``x = 0``). Every mode is a product ``X_i(x) Y_j(y)`` of beam functions. Transverse: with
     ``boundary="cantilever"`` (clamped along ``x = 0``) ``X`` are clamped-free modes and ``Y``
     free-free ones including the rigid ``1`` and ``y``; with ``"free"`` both are free-free with
     rigid parts and the three rigid products (``1``, ``x``, ``y``) are left out (the joint supplies
-    them). Strain energy: ``D/2 integral [w_xx^2 + w_yy^2 + 2 nu w_xx w_yy + 2 (1 - nu) w_xy^2]``,
-    ``D = E h^3 / 12 (1 - nu^2)``, by Gauss quadrature. Rotation shapes ``Psi = (w_y, -w_x, 0)``.
-    Only the linear (small-deflection) strain is implemented: the von Karman membrane coupling is
-    not (``strain="nonlinear"`` is refused).
+    them). In-plane (``u`` and ``v`` alike): ``X`` the stretch ``sqrt(3) x / a`` and fixed-free
+    harmonics (cantilever) or free-free functions with rigid parts (free; the in-plane rigid
+    motions ``u = 1``, ``v = 1`` and ``v = x`` are left out), ``Y`` free-free with rigid parts.
+
+    Strain energy, by Gauss quadrature (FORMULATION §3):
+
+        U = D/2 integral [w_xx^2 + w_yy^2 + 2 nu w_xx w_yy + 2 (1 - nu) w_xy^2]
+          + 1/2 integral eps^T A_m eps,   A_m = E h / (1 - nu^2) [[1, nu, 0], [nu, 1, 0], [0, 0, (1 - nu)/2]],
+
+    ``D = E h^3 / 12 (1 - nu^2)``, with the von Karman membrane strains (``strain="nonlinear"``,
+    the default) ``eps = (u_x + w_x^2/2, v_y + w_y^2/2, u_y + v_x + w_x w_y)`` or their linear
+    parts (``strain="linear"``). As for beams, the stiffening acts through the coupling of ``w``
+    with the in-plane modes, so it needs ``membrane_x, membrane_y > 0``; without in-plane modes the
+    plate is the linear (small-deflection) Kirchhoff plate. Rotation shapes
+    ``Psi = (w_y, -w_x, (v_x - u_y)/2)``.
 
     Args:
         name, a, b, h: body name, side lengths, thickness.
         E, nu, rho: Young's modulus, Poisson's ratio, density.
-        modes_x, modes_y: number of ``X`` and ``Y`` functions (``modes_x * modes_y`` products,
-            less the rigid ones of a free plate).
+        modes_x, modes_y: number of transverse ``X`` and ``Y`` functions (``modes_x * modes_y``
+            products, less the rigid ones of a free plate).
+        membrane_x, membrane_y: number of in-plane ``X`` and ``Y`` functions (zero: no in-plane
+            deformation); ``u`` and ``v`` get ``membrane_x * membrane_y`` products each (less
+            the rigid ones of a free plate).
+        strain: ``"nonlinear"`` (default; von Karman) or ``"linear"``.
         damping_ratio / rayleigh, points, quadrature: as for :class:`Beam` (points are
-            ``(x, y)`` or ``(x, y, z)`` on the mid-plane).
+            ``(x, y)`` or ``(x, y, z)`` on the mid-plane; quadrature: Gauss points per side).
     """
 
     name: str
@@ -407,8 +463,10 @@ class Plate:
     rho: float = 2700.0
     modes_x: int = 3
     modes_y: int = 3
+    membrane_x: int = 0
+    membrane_y: int = 0
     boundary: str = "cantilever"
-    strain: str = "linear"
+    strain: str = "nonlinear"
     damping_ratio: float | Sequence[float] = 0.0
     rayleigh: Sequence[float] | None = None
     points: Mapping[str, Sequence[float]] = dataclasses.field(default_factory=dict)
@@ -427,13 +485,12 @@ class Plate:
         nu = float(_finite_array(self.nu, (), f"{where}: field 'nu'"))
         if not (-1.0 < nu < 0.5):
             raise SceneError(f"{where}: field 'nu' must lie in (-1, 0.5), got {nu}")
-        for f in ("modes_x", "modes_y"):
+        for f in ("modes_x", "modes_y", "membrane_x", "membrane_y"):
             _count(getattr(self, f), where, f)
         if self.boundary not in ("cantilever", "free"):
             raise SceneError(f"{where}: field 'boundary' must be 'cantilever' or 'free', got {self.boundary!r}")
-        if self.strain != "linear":
-            raise SceneError(f"{where}: field 'strain': only the linear plate strain is implemented "
-                             "(the von Karman membrane coupling is not)")
+        if self.strain not in ("nonlinear", "linear"):
+            raise SceneError(f"{where}: field 'strain' must be 'nonlinear' or 'linear', got {self.strain!r}")
         pts = {}
         for pname, p in dict(self.points).items():
             p = np.asarray(p, float)
@@ -446,58 +503,88 @@ class Plate:
         return dataclasses.replace(self, **vals, nu=nu, points=pts)
 
     def _products(self):
-        pairs = [(i, j) for i in range(self.modes_x) for j in range(self.modes_y)]
+        """``(field, i, j)`` of every mode: ``w`` products, then ``u``, then ``v``."""
+        free = self.boundary == "free"
+        out = [("w", i, j) for i in range(self.modes_x) for j in range(self.modes_y)
+               if not (free and (i, j) in ((0, 0), (1, 0), (0, 1)))]
+        for f, rigid in (("u", ((0, 0),)), ("v", ((0, 0), (1, 0)))):
+            out += [(f, i, j) for i in range(self.membrane_x) for j in range(self.membrane_y)
+                    if not (free and (i, j) in rigid)]
+        return out
+
+    def _functions(self, field, x, y, ox, oy):
+        """``X`` [Q, nx] and ``Y`` [Q, ny] of a field (``"w"`` or in-plane), derivatives ``ox, oy``."""
+        x, y = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float)) + self.b / 2
+        nx, ny = (self.modes_x, self.modes_y) if field == "w" else (self.membrane_x, self.membrane_y)
         if self.boundary == "free":
-            pairs = [(i, j) for i, j in pairs if (i, j) not in ((0, 0), (1, 0), (0, 1))]
-        return pairs
-
-    def _xy(self, x, y, ox, oy):
-        if self.boundary == "cantilever":
-            X = bending_shapes("clamped-free", self.modes_x, self.a, x, ox) if self.modes_x else np.zeros((np.size(x), 0))
+            X = _free_free_with_rigid(nx, self.a, x, ox)
+        elif field == "w":
+            X = bending_shapes("clamped-free", nx, self.a, x, ox) if nx else np.zeros((x.size, 0))
         else:
-            X = _free_free_with_rigid(self.modes_x, self.a, x, ox)
-        Y = _free_free_with_rigid(self.modes_y, self.b, np.asarray(y, float) + self.b / 2, oy)
-        return X, Y
+            X = _stretch_and_fixed_free(nx, self.a, x, ox)
+        return X, _free_free_with_rigid(ny, self.b, y, oy)
 
-    def _w(self, x, y, ox, oy):
-        X, Y = self._xy(np.atleast_1d(x), np.atleast_1d(y), ox, oy)
-        return np.stack([X[:, i] * Y[:, j] for i, j in self._products()], -1)
+    def _field(self, x, y, ox, oy):
+        """``d^(ox+oy)/dx^ox dy^oy`` of ``(u, v, w)`` for every mode at points ``(x, y)``:
+        ``[Q, 3, n]``."""
+        funcs = {f: self._functions(f, x, y, ox, oy) for f in ("u", "v", "w")}
+        out = np.zeros((np.size(x), 3, len(self._products())))
+        for k, (f, i, j) in enumerate(self._products()):
+            X, Y = funcs[f]
+            out[:, "uvw".index(f), k] = X[:, i] * Y[:, j]
+        return out
 
     def shape_at(self, r):
         x, y = float(r[0]), float(r[1])
-        n = len(self._products())
-        Phi = np.zeros((3, n))
-        Phi[2] = self._w(x, y, 0, 0)[0]
-        Psi = np.zeros((3, n))
-        Psi[0], Psi[1] = self._w(x, y, 0, 1)[0], -self._w(x, y, 1, 0)[0]
+        Phi = self._field(x, y, 0, 0)[0]
+        dx, dy = self._field(x, y, 1, 0)[0], self._field(x, y, 0, 1)[0]
+        Psi = np.stack([dy[2], -dx[2], 0.5 * (dx[1] - dy[0])])
         return Phi, Psi
+
+    def strain_shapes(self, xy):
+        """At mid-plane point ``(x, y)``: first derivatives ``u_x, u_y, v_x, v_y, w_x, w_y`` and
+        second ``w_xx, w_yy, w_xy`` of every mode (``[n]`` each)."""
+        x, y = float(xy[0]), float(xy[1])
+        dx, dy = self._field(x, y, 1, 0)[0], self._field(x, y, 0, 1)[0]
+        return {"u_x": dx[0], "u_y": dy[0], "v_x": dx[1], "v_y": dy[1], "w_x": dx[2], "w_y": dy[2],
+                "w_xx": self._field(x, y, 2, 0)[0, 2], "w_yy": self._field(x, y, 0, 2)[0, 2],
+                "w_xy": self._field(x, y, 1, 1)[0, 2]}
 
     def discretize(self) -> FlexData:
         p = self.validated()
-        pairs = p._products()
-        n = len(pairs)
-        nq = p.quadrature or max(16, 2 * max(p.modes_x, p.modes_y) + 10)
+        modes = p._products()
+        n = len(modes)
+        nq = p.quadrature or max(16, 2 * max(p.modes_x, p.modes_y, p.membrane_x, p.membrane_y) + 10)
         g, wg = np.polynomial.legendre.leggauss(int(nq))
         xq, wx = 0.5 * p.a * (g + 1), 0.5 * p.a * wg
         yq, wy = 0.5 * p.b * g, 0.5 * p.b * wg
         X, Y = np.meshgrid(xq, yq, indexing="ij")
         x, y = X.ravel(), Y.ravel()
         w = np.outer(wx, wy).ravel()
-        W0, Wxx, Wyy, Wxy = p._w(x, y, 0, 0), p._w(x, y, 2, 0), p._w(x, y, 0, 2), p._w(x, y, 1, 1)
+        F0, Fx, Fy = p._field(x, y, 0, 0), p._field(x, y, 1, 0), p._field(x, y, 0, 1)
+        Wxx, Wyy, Wxy = p._field(x, y, 2, 0)[:, 2], p._field(x, y, 0, 2)[:, 2], p._field(x, y, 1, 1)[:, 2]
         Dm = p.E * p.h**3 / (12 * (1 - p.nu**2))
-        K = Dm * (np.einsum("q,qn,ql->nl", w, Wxx, Wxx) + np.einsum("q,qn,ql->nl", w, Wyy, Wyy)
-                  + p.nu * (np.einsum("q,qn,ql->nl", w, Wxx, Wyy) + np.einsum("q,qn,ql->nl", w, Wyy, Wxx))
-                  + 2 * (1 - p.nu) * np.einsum("q,qn,ql->nl", w, Wxy, Wxy))
-        Phi = np.zeros((x.size, 3, n))
-        Phi[:, 2] = W0
-        names = tuple(f"w{i + 1}_{j + 1}" for i, j in pairs)
+        quad = lambda a_, b_: np.einsum("q,qn,ql->nl", w, a_, b_)  # noqa: E731
+        K = Dm * (quad(Wxx, Wxx) + quad(Wyy, Wyy) + p.nu * (quad(Wxx, Wyy) + quad(Wyy, Wxx))
+                  + 2 * (1 - p.nu) * quad(Wxy, Wxy))
+        # membrane: linear strains (u_x, v_y, u_y + v_x), slopes (w_x, w_y), stiffness A_m
+        lin = np.stack([Fx[:, 0], Fy[:, 1], Fy[:, 0] + Fx[:, 1]], 1)
+        Am = p.E * p.h / (1 - p.nu**2) * np.array([[1, p.nu, 0], [p.nu, 1, 0], [0, 0, (1 - p.nu) / 2]])
+        K = K + np.einsum("q,qcn,cd,qdl->nl", w, lin, Am, lin)
+        has_membrane = any(f != "w" for f, _, _ in modes)
+        names = tuple(f"{f}{i + 1}_{j + 1}" for f, i, j in modes)
+        nqs = x.size if has_membrane else 0
         fd = FlexData(
-            name=p.name, mode_names=names, r=np.stack([x, y, 0 * x], -1), m=p.rho * p.h * w, Phi=Phi,
-            stiffness=0.5 * (K + K.T), damping=np.zeros((n, n)), strain_weight=np.zeros(0),
-            strain_axial=np.zeros((0, n)), strain_slope=np.zeros((0, 2, n)), nonlinear=False,
-            shape_at=p.shape_at, strain_shapes=None,
+            name=p.name, mode_names=names, r=np.stack([x, y, 0 * x], -1), m=p.rho * p.h * w, Phi=F0,
+            stiffness=0.5 * (K + K.T), damping=np.zeros((n, n)),
+            strain_weight=(w[:, None, None] * Am)[:nqs], strain_axial=lin[:nqs],
+            strain_slope=np.stack([Fx[:, 2], Fy[:, 2]], 1)[:nqs], strain_quad=PLATE_STRAIN_QUAD,
+            nonlinear=p.strain == "nonlinear" and has_membrane, shape_at=p.shape_at,
+            strain_shapes=p.strain_shapes, length=p.a, width=p.b, kind="plate",
         )
         M = fd.mass_matrix()
+        if n and np.linalg.eigvalsh(M)[0] <= 0:
+            raise SceneError(f"body '{p.name}': modal mass matrix is singular")
         C = _damping_matrix(M, fd.stiffness, p.damping_ratio, p.rayleigh, names, f"body '{p.name}'") if n else np.zeros((0, 0))
         return dataclasses.replace(fd, damping=C)
 
@@ -583,8 +670,9 @@ class ModalBody:
         n = b.shapes.shape[2]
         fd = FlexData(
             name=b.name, mode_names=b.mode_names, r=b.positions, m=b.masses, Phi=b.shapes,
-            stiffness=b.stiffness, damping=np.zeros((n, n)), strain_weight=np.zeros(0),
-            strain_axial=np.zeros((0, n)), strain_slope=np.zeros((0, 2, n)), nonlinear=False,
+            stiffness=b.stiffness, damping=np.zeros((n, n)), strain_weight=np.zeros((0, 0, 0)),
+            strain_axial=np.zeros((0, 0, n)), strain_slope=np.zeros((0, 2, n)),
+            strain_quad=np.zeros((0, 2, 2)), nonlinear=False,
             shape_at=b.shape_at, strain_shapes=None,
         )
         M = fd.mass_matrix()

@@ -74,8 +74,9 @@ class Model(eqx.Module):
     Flexible bodies (``n = topo.n_modes``, the most modes of any body; 0 for a rigid scene):
         modal_S1 [S,3,n], modal_A [S,3,3,n], modal_B [S,n,n,3,3] (inertia invariants of
         :func:`flexmb._flexible.invariants`), modal_stiffness, modal_damping [S,n,n],
-        strain_weight [S,nq], strain_axial [S,nq,n], strain_slope [S,nq,2,n] (nonlinear strain
-        quadrature), strain_nonlinear [S] (1 or 0), attach_disp / attach_rot [S,3,n] (the
+        strain_weight [S,nq,c,c], strain_axial [S,nq,c,n], strain_slope [S,nq,2,n],
+        strain_quad [S,c,2,2] (nonlinear strain quadrature, ``c`` strain components:
+        :func:`flexmb._flexible.nonlinear_strain_energy`), strain_nonlinear [S] (1 or 0), attach_disp / attach_rot [S,3,n] (the
         parent's translation / rotation shapes at this slot's joint), point_modes [P,3,n].
         Padded modes (rigid bodies, or bodies with fewer modes) carry zeros.
 
@@ -103,6 +104,7 @@ class Model(eqx.Module):
     strain_weight: jax.Array
     strain_axial: jax.Array
     strain_slope: jax.Array
+    strain_quad: jax.Array
     strain_nonlinear: jax.Array
     attach_disp: jax.Array
     attach_rot: jax.Array
@@ -287,7 +289,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form") ->
     flex = {b.name: b.discretize() for b in scene.bodies if isinstance(b, FLEXIBLE_TYPES)}
     n_modes = max((fd.n_modes for fd in flex.values()), default=0)
     ndof = NDOF + n_modes
-    nq_strain = max((fd.strain_weight.size for fd in flex.values()), default=0)
+    nq_strain = max((fd.strain_weight.shape[0] for fd in flex.values()), default=0)
+    n_strain = max((fd.strain_quad.shape[0] for fd in flex.values() if fd.strain_weight.shape[0]), default=0)
     body_names = tuple(b.name for b in scene.bodies)
     joint_of = {j.child: j for j in scene.joints}
     children = {name: [] for name in body_names}
@@ -331,7 +334,9 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form") ->
     n = n_modes
     mS1, mA, mB = np.zeros((S, 3, n)), np.zeros((S, 3, 3, n)), np.zeros((S, n, n, 3, 3))
     mK, mC = np.zeros((S, n, n)), np.zeros((S, n, n))
-    sw, sa, ss = np.zeros((S, nq_strain)), np.zeros((S, nq_strain, n)), np.zeros((S, nq_strain, 2, n))
+    c = n_strain
+    sw, sa = np.zeros((S, nq_strain, c, c)), np.zeros((S, nq_strain, c, n))
+    ss, sP = np.zeros((S, nq_strain, 2, n)), np.zeros((S, c, 2, 2))
     snl = np.zeros(S)
     modal_pad = np.ones((S, n))
     att_d, att_r = np.zeros((S, 3, n)), np.zeros((S, 3, n))
@@ -359,8 +364,10 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form") ->
             S1, A, B = invariants(fd)
             mS1[s, :, :k], mA[s, :, :, :k], mB[s, :k, :k] = S1, A, B
             mK[s, :k, :k], mC[s, :k, :k] = fd.stiffness, fd.damping
-            nqs = fd.strain_weight.size
-            sw[s, :nqs], sa[s, :nqs, :k], ss[s, :nqs, :, :k] = fd.strain_weight, fd.strain_axial, fd.strain_slope
+            nqs, cs = fd.strain_weight.shape[0], fd.strain_quad.shape[0]
+            if nqs:
+                sw[s, :nqs, :cs, :cs], sa[s, :nqs, :cs, :k] = fd.strain_weight, fd.strain_axial
+                ss[s, :nqs, :, :k], sP[s, :cs] = fd.strain_slope, fd.strain_quad
             snl[s] = float(fd.nonlinear)
             modal_pad[s, :k] = 0.0
         else:
@@ -475,7 +482,7 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form") ->
         damping=f(damp), rest=f(rest), rest_quat=f(rest_quat),
         points=f(np.array(point_pos).reshape(-1, 3)), gravity=grav,
         modal_S1=f(mS1), modal_A=f(mA), modal_B=f(mB), modal_stiffness=f(mK), modal_damping=f(mC),
-        strain_weight=f(sw), strain_axial=f(sa), strain_slope=f(ss), strain_nonlinear=f(snl),
+        strain_weight=f(sw), strain_axial=f(sa), strain_slope=f(ss), strain_quad=f(sP), strain_nonlinear=f(snl),
         attach_disp=f(att_d), attach_rot=f(att_r),
         point_modes=f(np.array(point_modes) if point_modes else np.zeros((0, 3, n))), cut=cut_data,
         topo=topo,

@@ -137,22 +137,30 @@ def _state_jacobian(model, x):
     return jax.jacfwd(f)(x)
 
 
-def _spinning_frequencies(model, linear=False):
-    """Flapwise (bend_z) and chordwise (bend_y) first frequencies about the steady stretched
-    state of a spinning beam (axial equilibrium by Newton). ``linear`` switches the strain
-    model off through its leaf (same compiled programs)."""
-    if linear:
-        model = eqx.tree_at(lambda m: m.strain_nonlinear, model, jnp.zeros_like(model.strain_nonlinear))
+def _stretched_state(model, stretch=("axial",)):
+    """Steady state of a spinning body: the ``stretch`` coordinates in equilibrium (Newton)."""
     names = model.coordinate_names()
-    ax = jnp.asarray([i for i, (_, c) in enumerate(names) if c.startswith("axial")])
+    ax = jnp.asarray([i for i, (_, c) in enumerate(names) if c.startswith(stretch)])
     q = jnp.zeros(model.nq)
     for _ in range(8):
         r, Jr = _axial_residual_and_jacobian(model, q, ax)
         q = q.at[ax].add(-jnp.linalg.solve(Jr, r))
+    return q
+
+
+def _spinning_frequencies(model, kinds=None, stretch=("axial",), linear=False):
+    """First frequency of each group of modes ``kinds`` (``{label: prefix}``; default flapwise
+    ``bend_z`` and chordwise ``bend_y``) about the steady stretched state of a spinning body.
+    ``linear`` switches the strain model off through its leaf (same compiled programs)."""
+    kinds = kinds or {"bend_y": "bend_y", "bend_z": "bend_z"}
+    if linear:
+        model = eqx.tree_at(lambda m: m.strain_nonlinear, model, jnp.zeros_like(model.strain_nonlinear))
+    names = model.coordinate_names()
+    q = _stretched_state(model, stretch)
     Jx = np.asarray(_state_jacobian(model, jnp.concatenate([q, jnp.zeros(model.nv)])))
     out = {}
-    for kind in ("bend_y", "bend_z"):
-        idx = np.array([i for i, (_, c) in enumerate(names) if c.startswith(kind)])
+    for kind, prefix in kinds.items():
+        idx = np.array([i for i, (_, c) in enumerate(names) if c.startswith(prefix)])
         n = model.nv
         sel = np.concatenate([idx, idx + n])
         lam = np.linalg.eigvals(Jx[np.ix_(sel, sel)])
@@ -357,8 +365,43 @@ def test_cantilever_plate_frequencies():
     lam0 = ev * a**2 * np.sqrt(rho * h / (E * h**3 / 12))
     for beam_value in CF_BETA_L[:2] ** 2:
         assert np.min(np.abs(lam0 / beam_value - 1)) < 1e-8
-    with pytest.raises(fm.SceneError, match="body 'p': field 'strain': only the linear plate strain"):
-        fm.Plate("p", 1.0, 1.0, 0.01, strain="nonlinear").validated()
+    # in-plane: with nu = 0 the rod modes u = sin((2k - 1) pi x / 2a) are exact plate modes
+    fm_ = fm.Plate("pm", a, 0.2 * a, h, E=E, nu=0.0, rho=rho, modes_x=1, modes_y=1, membrane_x=3, membrane_y=2)
+    fd = fm_.discretize()
+    ev = np.sqrt(np.sort(np.linalg.eigvals(np.linalg.solve(fd.mass_matrix(), fd.stiffness)).real))
+    for k in (1, 2):
+        w_rod = (2 * k - 1) * np.pi / (2 * a) * np.sqrt(E / rho)
+        assert np.min(np.abs(ev / w_rod - 1)) < 1e-8
+    with pytest.raises(fm.SceneError, match="body 'p': field 'strain' must be 'nonlinear' or 'linear'"):
+        fm.Plate("p", 1.0, 1.0, 0.01, strain="quadratic").validated()
+
+
+def test_spinning_plate_von_karman_stiffening():
+    """A cantilever plate strip (nu = 0) spinning about its normal at Omega: the first bending
+    frequency obeys Southwell's w^2 = w0^2 + S Omega^2 with the beam's S ~ 1.193, because the
+    width-integrated membrane force is ``rho h b Omega^2 (a^2 - x^2)/2`` by equilibrium alone and
+    ``w = X_1(x)`` is an exact plate mode at nu = 0. The stiffening comes from the von Karman
+    coupling ``u_x w_x^2/2``: with the linear strain the frequency stays at the beam value."""
+    a, b, h, E, rho = 1.0, 0.2, 0.01, 7e10, 2700.0
+    w0 = (CF_BETA_L[0] / a) ** 2 * np.sqrt(E * h**2 / (12 * rho))
+    Om = 0.5 * w0
+    plate = fm.Plate("plate", a, b, h, E=E, nu=0.0, rho=rho, modes_x=2, modes_y=1, membrane_x=3, membrane_y=2)
+    hub = fm.Revolute("hub", None, "plate", axis=(0, 0, 1), prescribed={"angle": lambda t: Om * t})
+    model = fm.compile_scene(fm.Scene([plate], [hub]))
+    f = _spinning_frequencies(model, {"w": "w"}, stretch=("u", "v"))
+    S = (f["w"] ** 2 - w0**2) / Om**2
+    assert abs(S - 1.193) < 0.01, S
+    f_lin = _spinning_frequencies(model, {"w": "w"}, stretch=("u", "v"), linear=True)
+    assert abs(f_lin["w"] / w0 - 1) < 1e-6
+    # the stretched state's membrane strain at mid-span: sigma_xx / E = rho Omega^2 (a^2 - x^2) / 2E
+    state = fm.State(_stretched_state(model, ("u", "v")), jnp.zeros(model.nv))
+    st = fm.plate_strain(model, state, "plate", (a / 2, 0.0), z=h / 2)
+    assert abs(float(st["membrane"][0]) / (rho * Om**2 * 0.75 * a**2 / (2 * E)) - 1) < 2e-2
+    np.testing.assert_allclose(np.asarray(st["fibre"]), np.asarray(st["membrane"]), atol=1e-18)  # no bending
+    with pytest.raises(fm.SceneError, match="beam_strain: body 'plate' is a plate body.*plate_strain"):
+        fm.beam_strain(model, state, "plate", 0.5)
+    with pytest.raises(fm.SceneError, match="plate_strain: point .* is off plate 'plate'"):
+        fm.plate_strain(model, state, "plate", (a / 2, b))
 
 
 def test_closed_form_mass_matrix_equals_autodiff_hessian(mixed):
