@@ -1,15 +1,18 @@
-"""Ready-made scenes: chains, balanced binary trees, stars, random trees and a four-bar loop.
+"""Ready-made scenes: chains, balanced binary trees, stars, random trees and a four-bar loop,
+and :func:`forest` to set several scenes side by side as one.
 
 Used by the demo, the benchmarks and the tests; each returns a :class:`flexmb.Scene`.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from ._scene import (
-    Body, Cut, Fixed, Free, General, Prismatic, Revolute, Scene, Spherical, UniformGravity, Universal,
-    NoGravity,
+    Body, Cut, Fixed, Free, General, NoGravity, Prismatic, Revolute, Scene, SceneError, Spherical,
+    UniformGravity, Universal,
 )
 
 JOINT_TYPES = ("revolute", "prismatic", "universal", "spherical", "general", "fixed", "free")
@@ -181,3 +184,26 @@ def random_state(model, seed=0, scale=1.0):
             q[i0:i0 + 4] = v / np.linalg.norm(v)
     u = rng.normal(size=model.nv) * scale
     return State(jnp.asarray(q), jnp.asarray(u))
+
+
+def forest(parts: dict) -> Scene:
+    """Several independent scenes as one (a forest: one root per part and no coupling), e.g. to
+    compile and check many small systems at once. Every body, joint and point name of part
+    ``key`` is prefixed with ``"key/"``. The parts must share their gravity and have no cut
+    joints."""
+    if not parts:
+        raise SceneError("forest: no parts")
+    gravity = {repr(sc.gravity) for sc in parts.values()}
+    if len(gravity) != 1:
+        raise SceneError(f"forest: the parts {list(parts)} have different gravity: {sorted(gravity)}")
+    bodies, joints = [], []
+    for key, sc in parts.items():
+        if sc.cuts:
+            raise SceneError(f"forest: part '{key}' has cut joints")
+        pre = lambda name: None if name is None else f"{key}/{name}"  # noqa: E731
+        for b in sc.bodies:
+            bodies.append(dataclasses.replace(b, name=pre(b.name),
+                                              points={pre(k): v for k, v in dict(b.points).items()}))
+        for j in sc.joints:
+            joints.append(dataclasses.replace(j, name=pre(j.name), parent=pre(j.parent), child=pre(j.child)))
+    return Scene(bodies, joints, next(iter(parts.values())).gravity)

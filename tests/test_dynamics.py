@@ -27,33 +27,51 @@ def random_loads(model, seed):
     )
 
 
-@pytest.mark.parametrize("topology", TOPOLOGIES)
-def test_order_n_matches_dense(topology):
+def _forest(parts):
+    """One model of several independent random trees (one compile), and per part the indices of
+    its generalized speeds and of its bodies."""
+    model = fm.compile_scene(scenes.forest(parts))
+    names = model.coordinate_names()
+    idx = {k: (np.array([i for i, (j, _) in enumerate(names) if j.startswith(k + "/")]),
+               np.array([i for i, b in enumerate(model.body_names) if b.startswith(k + "/")]))
+           for k in parts}
+    return model, idx
+
+
+def _check_parts(idx, d, ref, fields, tol):
+    """Each part's outputs agree with the reference, normwise relative to that part's size
+    (``udot``, ``effort``: by speed index; per-body fields ``[..., N, k]``: by body)."""
+    for k, (iu, ib) in idx.items():
+        for f in fields:
+            a, b = np.asarray(getattr(d, f)), np.asarray(getattr(ref, f))
+            a, b = (a[..., iu], b[..., iu]) if f in ("udot", "effort") else (a[..., ib, :], b[..., ib, :])
+            assert rel_err(a, b) < tol, (k, f, rel_err(a, b))
+
+
+def test_order_n_matches_dense():
     """Accelerations, multipliers and reaction wrenches agree with the dense Cholesky solve,
-    at three random states and load sets of a random tree (vmapped)."""
-    model = fm.compile_scene(scenes.random_tree(7, seed=TOPOLOGIES.index(topology), topology=topology))
+    at three random states and load sets of a forest of random trees (a chain, a balanced
+    binary tree, a star and a random tree; free roots; vmapped), each part to 1e-10."""
+    model, idx = _forest({t: scenes.random_tree(7, seed=i, topology=t) for i, t in enumerate(TOPOLOGIES)})
     states = [scenes.random_state(model, s) for s in range(3)]
     loads = [random_loads(model, s) for s in range(3)]
     stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)  # noqa: E731
     S, Ld = stack(states), stack(loads)
     d = jax.vmap(lambda s, l: fm.forward_dynamics(model, s, loads=l))(S, Ld)
     ref = jax.vmap(lambda s, l: fm.dense_forward_dynamics(model, s, loads=l))(S, Ld)
-    assert rel_err(d.udot, ref.udot) < 1e-10
-    assert rel_err(d.multipliers, ref.multipliers) < 1e-10
-    assert rel_err(d.reaction_force, ref.reaction_force) < 1e-10
-    assert rel_err(d.reaction_torque, ref.reaction_torque) < 1e-10
+    _check_parts(idx, d, ref, ("udot", "reaction_force", "reaction_torque", "multipliers"), 1e-10)
 
 
-@pytest.mark.parametrize("root", ["free", "fixed", "revolute", "spherical"])
-def test_mixed_joint_tree_with_kkt(root):
-    """Every joint type in one tree, several root joints; the dense KKT route agrees too."""
-    model = fm.compile_scene(scenes.random_tree(9, seed=11, topology="random", root=root))
+def test_mixed_joint_tree_with_kkt():
+    """Every joint type in one tree, with free, fixed, revolute and spherical roots (a forest of
+    four trees); the dense KKT route agrees too."""
+    model, idx = _forest({r: scenes.random_tree(9, seed=11, topology="random", root=r)
+                          for r in ("free", "fixed", "revolute", "spherical")})
     state = scenes.random_state(model, 3)
     loads = random_loads(model, 3)
     d = fm.forward_dynamics(model, state, loads=loads)
     kkt = fm.dense_forward_dynamics(model, state, loads=loads, method="kkt")
-    assert rel_err(d.udot, kkt.udot) < 1e-10
-    assert rel_err(d.multipliers, kkt.multipliers) < 1e-10
+    _check_parts(idx, d, kkt, ("udot", "multipliers"), 1e-10)
 
 
 def test_locked_coordinates_stay_locked():
@@ -97,29 +115,32 @@ def test_prescribed_motion_and_actuator_effort():
     assert np.abs(others).max() < 1e-9
 
 
-@pytest.mark.parametrize("topology", ["chain", "random"])
-def test_inverse_dynamics_inverts_forward(topology):
-    model = fm.compile_scene(scenes.random_tree(7, seed=4, topology=topology))
+def test_inverse_dynamics_inverts_forward():
+    """Inverse dynamics of the forward accelerations returns the applied efforts and the same
+    reactions (a chain and a random tree side by side)."""
+    model, idx = _forest({t: scenes.random_tree(7, seed=4, topology=t) for t in ("chain", "random")})
     state = scenes.random_state(model, 4)
     loads = random_loads(model, 4)
     d = fm.forward_dynamics(model, state, loads=loads)
     inv = fm.inverse_dynamics(model, state, d.udot, loads=loads)
-    assert rel_err(inv.effort, loads.effort) < 1e-9
-    assert rel_err(inv.reaction_force, d.reaction_force) < 1e-9
-    assert rel_err(inv.reaction_torque, d.reaction_torque) < 1e-9
+    _check_parts(idx, inv, d, ("reaction_force", "reaction_torque"), 1e-9)
+    for iu, _ in idx.values():
+        assert rel_err(np.asarray(inv.effort)[iu], np.asarray(loads.effort)[iu]) < 1e-9
 
 
-@pytest.mark.parametrize("topology", ["chain", "binary", "random"])
-def test_mass_matrix_is_hessian_of_kinetic_energy(topology):
-    """J^T M^t J (order-N blocks) equals d^2 K / dqdot^2 of the dense Lagrangian."""
-    model = fm.compile_scene(scenes.random_tree(6, seed=7, topology=topology))
+def test_mass_matrix_is_hessian_of_kinetic_energy():
+    """J^T M^t J (order-N blocks) equals d^2 K / dqdot^2 of the dense Lagrangian (a chain, a
+    binary tree and a random tree side by side: block diagonal, each block checked)."""
+    model, idx = _forest({t: scenes.random_tree(6, seed=7, topology=t) for t in ("chain", "binary", "random")})
     state = scenes.random_state(model, 7)
     J = fm.transformation_matrix(model, state)
     Mt = fm.mass_matrix_t(model, state)
     N = model.n_bodies
     Mt_big = jax.scipy.linalg.block_diag(*[Mt[i] for i in range(N)])
-    M = J.T @ Mt_big @ J
-    M_dense = fm.dense_mass_matrix(model, state)
+    M = np.asarray(J.T @ Mt_big @ J)
+    M_dense = np.asarray(fm.dense_mass_matrix(model, state))
+    for iu, _ in idx.values():
+        assert rel_err(M[np.ix_(iu, iu)], M_dense[np.ix_(iu, iu)]) < 1e-11
     assert rel_err(M, M_dense) < 1e-11
     assert rel_err(M, M.T) < 1e-12
 

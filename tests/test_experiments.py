@@ -1,4 +1,5 @@
-"""Smoke runs of the benchmark scripts at tiny sizes: they run and write their JSON and PNG."""
+"""Smoke runs of the benchmark scripts at tiny sizes: they run and write their JSON and PNG.
+(``gradients.py --quick`` takes about four minutes of compiles and is run by hand.)"""
 
 import json
 import os
@@ -14,6 +15,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     ("scaling.py", ["--quick", "--sizes", "3", "--vmap-sizes", "3", "--no-compare", "--repeats", "1"]),
     ("profile.py", ["--quick", "--n", "4", "--batch", "8"]),
     ("loops.py", ["--quick", "--t-end", "1.0"]),
+    ("flexcost.py", ["--quick"]),
+    ("spinup.py", ["--quick", "--t-end", "0.5"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]

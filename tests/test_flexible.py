@@ -230,10 +230,12 @@ def test_rigid_bodies_of_a_flexible_scene_and_derivatives_match_dense():
     """Rigid bodies with rigid parents in a flexible scene take the closed-form kinematics and
     energy terms on their 6x6 block (no modal work): a chain rigid-rigid-beam-rigid-rigid with
     several joint types agrees with the dense Lagrangian. And the implicit derivative rule:
-    the gradient (reverse mode) of a scalar of the accelerations and reactions w.r.t.
-    coordinates, rates, modal stiffness and damping, along random directions, equals the
-    directional derivative by forward-mode autodiff through the dense solve. (Central
-    differences are too noisy here: the stiff modes' accelerations dwarf the rate terms.)"""
+    the directional derivatives (forward mode) of the accelerations and reactions w.r.t.
+    coordinates, rates, modal stiffness and damping, along random directions, equal those by
+    forward-mode autodiff through the dense solve (1e-9 normwise). (Central differences are too noisy
+    here: the stiff modes' accelerations dwarf the rate terms. Reverse mode, the transpose of
+    the same rule, is checked on a flexible scene through whole simulations in test_simulate,
+    and against the dense route on rigid trees in test_dynamics; its compile is twice this.)"""
     rng = np.random.default_rng(7)
     rigid = lambda name: fm.Body(name, 0.5 + rng.random(), com=rng.normal(size=3) * 0.2,  # noqa: E731
                                  inertia=np.diag([0.02, 0.03, 0.04]))
@@ -253,24 +255,21 @@ def test_rigid_bodies_of_a_flexible_scene_and_derivatives_match_dense():
     assert np.abs(np.asarray(on.udot - de.udot)).max() <= 1e-10 * scale
     np.testing.assert_allclose(on.multipliers, de.multipliers, atol=1e-9 * np.abs(de.multipliers).max())
 
-    w_u = jnp.asarray(rng.normal(size=model.nv))
-    w_f = jnp.asarray(rng.normal(size=(model.n_bodies, 3)))
-
-    def loss(fn):
+    def outputs(fn):
         def f(q, u, k, c):
             m = eqx.tree_at(lambda m: (m.modal_stiffness, m.modal_damping), model, (k, c))
             d = fn(m, fm.State(q, u))
-            return jnp.sum(w_u * d.udot) + jnp.sum(w_f * d.reaction_force)
+            return jnp.concatenate([d.udot, d.reaction_force.ravel()])
         return f
 
     args = (s.q, s.u, model.modal_stiffness, model.modal_damping)
-    grads = jax.grad(loss(fm.forward_dynamics), (0, 1, 2, 3))(*args)
-    for i, g in enumerate(grads):  # one argument at a time: each its own scale
-        v = [jnp.zeros_like(a) for a in args]
-        v[i] = jnp.asarray(rng.normal(size=g.shape))
-        ref = jax.jvp(loss(fm.dense_forward_dynamics), args, tuple(v))[1]
-        size = float(jnp.sum(jnp.abs(g * v[i])))  # the terms' size: the sum cancels
-        assert abs(float(jnp.sum(g * v[i])) - float(ref)) <= 1e-8 * size, i
+    on_f, de_f = outputs(fm.forward_dynamics), outputs(fm.dense_forward_dynamics)
+    for i, a in enumerate(args):  # one argument at a time: each its own scale (one compile each)
+        v = [jnp.zeros_like(b) for b in args]
+        v[i] = jnp.asarray(rng.normal(size=a.shape))
+        d_on = np.asarray(jax.jvp(on_f, args, tuple(v))[1])
+        d_de = np.asarray(jax.jvp(de_f, args, tuple(v))[1])
+        assert np.abs(d_on - d_de).max() <= 1e-9 * np.abs(d_de).max(), i
 
 
 def test_flexible_energy_conservation_and_rayleigh_power():

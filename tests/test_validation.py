@@ -16,6 +16,7 @@ import pytest
 jax.config.update("jax_enable_x64", True)
 
 import flexmb as fm  # noqa: E402
+from flexmb import scenes  # noqa: E402
 from flexmb.scenes import random_rotation  # noqa: E402
 
 NAN, INF = math.nan, math.inf
@@ -879,3 +880,14 @@ def test_unknown_body(model):
 def test_replace_body_param_unknown_body(model):
     with pytest.raises(fm.SceneError, match="unknown body 'leg'"):
         fm.replace_body_param(model, "mass", "leg", 2.0)
+
+
+def test_forest_prefixes_names_and_rejects_mixed_gravity():
+    a = scenes.chain(2)
+    f = scenes.forest({"a": a, "b": scenes.chain(3)})
+    names = [b.name for b in f.bodies]
+    assert names == ["a/link0", "a/link1", "b/link0", "b/link1", "b/link2"]
+    assert f.joints[1].parent == "a/link0" and f.joints[0].parent is None
+    assert "a/link1_tip" in f.bodies[1].points
+    with pytest.raises(fm.SceneError, match="forest: the parts .* have different gravity"):
+        scenes.forest({"a": a, "b": scenes.chain(2, gravity=1.0)})
