@@ -1,6 +1,7 @@
 """Cost of flexibility (issue 4 targets): forward dynamics per call vs the number of modes of a
-body, the padding cost of a scene that mixes rigid and flexible bodies, and the order-N scaling
-of a flexible chain.
+body, the padding cost of a scene that mixes rigid and flexible bodies (whole scenes, and the
+marginal cost of a rigid body in a rigid vs a flexible scene), and the order-N scaling of a
+flexible chain.
 
     python experiments/flexcost.py            # full run
     python experiments/flexcost.py --quick    # smoke run
@@ -96,6 +97,26 @@ def main():
     pad["mixed_over_all_flexible"] = pad["mixed"]["call_s"] / pad["all_flexible"]["call_s"]
     res["padding"] = {"bodies": nb, "modes": nm, **pad}
 
+    # B': marginal cost of a rigid body, in a rigid chain and in a chain with one flexible body
+    # (body 1, nm modes): the slope of the call time in N separates the padding the rigid bodies
+    # carry from the flexible body's own (fixed) cost
+    msizes = [4, 8] if args.quick else [16, 32, 64]
+    marg = {"N": msizes, "rigid_s": [], "one_flexible_s": []}
+    for n in msizes:
+        marg["rigid_s"].append(timed(chain(n, ()), reps)[0])
+        marg["one_flexible_s"].append(timed(chain(n, (1,), nm), reps)[0])
+        print(f"chain of {n}: rigid {marg['rigid_s'][-1] * 1e6:.0f} us, one flexible "
+              f"{marg['one_flexible_s'][-1] * 1e6:.0f} us", flush=True)
+    dn = msizes[-1] - msizes[0]
+    marg["per_rigid_body_rigid_scene_s"] = (marg["rigid_s"][-1] - marg["rigid_s"][0]) / dn
+    marg["per_rigid_body_flexible_scene_s"] = (marg["one_flexible_s"][-1] - marg["one_flexible_s"][0]) / dn
+    marg["padding_ratio"] = marg["per_rigid_body_flexible_scene_s"] / marg["per_rigid_body_rigid_scene_s"]
+    marg["flexible_body_fixed_cost_s"] = marg["one_flexible_s"][0] - marg["rigid_s"][0]
+    res["marginal"] = marg
+    print(f"per rigid body: {marg['per_rigid_body_rigid_scene_s'] * 1e6:.1f} us (rigid scene), "
+          f"{marg['per_rigid_body_flexible_scene_s'] * 1e6:.1f} us (flexible scene): "
+          f"padding x{marg['padding_ratio']:.2f}", flush=True)
+
     # C: flexible chain (every body a 2-mode beam), order-N scaling
     sizes = [2, 4] if args.quick else [4, 8, 16, 32, 64]
     rows = []
@@ -116,7 +137,7 @@ def main():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    fig, ax = plt.subplots(1, 4, figsize=(17, 3.8))
     x = [r["modes"] for r in modes]
     y = [r["call_s"] * 1e6 for r in modes]
     ax[0].loglog(x, y, "o-", label=f"measured (slope {res['modes']['exponent']:.2f})")
@@ -128,12 +149,18 @@ def main():
     ax[1].bar(labels, [pad[k]["call_s"] * 1e6 for k in labels])
     ax[1].set_title(f"{nb}-body chain, {nm}-mode beams")
     ax[1].set_ylabel("us / call")
+    ax[2].plot(marg["N"], np.array(marg["rigid_s"]) * 1e6, "o-", label="rigid chain")
+    ax[2].plot(marg["N"], np.array(marg["one_flexible_s"]) * 1e6, "s-",
+               label=f"one {nm}-mode beam (padding x{marg['padding_ratio']:.2f} per rigid body)")
+    ax[2].set_xlabel("bodies N")
+    ax[2].set_ylabel("us / call")
+    ax[2].legend(fontsize=8)
     x = [r["N"] for r in rows]
     y = [r["call_s"] * 1e3 for r in rows]
-    ax[2].loglog(x, y, "o-", label=f"flexible chain (slope {res['flexible_chain']['exponent']:.2f})")
-    ax[2].set_xlabel("bodies N")
-    ax[2].set_ylabel("ms / call")
-    ax[2].legend()
+    ax[3].loglog(x, y, "o-", label=f"flexible chain (slope {res['flexible_chain']['exponent']:.2f})")
+    ax[3].set_xlabel("bodies N")
+    ax[3].set_ylabel("ms / call")
+    ax[3].legend()
     fig.tight_layout()
     fig.savefig(os.path.join(args.out, "flexcost.png"), dpi=110)
 

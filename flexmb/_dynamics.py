@@ -42,7 +42,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._energy import joint_generalized_forces, slot_energy_terms, spring_energy
-from ._linalg import mm, mtv, mv, spd_inverse, transpose
+from ._linalg import embed_block, interleave, mm, mtv, mv, spd_inverse, transpose
 from ._kinematics import Kinematics, joint_coordinates, level_unroll, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
 
@@ -205,32 +205,82 @@ def _parent_in_level(topo):
     return pw, (topo.parent < topo.S).reshape(topo.L, W)
 
 
+def _narrow_levels(topo):
+    """Levels whose bodies are all rigid (padding lanes count as rigid): their blocks are
+    ``diag(B_6, I)`` with the padded modal coordinates inert, so they are eliminated on the
+    6x6 block alone (:func:`_factor`). None in a rigid scene (nothing is padded there)."""
+    if topo.ndof == NDOF:
+        return np.zeros(topo.L, bool)
+    return ~topo.flex_slot.reshape(topo.L, topo.W).any(1)
+
+
+def _factor_level(Mt_l, G_l, H_l, m_l, Kc):
+    """One level's factors (module docstring): ``What``, ``G What``, ``Dhat^{-1}``,
+    ``H^T Dhat^{-1}`` and the contribution ``H^T Dhat^{-1} H`` to the parents' ``K``."""
+    n = Mt_l.shape[-1]
+    What = spd_inverse(Mt_l + Kc)
+    GW = mm(G_l, What)
+    mask2 = m_l[:, :, None] * m_l[:, None, :]
+    Dhat = mask2 * mm(GW, transpose(G_l)) + (1.0 - m_l)[:, :, None] * jnp.eye(n, dtype=Mt_l.dtype)
+    Dinv = spd_inverse(Dhat) * mask2
+    HtD = mm(transpose(H_l), Dinv)
+    return What, GW, Dinv, HtD, mm(HtD, H_l)
+
+
+def _factor_rigid_level(Mt_l, G_l, H_l, m_l, Kc):
+    """:func:`_factor_level` for a level of rigid bodies: the same factors from the 6x6 blocks
+    (``Mt``, ``G`` are ``diag(B_6, I)``, ``Kc`` and the rows of ``H`` vanish off the rigid
+    coordinates; the parent's columns of ``H`` are kept, for a flexible parent)."""
+    n, k = Mt_l.shape[-1], NDOF
+    What6, GW6, Dinv6, HtD6, _ = _factor_level(Mt_l[:, :k, :k], G_l[:, :k, :k], H_l[:, :k, :k],
+                                               m_l[:, :k], Kc[:, :k, :k])
+    H6 = H_l[:, :k, :]
+    HtD = mm(transpose(H6), Dinv6)  # [W, n, 6]
+    pad = jnp.zeros(HtD.shape[:-1] + (n - k,), HtD.dtype)
+    return (embed_block(What6, n, 1.0), embed_block(GW6, n, 1.0), embed_block(Dinv6, n),
+            jnp.concatenate([HtD, pad], -1), mm(HtD, H6))
+
+
 def _factor(topo, Mt, G, H, m) -> _Factors:
     """Leaf-to-root factorisation of the elimination (see module docstring): ``What_j``,
-    ``Dhat_j^{-1}`` level by level, with ``K_p`` of each sibling group folded into its parent."""
+    ``Dhat_j^{-1}`` level by level, with ``K_p`` of each sibling group folded into its parent.
+    Levels of rigid bodies in a flexible scene take the 6x6 route (``lax.cond`` on a static
+    per-level flag: one branch runs)."""
     W = topo.W
     n = Mt.shape[-1]
     dtype = Mt.dtype
     pw, has_parent = _parent_in_level(topo)
-    eye = jnp.eye(n, dtype=dtype)
+    narrow = _narrow_levels(topo)
 
     def back(Kc, xs):
-        Mt_l, G_l, H_l, m_l, pw_l, hp_l = xs
-        What = spd_inverse(Mt_l + Kc)
-        GW = mm(G_l, What)
-        mask2 = m_l[:, :, None] * m_l[:, None, :]
-        Dhat = mask2 * mm(GW, transpose(G_l)) + (1.0 - m_l)[:, :, None] * eye
-        Dinv = spd_inverse(Dhat) * mask2
-        HtD = mm(transpose(H_l), Dinv)
-        Kup = jnp.where(hp_l[:, None, None], mm(HtD, H_l), 0.0)
+        Mt_l, G_l, H_l, m_l, pw_l, hp_l, nar_l = xs
+        args = (Mt_l, G_l, H_l, m_l, Kc)
+        if narrow.all():
+            out = _factor_rigid_level(*args)
+        elif narrow.any():
+            out = jax.lax.cond(nar_l, _factor_rigid_level, _factor_level, *args)
+        else:
+            out = _factor_level(*args)
+        What, GW, Dinv, HtD, Kup = out
+        Kup = jnp.where(hp_l[:, None, None], Kup, 0.0)
         Kp = jnp.zeros((W + 1, n, n), dtype).at[pw_l].add(Kup)[:W]
         return Kp, _Factors(What, GW, Dinv, HtD)
 
     lv = lambda a: _levels(topo, a)  # noqa: E731
     _, fac = jax.lax.scan(back, jnp.zeros((W, n, n), dtype),
-                          (lv(Mt), lv(G), lv(H), lv(m), pw, has_parent), reverse=True,
+                          (lv(Mt), lv(G), lv(H), lv(m), pw, has_parent, narrow), reverse=True,
                           unroll=level_unroll(topo))
     return fac
+
+
+def block_inverse(topo, Mt):
+    """``(M^t_j)^{-1}`` per slot: the 6x6 block alone for rigid bodies of a flexible scene
+    (their blocks are ``diag(M_6, I)``), the full block for flexible ones."""
+    if topo.ndof == NDOF or topo.flex_slot.all():
+        return spd_inverse(Mt)
+    fs, rs = np.nonzero(topo.flex_slot)[0], np.nonzero(~topo.flex_slot)[0]
+    return interleave([spd_inverse(Mt[fs]), embed_block(spd_inverse(Mt[rs, :NDOF, :NDOF]), topo.ndof, 1.0)],
+                      [fs, rs])
 
 
 def _sweep(topo, fac: _Factors, G, H, r, m):
@@ -332,7 +382,7 @@ def _tree_primal(model: Model, state: State, t, loads):
     ``G`` and attitudes ``T`` (for the reactions), and what the derivative rule reuses."""
     topo = model.topo
     tm = _terms(model, state, t, loads)
-    W = spd_inverse(tm.Mt)
+    W = block_inverse(topo, tm.Mt)
     m = jnp.asarray(topo.constrained, W.dtype)
     fac = _factor(topo, tm.Mt, tm.G, tm.H, m)
     qdd, _, lam = _tree_solve(topo, tm, W, tm.z[..., None], tm.kin.coords.qdd_prescribed[..., None], fac)
@@ -408,7 +458,7 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
         from ._loops import cut_wrench
 
         tm = _terms(model, state, t, loads)
-        W = spd_inverse(tm.Mt)
+        W = block_inverse(topo, tm.Mt)
         qdd, lam, lam_c = _cut_solve(model, tm, W, tm.kin.coords.qdd_prescribed)
         cut_f, cut_t = cut_wrench(model, tm.kin.T, tm.kin.D, tm.kin.coords.q[:, NDOF:], lam_c)
         udot, G, T = _free_part(topo, qdd), tm.G, tm.kin.T

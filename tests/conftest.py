@@ -1,6 +1,13 @@
+import os
 import resource
 
-import jax
+# The tests are bound by XLA compile time, not run time: compile with LLVM's cheaper settings
+# (numerics are unchanged: no fast-math either way). About 25% off a flexible-scene derivative
+# test's compile. Subprocesses (experiment smoke runs, notebooks) inherit it.
+os.environ["XLA_FLAGS"] = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+                           + os.environ.get("XLA_FLAGS", "")).strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
