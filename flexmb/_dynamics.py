@@ -41,6 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _sweeps
 from ._energy import joint_generalized_forces, slot_energy_terms, spring_energy
 from ._linalg import embed_block, interleave, mm, mtv, mv, spd_inverse, transpose
 from ._kinematics import Kinematics, joint_coordinates, level_unroll, kinematics, point_kinematics
@@ -199,12 +200,6 @@ def _levels(topo, a):
     return a.reshape((topo.L, topo.W) + a.shape[1:])
 
 
-def _parent_in_level(topo):
-    W = topo.W
-    pw = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(topo.L, W)
-    return pw, (topo.parent < topo.S).reshape(topo.L, W)
-
-
 def _narrow_levels(topo):
     """Levels whose bodies are all rigid (padding lanes count as rigid): their blocks are
     ``diag(B_6, I)`` with the padded modal coordinates inert, so they are eliminated on the
@@ -246,14 +241,11 @@ def _factor(topo, Mt, G, H, m) -> _Factors:
     ``Dhat_j^{-1}`` level by level, with ``K_p`` of each sibling group folded into its parent.
     Levels of rigid bodies in a flexible scene take the 6x6 route (``lax.cond`` on a static
     per-level flag: one branch runs)."""
-    W = topo.W
     n = Mt.shape[-1]
-    dtype = Mt.dtype
-    pw, has_parent = _parent_in_level(topo)
     narrow = _narrow_levels(topo)
 
-    def back(Kc, xs):
-        Mt_l, G_l, H_l, m_l, pw_l, hp_l, nar_l = xs
+    def step(Kc, x):
+        Mt_l, G_l, H_l, m_l, nar_l = x
         args = (Mt_l, G_l, H_l, m_l, Kc)
         if narrow.all():
             out = _factor_rigid_level(*args)
@@ -262,15 +254,11 @@ def _factor(topo, Mt, G, H, m) -> _Factors:
         else:
             out = _factor_level(*args)
         What, GW, Dinv, HtD, Kup = out
-        Kup = jnp.where(hp_l[:, None, None], Kup, 0.0)
-        Kp = jnp.zeros((W + 1, n, n), dtype).at[pw_l].add(Kup)[:W]
-        return Kp, _Factors(What, GW, Dinv, HtD)
+        return Kup, _Factors(What, GW, Dinv, HtD)
 
     lv = lambda a: _levels(topo, a)  # noqa: E731
-    _, fac = jax.lax.scan(back, jnp.zeros((W, n, n), dtype),
-                          (lv(Mt), lv(G), lv(H), lv(m), pw, has_parent, narrow), reverse=True,
-                          unroll=level_unroll(topo))
-    return fac
+    return _sweeps.up(topo, step, (lv(Mt), lv(G), lv(H), lv(m), narrow), jnp.zeros((n, n), Mt.dtype),
+                      unroll=level_unroll(topo))
 
 
 def block_inverse(topo, Mt):
@@ -287,33 +275,26 @@ def _sweep(topo, fac: _Factors, G, H, r, m):
     """Multipliers and their q^t accelerations for right-hand sides ``r`` [S,n,k] (zero off
     the constrained mask ``m`` [S,n]) given the factors: ``s_p`` leaf to root, then
     ``Lambda_j`` and ``x_j`` root to leaf. Linear in ``r``. Returns ``Lambda``, ``x`` [S,n,k]."""
-    W = topo.W
     n, k = r.shape[-2], r.shape[-1]
     dtype = r.dtype
-    pw, has_parent = _parent_in_level(topo)
     lv = lambda a: _levels(topo, a)  # noqa: E731
 
-    def back(sc, xs):
-        GW_l, HtD_l, r_l, m_l, pw_l, hp_l = xs
+    def back(sc, x):
+        GW_l, HtD_l, r_l, m_l = x
         rhat = m_l[..., None] * (r_l - mm(GW_l, sc))
-        sup = jnp.where(hp_l[:, None, None], mm(HtD_l, rhat), 0.0)
-        sp = jnp.zeros((W + 1, n, k), dtype).at[pw_l].add(sup)[:W]
-        return sp, (rhat, sc)
+        return mm(HtD_l, rhat), (rhat, sc)
 
-    _, (rhat, sc) = jax.lax.scan(
-        back, jnp.zeros((W, n, k), dtype), (fac.GW, fac.HtD, lv(r), lv(m), pw, has_parent),
-        reverse=True, unroll=level_unroll(topo))
+    rhat, sc = _sweeps.up(topo, back, (fac.GW, fac.HtD, lv(r), lv(m)), jnp.zeros((n, k), dtype),
+                          unroll=level_unroll(topo))
 
-    def fwd(xp_all, xs):
-        What_l, Dinv_l, rhat_l, sc_l, G_l, H_l, m_l, pw_l = xs
-        xp = jnp.concatenate([xp_all, jnp.zeros((1, n, k), dtype)])[pw_l]
+    def fwd(xp, x):
+        What_l, Dinv_l, rhat_l, sc_l, G_l, H_l, m_l = x
         lam = mm(Dinv_l, rhat_l - m_l[..., None] * mm(H_l, xp))
         x = mm(What_l, mm(transpose(G_l), lam) + sc_l)
         return x, (lam, x)
 
-    _, (lam, x) = jax.lax.scan(
-        fwd, jnp.zeros((W, n, k), dtype),
-        (fac.What, fac.Dinv, rhat, sc, lv(G), lv(H), lv(m), pw), unroll=level_unroll(topo))
+    lam, x = _sweeps.down(topo, fwd, (fac.What, fac.Dinv, rhat, sc, lv(G), lv(H), lv(m)),
+                          jnp.zeros((n, k), dtype), unroll=level_unroll(topo))
     return lam.reshape(topo.S, n, k), x.reshape(topo.S, n, k)
 
 
@@ -474,20 +455,14 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
 
 def apply_J_T(topo, Rn, R, w):
     """``J^T w = R^T (U - R^n)^{-T} w``: leaf-to-root recursion ``z_j = w_j + sum_c R^n_c^T z_c``."""
-    W = topo.W
     n = w.shape[-1]
-    pw, _ = _parent_in_level(topo)
     lv = lambda a: _levels(topo, a)  # noqa: E731
 
-    def back(acc, xs):
-        Rn_l, w_l, pw_l = xs
-        z = w_l + acc
-        up = mtv(Rn_l, z)
-        acc_p = jnp.zeros((W + 1, n), w.dtype).at[pw_l].add(up)[:W]
-        return acc_p, z
+    def back(acc, x):
+        z = x[1] + acc
+        return mtv(x[0], z), z
 
-    _, z = jax.lax.scan(back, jnp.zeros((W, n), w.dtype), (lv(Rn), lv(w), pw), reverse=True,
-                        unroll=level_unroll(topo))
+    z = _sweeps.up(topo, back, (lv(Rn), lv(w)), jnp.zeros(n, w.dtype), unroll=level_unroll(topo))
     return mtv(R, z.reshape(topo.S, n))
 
 

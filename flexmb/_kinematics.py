@@ -9,7 +9,8 @@ of the parent's ``q^t_p`` and the joint coordinates ``q_j`` alone (Eqs. 1-2):
 
 so ``J = dq^t/dq = (U - R^n)^{-1} R`` (Eqs. 9, 12) with per-body blocks ``R^n_j = d phi_j /
 d q^t_p`` and ``R_j = d phi_j / d q_j`` obtained by ``jax.jacfwd`` of ``phi_j``. The recursive
-parts are linear sweeps over levels (``lax.scan``; ``vmap`` within a level):
+parts are linear sweeps over levels (:mod:`flexmb._sweeps`: ``lax.scan`` over steps, array
+ops within a step):
 
     v_j = R^n_j v_p + R_j qdot_j                          (q^t-dot = J qdot)
     a_j = R^n_j a_p + d^2/ds^2 phi_j(q^t_p + s v_p, q_j + s qdot_j)   (J-dot qdot)
@@ -22,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _sweeps
 from ._linalg import embed_block, interleave, mm, mtv, mv
 from ._model import Model, State
 from ._rotation import axis_rotation, chart_of, expm2, inverse3, quat_to_matrix, rotvec_to_matrix, skew
@@ -147,44 +149,36 @@ class Kinematics(eqx.Module):
 
 
 def poses(model: Model, qj, quat):
-    """Root-to-leaf sweep of body poses: ``lax.scan`` over levels, ``vmap`` within a level."""
+    """Root-to-leaf sweep of body poses (:func:`flexmb._sweeps.down`)."""
     topo = model.topo
     L, W = topo.L, topo.W
     dtype = qj.dtype
-    par_w = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
 
     rel = jax.vmap(lambda s, q, qu, dp: relative_transform(model, s, q, qu, dp))
     d, Rrel = rel(jnp.arange(topo.S), qj, quat, parent_modes(topo, qj))
-    d, Rrel = d.reshape(L, W, 3), Rrel.reshape(L, W, 3, 3)
 
-    def step(carry, xs):
-        Tp_all, Dp_all = carry
-        d_l, R_l, pw = xs
-        Tp = jnp.concatenate([Tp_all, jnp.eye(3, dtype=dtype)[None]], 0)[pw]
-        Dp = jnp.concatenate([Dp_all, jnp.zeros((1, 3), dtype)], 0)[pw]
-        T = mm(Tp, R_l)
-        D = Dp + mv(Tp, d_l)
+    def step(yp, x):
+        (Tp, Dp), (d_l, R_l) = yp, x
+        T, D = mm(Tp, R_l), Dp + mv(Tp, d_l)
         return (T, D), (T, D)
 
-    init = (jnp.tile(jnp.eye(3, dtype=dtype), (W, 1, 1)), jnp.zeros((W, 3), dtype))
-    _, (T, D) = jax.lax.scan(step, init, (d, Rrel, par_w), unroll=level_unroll(topo))
+    root = (jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype))
+    T, D = _sweeps.down(topo, step, (d.reshape(L, W, 3), Rrel.reshape(L, W, 3, 3)), root,
+                        unroll=level_unroll(topo))
     return T.reshape(topo.S, 3, 3), D.reshape(topo.S, 3)
 
 
 def linear_sweep(topo, B, x, reverse=False):
-    """Root-to-leaf recursion ``y_j = B_j y_p + x_j`` (``B`` [S,6,6], ``x`` [S,6])."""
+    """Root-to-leaf recursion ``y_j = B_j y_p + x_j`` (``B`` [S,n,n], ``x`` [S,n])."""
     L, W = topo.L, topo.W
-    par_w = np.where(topo.parent < topo.S, topo.parent % W, W).reshape(L, W)
     n = x.shape[-1]
 
-    def step(yp_all, xs):
-        B_l, x_l, pw = xs
-        yp = jnp.concatenate([yp_all, jnp.zeros((1, n), x.dtype)], 0)[pw]
-        y = mv(B_l, yp) + x_l
+    def step(yp, xs):
+        y = mv(xs[0], yp) + xs[1]
         return y, y
 
-    _, y = jax.lax.scan(step, jnp.zeros((W, n), x.dtype),
-                        (B.reshape(L, W, n, -1), x.reshape(L, W, n), par_w), unroll=level_unroll(topo))
+    y = _sweeps.down(topo, step, (B.reshape(L, W, n, -1), x.reshape(L, W, n)), jnp.zeros(n, x.dtype),
+                     unroll=level_unroll(topo))
     return y.reshape(topo.S, n)
 
 

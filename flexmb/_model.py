@@ -1,9 +1,11 @@
 """The compiled model: a scene laid out in padded, level-ordered arrays (FORMULATION §1).
 
-Every per-body array has leading axes ``[L, W]`` (L tree levels, W the widest level), flattened
-here to one slot axis ``S = L * W`` (slot ``s = l * W + w``) so that non-recursive work is one
-``vmap`` over slots and the recursive sweeps are a ``lax.scan`` over ``reshape(L, W, ...)``.
-A slot knows its body (or is padding), its parent's slot (in level ``l - 1``) and its joint.
+Every per-body array has leading axes ``[L, W]`` (L steps, W lanes), flattened here to one
+slot axis ``S = L * W`` (slot ``s = l * W + w``) so that non-recursive work is one ``vmap``
+over slots and the recursive sweeps are a ``lax.scan`` over ``reshape(L, W, ...)``
+(:mod:`flexmb._sweeps`). A step is a tree level, or, for a wide tree, a chunk of a level
+(:func:`chunk_width`): every parent lies in an earlier step. A slot knows its body (or is
+padding), its parent's slot and its joint.
 
 Topology (indices, masks, names) is static; physical parameters (masses, centres of mass,
 inertias, joint frames, spring and damper constants, point positions, gravity) are array leaves,
@@ -139,7 +141,7 @@ class Model(eqx.Module):
 
     @property
     def levels(self) -> tuple[int, int]:
-        """``(L, W)``: number of levels and padded width."""
+        """``(L, W)``: number of sweep steps (tree levels, or chunks of wide levels) and lanes."""
         return self.topo.L, self.topo.W
 
     # ---- states ----------------------------------------------------------------------------
@@ -270,14 +272,37 @@ class Model(eqx.Module):
             raise SceneError(f"unknown body '{name}' (bodies: {list(self.topo.body_names)})") from None
 
 
-def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form") -> Model:
+def chunk_width(widths, level_width=None) -> int:
+    """The step width of the layout: tree levels wider than it are cut into several steps.
+
+    ``level_width=None`` chooses by a cost model of a sweep, ``steps * (width + 1)`` (a step
+    costs about one slot's work on top of its lanes, measured on chains): the best power of two
+    from 8 up, if it saves more than a quarter against one step per level; otherwise no
+    chunking (the widest level). A number forces that width."""
+    wmax = max(widths)
+    if level_width is not None:
+        if isinstance(level_width, bool) or not isinstance(level_width, (int, np.integer)) or level_width < 1:
+            raise SceneError(f"compile_scene: field 'level_width' must be a positive integer or None, "
+                             f"got {level_width!r}")
+        return min(int(level_width), wmax)
+    cost = lambda c: sum(-(-w // c) for w in widths) * (c + 1)  # noqa: E731
+    best = min((c for c in (2 ** k for k in range(3, 20)) if c < wmax), key=cost, default=wmax)
+    return best if cost(best) < 0.75 * cost(wmax) else wmax
+
+
+def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", level_width=None) -> Model:
     """Validate ``scene`` and lay it out in level-ordered padded arrays (FORMULATION §1).
 
     ``rigid_terms``: how a rigid scene's ``y_j = Mdot^t qtdot + M^t a - d(K - P)/dq^t`` is
     evaluated: ``"closed-form"`` (the Newton-Euler form derived from Eq. 16, default; fewer
     operations forward and in reverse mode) or ``"autodiff"`` (a jvp of
     ``jax.grad`` of the body's kinetic energy and ``jax.grad`` of its potential, the route
-    flexible bodies always take). Both give the same numbers to round-off."""
+    flexible bodies always take). Both give the same numbers to round-off.
+
+    ``level_width``: the width of a sweep step (:func:`chunk_width`; default automatic). Tree
+    levels wider than it are cut into several steps, so a wide tree (a balanced binary tree, a
+    star) is not padded to its widest level at every depth; the sweeps then carry every slot
+    (:mod:`flexmb._sweeps`)."""
     from ._flexible import FLEXIBLE_TYPES, invariants
     from ._loops import compile_cuts
 
@@ -304,6 +329,10 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form") ->
         if not nxt:
             break
         levels.append(nxt)
+    width = chunk_width([len(lv) for lv in levels], level_width)
+    chunked = width < max(len(lv) for lv in levels)
+    if chunked:
+        levels = [lv[i:i + width] for lv in levels for i in range(0, len(lv), width)]
     L, W = len(levels), max(len(lv) for lv in levels)
     S = L * W
     slot_of = {}
@@ -473,7 +502,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form") ->
         point_slot=np.array(point_slot, int), joint_slot=np.array(slot_of_joint, int),
         rotation_kind=("quat" if is_quat[mask].all() else "seq" if not is_quat[mask].any() else "mixed"),
         euler_joints=tuple((s, joint_names[body_of_slot[s]]) for s in np.nonzero(is_euler3)[0]),
-        rigid_terms=rigid_terms, flex_slot=flex_slot, modal_path=modal_path, **cut_static,
+        rigid_terms=rigid_terms, flex_slot=flex_slot, modal_path=modal_path, chunked=chunked,
+        **cut_static,
     )
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     return Model(

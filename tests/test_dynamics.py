@@ -60,6 +60,14 @@ def test_order_n_matches_dense():
     d = jax.vmap(lambda s, l: fm.forward_dynamics(model, s, loads=l))(S, Ld)
     ref = jax.vmap(lambda s, l: fm.dense_forward_dynamics(model, s, loads=l))(S, Ld)
     _check_parts(idx, d, ref, ("udot", "reaction_force", "reaction_torque", "multipliers"), 1e-10)
+    # chunked levels: steps of width 2, so a parent can be several steps back
+    chunked = fm.compile_scene(scenes.forest({t: scenes.random_tree(7, seed=i, topology=t)
+                                              for i, t in enumerate(TOPOLOGIES)}), level_width=2)
+    assert chunked.topo.chunked and chunked.levels[1] == 2
+    d2 = jax.vmap(lambda s, l: fm.forward_dynamics(chunked, s, loads=l))(S, Ld)
+    _check_parts(idx, d2, ref, ("udot", "reaction_force", "reaction_torque", "multipliers"), 1e-10)
+    with pytest.raises(fm.SceneError, match="field 'level_width' must be a positive integer"):
+        fm.compile_scene(scenes.chain(2), level_width=0)
 
 
 def test_mixed_joint_tree_with_kkt():
@@ -335,8 +343,10 @@ def test_gravity_gradient_torque():
 
 
 def test_gradient_with_respect_to_parameters():
-    """jax.grad through forward dynamics w.r.t. masses matches central differences."""
-    model = fm.compile_scene(scenes.random_tree(4, seed=9, topology="chain", root="revolute"))
+    """jax.grad through forward dynamics w.r.t. masses matches central differences (a random
+    tree laid out in steps of one body: the chunked sweeps and their transposes)."""
+    model = fm.compile_scene(scenes.random_tree(5, seed=10, topology="random", root="revolute"), level_width=1)
+    assert model.topo.chunked
     state = scenes.random_state(model, 9)
 
     def f(mass):
