@@ -104,7 +104,8 @@ def plate_strain(model: Model, state: State, body: str, point, z: float = 0.0, t
     d = joint_coordinates(model, state, t).q[s, NDOF:NDOF + fd.n_modes]
     g = {k: v @ d for k, v in sh.items()}
     eps = jnp.stack([g["u_x"], g["v_y"], g["u_y"] + g["v_x"]])
-    if fd.nonlinear:
-        eps = eps + jnp.stack([0.5 * g["w_x"] ** 2, 0.5 * g["w_y"] ** 2, g["w_x"] * g["w_y"]])
+    if fd.nonlinear:  # + N/2, N_c = s^T P_c s with the slopes s = (w_x, w_y)
+        slopes = jnp.stack([g["w_x"], g["w_y"]])
+        eps = eps + 0.5 * jnp.einsum("cij,i,j->c", jnp.asarray(fd.strain_quad, eps.dtype), slopes, slopes)
     kappa = jnp.stack([g["w_xx"], g["w_yy"], 2 * g["w_xy"]])
     return {"membrane": eps, "curvature": kappa, "fibre": eps - float(z) * kappa}

@@ -209,15 +209,20 @@ def _narrow_levels(topo):
     return ~topo.flex_slot.reshape(topo.L, topo.W).any(1)
 
 
-def _factor_level(Mt_l, G_l, H_l, m_l, Kc):
-    """One level's factors (module docstring): ``What``, ``G What``, ``Dhat^{-1}``,
-    ``H^T Dhat^{-1}`` and the contribution ``H^T Dhat^{-1} H`` to the parents' ``K``."""
+def _block_factors(Mt_l, G_l, m_l, Kc):
+    """One level's ``What = (M^t + K)^{-1}``, ``G What`` and ``Dhat^{-1}`` (module docstring)."""
     n = Mt_l.shape[-1]
     What = spd_inverse(Mt_l + Kc)
     GW = mm(G_l, What)
     mask2 = m_l[:, :, None] * m_l[:, None, :]
     Dhat = mask2 * mm(GW, transpose(G_l)) + (1.0 - m_l)[:, :, None] * jnp.eye(n, dtype=Mt_l.dtype)
-    Dinv = spd_inverse(Dhat) * mask2
+    return What, GW, spd_inverse(Dhat) * mask2
+
+
+def _factor_level(Mt_l, G_l, H_l, m_l, Kc):
+    """One level's factors: those of :func:`_block_factors`, ``H^T Dhat^{-1}`` and the
+    contribution ``H^T Dhat^{-1} H`` to the parents' ``K``."""
+    What, GW, Dinv = _block_factors(Mt_l, G_l, m_l, Kc)
     HtD = mm(transpose(H_l), Dinv)
     return What, GW, Dinv, HtD, mm(HtD, H_l)
 
@@ -227,8 +232,7 @@ def _factor_rigid_level(Mt_l, G_l, H_l, m_l, Kc):
     (``Mt``, ``G`` are ``diag(B_6, I)``, ``Kc`` and the rows of ``H`` vanish off the rigid
     coordinates; the parent's columns of ``H`` are kept, for a flexible parent)."""
     n, k = Mt_l.shape[-1], NDOF
-    What6, GW6, Dinv6, HtD6, _ = _factor_level(Mt_l[:, :k, :k], G_l[:, :k, :k], H_l[:, :k, :k],
-                                               m_l[:, :k], Kc[:, :k, :k])
+    What6, GW6, Dinv6 = _block_factors(Mt_l[:, :k, :k], G_l[:, :k, :k], m_l[:, :k], Kc[:, :k, :k])
     H6 = H_l[:, :k, :]
     HtD = mm(transpose(H6), Dinv6)  # [W, n, 6]
     pad = jnp.zeros(HtD.shape[:-1] + (n - k,), HtD.dtype)

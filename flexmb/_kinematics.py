@@ -168,7 +168,7 @@ def poses(model: Model, qj, quat):
     return T.reshape(topo.S, 3, 3), D.reshape(topo.S, 3)
 
 
-def linear_sweep(topo, B, x, reverse=False):
+def linear_sweep(topo, B, x):
     """Root-to-leaf recursion ``y_j = B_j y_p + x_j`` (``B`` [S,n,n], ``x`` [S,n])."""
     L, W = topo.L, topo.W
     n = x.shape[-1]

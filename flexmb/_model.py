@@ -78,8 +78,9 @@ class Model(eqx.Module):
         :func:`flexmb._flexible.invariants`), modal_stiffness, modal_damping [S,n,n],
         strain_weight [S,nq,c,c], strain_axial [S,nq,c,n], strain_slope [S,nq,2,n],
         strain_quad [S,c,2,2] (nonlinear strain quadrature, ``c`` strain components:
-        :func:`flexmb._flexible.nonlinear_strain_energy`), strain_nonlinear [S] (1 or 0), attach_disp / attach_rot [S,3,n] (the
-        parent's translation / rotation shapes at this slot's joint), point_modes [P,3,n].
+        :func:`flexmb._flexible.nonlinear_strain_energy`), strain_nonlinear [S] (1 or 0),
+        attach_disp / attach_rot [S,3,n] (the parent's translation / rotation shapes at this
+        slot's joint), point_modes [P,3,n].
         Padded modes (rigid bodies, or bodies with fewer modes) carry zeros.
 
     Cut joints (closed loops): ``cut`` (:class:`flexmb._loops.CutData`, one entry per cut).
