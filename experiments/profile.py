@@ -4,9 +4,12 @@ Times cumulative prefixes of the pipeline, jitted and warm, for a hinge chain of
 ``coordinates`` (state -> per-slot joint coordinates), ``poses`` (+ root-to-leaf pose sweep),
 ``kinematics`` (+ closed-form joint blocks, ``J qdot`` and ``J-dot qdot`` sweeps), ``terms``
 (+ per-body energies by autodiff: ``M^t``, ``y``; joint forces; ``J^{-T}`` scatter) and
-``forward`` (+ ``J^{-1}`` gather and the level-ordered multiplier elimination). Each stage's
+``forward`` (+ the level-ordered elimination: factors and right-hand sides leaf to root in
+one scan, accelerations and multipliers root to leaf). Each stage's
 own cost is the difference to the previous prefix. Both a single call and the per-state time
-of a vmapped batch are reported.
+of a vmapped batch are reported, with the dispatch floor (an empty jitted call) and the
+number of kernels XLA launches per call (outside the level scans, and per step of each scan:
+on XLA:CPU a call costs roughly the launches it makes).
 
     python experiments/profile.py [--quick] [--n 32] [--batch 1024]
 
@@ -53,6 +56,29 @@ def stages(model):
     return {"coordinates": coords, "poses": pose, "kinematics": kin, "terms": terms, "forward": forward}
 
 
+def kernel_counts(f, args):
+    """Kernels XLA launches for one call of jitted ``f``: fused ops (and copies) in the entry
+    computation and in the body of each ``while`` loop (a scan over levels), from the
+    optimised HLO."""
+    import re
+
+    txt = jax.jit(f).lower(*args).compile().as_text()
+    comps, cur, entry = {}, None, None
+    for line in txt.split("\n"):
+        m = re.match(r"^(ENTRY )?%?([\w.\-]+) .*\{$", line)
+        if m:
+            cur = m.group(2)
+            comps[cur] = []
+            entry = cur if m.group(1) else entry
+        elif cur and line.startswith("  "):
+            comps[cur].append(line)
+
+    def count(name):
+        return sum(1 for l in comps[name] if re.search(r"= \S+ (fusion|copy|dot|custom-call|scatter|gather)\(", l))
+
+    return {"entry": count(entry), "loop_bodies": [count(b) for b in re.findall(r"body=%([\w.\-]+)", txt)]}
+
+
 def best_time(f, args, repeats, min_time):
     jax.block_until_ready(f(*args))
     best = float("inf")
@@ -85,10 +111,14 @@ def main(argv=None):
         single[name] = best_time(jax.jit(f), (st.q, st.u), repeats, min_time)
         batched[name] = best_time(jax.jit(jax.vmap(f)), (qb, ub), repeats, min_time) / B
         print(f"{name:12s} single {single[name]*1e6:9.1f} us   batched {batched[name]*1e6:8.2f} us/state", flush=True)
+    floor = best_time(jax.jit(lambda q, u: u + 1.0), (st.q, st.u), repeats, min_time)
+    kernels = kernel_counts(stages(model)["forward"], (st.q, st.u))
+    print(f"dispatch floor (empty jitted call) {floor * 1e6:.1f} us; kernels per call: {kernels}", flush=True)
     names = list(single)
     own = lambda d: {k: d[k] - (d[names[i - 1]] if i else 0.0) for i, k in enumerate(names)}  # noqa: E731
     res = dict(n=n, batch=B, quick=a.quick, single_cumulative_s=single, batched_cumulative_s=batched,
                single_stage_s=own(single), batched_stage_s=own(batched),
+               dispatch_floor_s=floor, kernels=kernels,
                machine=dict(platform=platform.platform(), cpus=os.cpu_count(), jax=jax.__version__))
     os.makedirs(a.out, exist_ok=True)
     with open(os.path.join(a.out, "profile.json"), "w") as fh:

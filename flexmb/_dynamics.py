@@ -1,32 +1,42 @@
 """Order-N forward and inverse dynamics (FORMULATION §4-5; Eqs. 21-22, 24-28).
 
-Equations of motion in the full joint coordinates (six per body):
+Equations of motion in the full joint coordinates (six per body, and the modal ones):
 
     M qddot + F = Q_q + C Lambda,     C^T qddot = a_c,
     M = J^T M^t J,   F = J^T y,   y = Mdot^t qtdot + M^t (J-dot qdot) - d(K - P)/dq^t,
 
 where ``C`` selects the locked and prescribed coordinates, ``a_c`` their accelerations (zero,
 or the prescribed ones) and ``Lambda`` are the joint reactions (and actuator efforts of
-prescribed coordinates). With ``G_j = R_j^{-1}``, ``H_j = -R_j^{-1} R^n_j`` and
-``W_j = (M^t_j)^{-1}``, Eq. 22 gives ``J^{-1} = R^{-1}(U - R^n)``: ``(J^{-1} x)_j = G_j x_j +
-H_j x_p`` and ``(J^{-T} w)_j = G_j^T w_j + sum_children H_c^T w_c`` — one gather and one scatter,
-no recursion. The unconstrained accelerations are ``qddot_0 = J^{-1} W (J^{-T} Q_q + Q^t - y)``.
+prescribed coordinates). In q^t space, with ``G_j = R_j^{-1}``, ``H_j = -R_j^{-1} R^n_j``
+(Eq. 22: ``(J^{-T} w)_j = G_j^T w_j + sum_children H_c^T w_c``, one scatter), they read
 
-Multipliers (Eqs. 26-28 organised by level). Write ``x = W J^{-T} C Lambda`` (the q^t-space
-acceleration the multipliers cause). Eliminating the deepest level first, a body's multipliers
-depend only on its parent's ``x_p``:
+    M^t qtddot = z + J^{-T} C Lambda,     z = J^{-T} Q_q + Q^t - y,
+    qtddot_j = R_j qddot_j + R^n_j qtddot_p.
 
-    Lambda_j = Dhat_j^{-1} (rhat_j - C_j^T H_j x_p),
-    Dhat_j = C_j^T G_j What_j G_j^T C_j,   What_j = (M^t_j + K_j)^{-1},
-    rhat_j = a_c - C_j^T qddot_0j - C_j^T G_j What_j s_j,
-    K_p = sum_c H_c^T C_c Dhat_c^{-1} C_c^T H_c,   s_p = sum_c H_c^T C_c Dhat_c^{-1} rhat_c,
+Elimination by level, leaf to root (Eqs. 26-28 organised by level, FORMULATION §5). Write
+``qddot_j = E_j u_j + a_j``: ``E_j`` selects body ``j``'s ``f_j`` free coordinates (joint and
+modal), ``a_j`` the constrained ones' accelerations. Once a body's descendants are eliminated,
+its row is ``Mhat_j qtddot_j - bhat_j = G_j^T C_j Lambda_j`` with
 
-and then ``x_j = What_j (G_j^T C_j Lambda_j + s_j)`` root to leaf. ``K_p`` is the sibling
-group's Schur complement folded into its parent (the Woodbury form of FORMULATION §5), so a
-level is eliminated with per-body work only: O(N) work, O(depth) sequential steps, no fill and
-no dense sibling blocks. Finally ``qddot = qddot_0 + J^{-1} x``. The factors (``What``,
-``Dhat^{-1}``) do not depend on the right-hand sides, so they are computed once
-(:func:`_factor`) and reused by every solve (:func:`_sweep`).
+    Mhat_j = M^t_j + sum_c R^n_c^T P_c R^n_c,      bhat_j = z_j + sum_c R^n_c^T (f_c - P_c R_c a_c),
+    U_j = Mhat_j R_j E_j,   D_j = E_j^T R_j^T U_j  (f_j x f_j),   P_j = Mhat_j - U_j D_j^{-1} U_j^T,
+    f_j = bhat_j - U_j D_j^{-1} E_j^T R_j^T bhat_j,
+
+because the free rows of ``R_j^T (Mhat_j qtddot_j - bhat_j)`` carry no multiplier. ``P_j`` is
+the Schur complement of the body's free coordinates, folded into its parent (a sibling group's
+block is never formed: no fill, O(N) work in O(depth) sequential steps). Root to leaf, with
+``v_j = R_j a_j + R^n_j qtddot_p``,
+
+    u_j = D_j^{-1} (E_j^T R_j^T bhat_j - U_j^T v_j),    qtddot_j = R_j E_j u_j + v_j,
+    C_j Lambda_j = R_j^T (Mhat_j qtddot_j - bhat_j)   (one product per body, no further sweep).
+
+This is the paper's elimination of the multipliers taken on the complementary subspace: the
+per-body system is the ``f_j x f_j`` block of the free coordinates (one for a hinge) instead of
+``M^t_j`` and the locked-coordinate block ``Dhat_j = C^T G (M^t + K)^{-1} G^T C``, which an
+earlier version inverted (both 6x6 for a hinge; a 32-link chain's forward dynamics took 463 us
+single and 167 us per state batched with it, 329 and 70 with this form). The factors
+(``Mhat``, ``U``, ``D^{-1}``, ``P``) do not depend on the right-hand sides, so they are computed
+once (:func:`_factor`) and reused by every solve (:func:`_sweep`).
 
 Derivatives (tree scenes): ``udot`` is the root of the inverse-dynamics residual
 ``tau_f(udot; theta) = 0``, so ``d udot = -M_ff^{-1} d tau_f`` and ``d Lambda = d tau_c +
@@ -36,6 +46,8 @@ elimination in it) and one more solve with the same factors. Reverse mode transp
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -43,7 +55,7 @@ import numpy as np
 
 from . import _sweeps
 from ._energy import joint_generalized_forces, slot_energy_terms, spring_energy
-from ._linalg import embed_block, interleave, mm, mtv, mv, spd_inverse, transpose
+from ._linalg import embed_block, mm, mtv, mv, spd_inverse, transpose
 from ._kinematics import Kinematics, joint_coordinates, level_unroll, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
 
@@ -91,12 +103,6 @@ class Dynamics(eqx.Module):
 
 def _parent_index(topo):
     return np.where(topo.parent < topo.S, topo.parent, topo.S)
-
-
-def apply_J_inv(topo, G, H, x):
-    """``(J^{-1} x)_j = G_j x_j + H_j x_p`` (Eq. 22: diagonal and parent blocks only)."""
-    xp = jnp.concatenate([x, jnp.zeros((1, x.shape[-1]), x.dtype)])[_parent_index(topo)]
-    return mv(G, x) + mv(H, xp)
 
 
 def apply_J_inv_T(topo, G, H, w):
@@ -185,131 +191,149 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
     return _Terms(kin, Mt, y, G, H, z)
 
 
-class _Factors(eqx.Module):
-    """Per-level factors of the elimination (they depend on ``M^t``, ``G``, ``H`` and the
-    constraint mask only, not on the right-hand sides): ``What``, ``G What``, ``Dhat^{-1}``
-    and ``H^T Dhat^{-1}``, each ``[L, W, n, n]``."""
-
-    What: jax.Array
-    GW: jax.Array
-    Dinv: jax.Array
-    HtD: jax.Array
-
-
 def _levels(topo, a):
     return a.reshape((topo.L, topo.W) + a.shape[1:])
 
 
+def free_basis(topo, R):
+    """``R_j E_j`` ``[S, n, f]``: the columns of ``R_j`` of body ``j``'s free coordinates
+    (``E_j`` selects them; ``f`` the most any body has, zero columns pad the rest)."""
+    idx, valid = topo.free_columns
+    return jnp.take_along_axis(R, jnp.asarray(idx)[:, None, :], -1) * jnp.asarray(valid, R.dtype)[:, None, :]
+
+
+class _Factors(eqx.Module):
+    """Per-step factors of the elimination ``[L, W, ...]`` (they depend on ``M^t``, ``R``,
+    ``R^n`` and the free coordinates only, not on the right-hand sides): the articulated
+    ``Mhat`` (n, n), ``U = Mhat R E`` (n, f), ``D^{-1}`` (f, f), ``U D^{-1}`` (n, f) and
+    ``P = Mhat - U D^{-1} U^T`` (n, n)."""
+
+    Mhat: jax.Array
+    U: jax.Array
+    Dinv: jax.Array
+    UD: jax.Array
+    P: jax.Array
+
+
 def _narrow_levels(topo):
-    """Levels whose bodies are all rigid (padding lanes count as rigid): their blocks are
-    ``diag(B_6, I)`` with the padded modal coordinates inert, so they are eliminated on the
+    """Steps whose bodies are all rigid (padding lanes count as rigid): their blocks are
+    ``diag(B_6, I)`` with the padded modal coordinates inert, so they are factorised on the
     6x6 block alone (:func:`_factor`). None in a rigid scene (nothing is padded there)."""
     if topo.ndof == NDOF:
         return np.zeros(topo.L, bool)
     return ~topo.flex_slot.reshape(topo.L, topo.W).any(1)
 
 
-def _block_factors(Mt_l, G_l, m_l, Kc):
-    """One level's ``What = (M^t + K)^{-1}``, ``G What`` and ``Dhat^{-1}`` (module docstring)."""
-    n = Mt_l.shape[-1]
-    What = spd_inverse(Mt_l + Kc)
-    GW = mm(G_l, What)
-    mask2 = m_l[:, :, None] * m_l[:, None, :]
-    Dhat = mask2 * mm(GW, transpose(G_l)) + (1.0 - m_l)[:, :, None] * jnp.eye(n, dtype=Mt_l.dtype)
-    return What, GW, spd_inverse(Dhat) * mask2
+def _articulate(Mt_l, RE_l, used, Kc):
+    """One step's ``Mhat = M^t + K``, ``U``, ``D^{-1}``, ``U D^{-1}`` and ``P`` (module
+    docstring); ``D = E^T R^T Mhat R E``, identity on the padded free columns (``used`` [W, f]:
+    the real ones)."""
+    f = RE_l.shape[-1]
+    Mhat = Mt_l + Kc
+    U = mm(Mhat, RE_l)
+    D = mm(transpose(RE_l), U) + (1.0 - used)[:, :, None] * jnp.eye(f, dtype=Mt_l.dtype)
+    Dinv = spd_inverse(D) * (used[:, :, None] * used[:, None, :])
+    UD = mm(U, Dinv)
+    return Mhat, U, Dinv, UD, Mhat - mm(UD, transpose(U))
 
 
-def _factor_level(Mt_l, G_l, H_l, m_l, Kc):
-    """One level's factors: those of :func:`_block_factors`, ``H^T Dhat^{-1}`` and the
-    contribution ``H^T Dhat^{-1} H`` to the parents' ``K``."""
-    What, GW, Dinv = _block_factors(Mt_l, G_l, m_l, Kc)
-    HtD = mm(transpose(H_l), Dinv)
-    return What, GW, Dinv, HtD, mm(HtD, H_l)
+def _factor_level(Mt_l, RE_l, used, Rn_l, Kc):
+    """One step's factors and the contribution ``R^n^T P R^n`` to the parents' ``K``."""
+    Mhat, U, Dinv, UD, P = _articulate(Mt_l, RE_l, used, Kc)
+    return (Mhat, U, Dinv, UD, P), mm(transpose(Rn_l), mm(P, Rn_l))
 
 
-def _factor_rigid_level(Mt_l, G_l, H_l, m_l, Kc):
-    """:func:`_factor_level` for a level of rigid bodies: the same factors from the 6x6 blocks
-    (``Mt``, ``G`` are ``diag(B_6, I)``, ``Kc`` and the rows of ``H`` vanish off the rigid
-    coordinates; the parent's columns of ``H`` are kept, for a flexible parent)."""
-    n, k = Mt_l.shape[-1], NDOF
-    What6, GW6, Dinv6 = _block_factors(Mt_l[:, :k, :k], G_l[:, :k, :k], m_l[:, :k], Kc[:, :k, :k])
-    H6 = H_l[:, :k, :]
-    HtD = mm(transpose(H6), Dinv6)  # [W, n, 6]
-    pad = jnp.zeros(HtD.shape[:-1] + (n - k,), HtD.dtype)
-    return (embed_block(What6, n, 1.0), embed_block(GW6, n, 1.0), embed_block(Dinv6, n),
-            jnp.concatenate([HtD, pad], -1), mm(HtD, H6))
+def _factor_rigid_level(fr, Mt_l, RE_l, used, Rn_l, Kc):
+    """:func:`_factor_level` for a step of rigid bodies: the same factors from the 6x6 blocks
+    and the first ``fr`` free columns, the most a rigid body has (``M^t`` is ``diag(M_6, I)``;
+    ``K`` and the rows of ``R E`` and ``R^n`` vanish off the rigid coordinates; the parent's
+    columns of ``R^n`` are kept, for a flexible parent)."""
+    n, k, f = Mt_l.shape[-1], NDOF, RE_l.shape[-1]
+    Mhat, U, Dinv, UD, P = _articulate(Mt_l[:, :k, :k], RE_l[:, :k, :fr], used[:, :fr], Kc[:, :k, :k])
+    Rn6 = Rn_l[:, :k, :]
+
+    def pad(x, rows, cols):
+        return jnp.zeros((x.shape[0], rows, cols), x.dtype).at[:, :x.shape[1], :x.shape[2]].set(x)
+
+    return ((embed_block(Mhat, n, 1.0), pad(U, n, f), pad(Dinv, f, f), pad(UD, n, f), embed_block(P, n, 1.0)),
+            mm(transpose(Rn6), mm(P, Rn6)))
 
 
-def _factor(topo, Mt, G, H, m) -> _Factors:
-    """Leaf-to-root factorisation of the elimination (see module docstring): ``What_j``,
-    ``Dhat_j^{-1}`` level by level, with ``K_p`` of each sibling group folded into its parent.
-    Levels of rigid bodies in a flexible scene take the 6x6 route (``lax.cond`` on a static
-    per-level flag: one branch runs)."""
+def _back_step(RE_l, UD_l, P_l, Rn_l, Z_l, Ra_l, sc):
+    """One step of the leaf-to-root sweep of the right-hand sides: ``bhat`` and the
+    contribution ``R^n^T (f - P R a)`` to the parents'."""
+    bhat = Z_l + sc
+    f = bhat - mm(UD_l, mm(transpose(RE_l), bhat))
+    return bhat, mm(transpose(Rn_l), f - mm(P_l, Ra_l))
+
+
+def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
+    """Leaf-to-root factorisation (module docstring): ``Mhat_j``, ``D_j^{-1}``, ``P_j`` step by
+    step, each body's ``R^n^T P R^n`` folded into its parent's ``K``. Steps of rigid bodies in a
+    flexible scene take the 6x6 route (``lax.cond`` on a static per-step flag: one branch runs).
+    Given right-hand sides ``Z``, ``Ra`` [S,n,k] (:func:`_sweep`) the same sweep also
+    accumulates their ``bhat``: returns ``(factors, bhat)``, else the factors."""
     n = Mt.shape[-1]
     narrow = _narrow_levels(topo)
+    rigid = ~topo.flex_slot
+    fr = max(1, int(topo.free_columns[1][rigid].sum(1).max(initial=0)))
+    rigid_level = functools.partial(_factor_rigid_level, fr)
+    rhs = Z is not None
 
-    def step(Kc, x):
-        Mt_l, G_l, H_l, m_l, nar_l = x
-        args = (Mt_l, G_l, H_l, m_l, Kc)
+    def step(acc, x):
+        Kc, sc = acc
+        Mt_l, RE_l, used_l, Rn_l, nar_l, Z_l, Ra_l = x
+        args = (Mt_l, RE_l, used_l, Rn_l, Kc)
         if narrow.all():
-            out = _factor_rigid_level(*args)
+            fac, Kup = rigid_level(*args)
         elif narrow.any():
-            out = jax.lax.cond(nar_l, _factor_rigid_level, _factor_level, *args)
+            fac, Kup = jax.lax.cond(nar_l, rigid_level, _factor_level, *args)
         else:
-            out = _factor_level(*args)
-        What, GW, Dinv, HtD, Kup = out
-        return Kup, _Factors(What, GW, Dinv, HtD)
+            fac, Kup = _factor_level(*args)
+        fac = _Factors(*fac)
+        if not rhs:
+            return (Kup, sc), fac
+        bhat, up = _back_step(RE_l, fac.UD, fac.P, Rn_l, Z_l, Ra_l, sc)
+        return (Kup, up), (fac, bhat)
 
     lv = lambda a: _levels(topo, a)  # noqa: E731
-    return _sweeps.up(topo, step, (lv(Mt), lv(G), lv(H), lv(m), narrow), jnp.zeros((n, n), Mt.dtype),
-                      unroll=level_unroll(topo))
+    used = jnp.asarray(topo.free_columns[1], Mt.dtype)
+    k = Z.shape[-1] if rhs else 0
+    zeros = (jnp.zeros((n, n), Mt.dtype), jnp.zeros((n, k), Mt.dtype))
+    xs = (lv(Mt), lv(RE), lv(used), lv(Rn), narrow) + ((lv(Z), lv(Ra)) if rhs else (None, None))
+    return _sweeps.up(topo, step, xs, zeros, unroll=level_unroll(topo))
 
 
-def block_inverse(topo, Mt):
-    """``(M^t_j)^{-1}`` per slot: the 6x6 block alone for rigid bodies of a flexible scene
-    (their blocks are ``diag(M_6, I)``), the full block for flexible ones."""
-    if topo.ndof == NDOF or topo.flex_slot.all():
-        return spd_inverse(Mt)
-    fs, rs = np.nonzero(topo.flex_slot)[0], np.nonzero(~topo.flex_slot)[0]
-    return interleave([spd_inverse(Mt[fs]), embed_block(spd_inverse(Mt[rs, :NDOF, :NDOF]), topo.ndof, 1.0)],
-                      [fs, rs])
-
-
-def _sweep(topo, fac: _Factors, G, H, r, m):
-    """Multipliers and their q^t accelerations for right-hand sides ``r`` [S,n,k] (zero off
-    the constrained mask ``m`` [S,n]) given the factors: ``s_p`` leaf to root, then
-    ``Lambda_j`` and ``x_j`` root to leaf. Linear in ``r``. Returns ``Lambda``, ``x`` [S,n,k]."""
-    n, k = r.shape[-2], r.shape[-1]
-    dtype = r.dtype
+def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bhat=None):
+    """The two sweeps of the elimination for right-hand sides ``Z`` (q^t-space forces) and
+    ``Ra = R a`` (the constrained coordinates' accelerations in q^t space), both [S,n,k]:
+    ``bhat`` leaf to root (unless given, ``[L, W, n, k]``: :func:`_factor` with the right-hand
+    sides), then ``u``
+    and ``q^t``-ddot root to leaf. Linear in ``(Z, Ra)``. Returns the free accelerations ``u``
+    [S,f,k], ``q^t``-ddot and ``bhat`` [S,n,k]."""
+    n, k = Z.shape[-2], Z.shape[-1]
+    dtype = Z.dtype
     lv = lambda a: _levels(topo, a)  # noqa: E731
 
     def back(sc, x):
-        GW_l, HtD_l, r_l, m_l = x
-        rhat = m_l[..., None] * (r_l - mm(GW_l, sc))
-        return mm(HtD_l, rhat), (rhat, sc)
+        bhat, up = _back_step(*x, sc)
+        return up, bhat
 
-    rhat, sc = _sweeps.up(topo, back, (fac.GW, fac.HtD, lv(r), lv(m)), jnp.zeros((n, k), dtype),
+    if bhat is None:
+        bhat = _sweeps.up(topo, back, (lv(RE), fac.UD, fac.P, lv(Rn), lv(Z), lv(Ra)), jnp.zeros((n, k), dtype),
                           unroll=level_unroll(topo))
 
-    def fwd(xp, x):
-        What_l, Dinv_l, rhat_l, sc_l, G_l, H_l, m_l = x
-        lam = mm(Dinv_l, rhat_l - m_l[..., None] * mm(H_l, xp))
-        x = mm(What_l, mm(transpose(G_l), lam) + sc_l)
-        return x, (lam, x)
+    def fwd(ap, x):
+        RE_l, U_l, Dinv_l, Rn_l, Ra_l, bhat_l = x
+        v = Ra_l + mm(Rn_l, ap)
+        u = mm(Dinv_l, mm(transpose(RE_l), bhat_l) - mm(transpose(U_l), v))
+        a = mm(RE_l, u) + v
+        return a, (u, a)
 
-    lam, x = _sweeps.down(topo, fwd, (fac.What, fac.Dinv, rhat, sc, lv(G), lv(H), lv(m)),
-                          jnp.zeros((n, k), dtype), unroll=level_unroll(topo))
-    return lam.reshape(topo.S, n, k), x.reshape(topo.S, n, k)
-
-
-def _eliminate(topo, Mt, G, H, r, m):
-    """Level-ordered elimination of the multipliers (see module docstring).
-
-    ``r`` [S,n,k] right-hand sides ``a_c - C^T qddot_0`` (zero off ``m``; ``k`` of them, all
-    eliminated with one factorisation), ``m`` [S,n] the constrained-coordinate mask. Returns
-    ``Lambda`` [S,n,k] and ``x`` [S,n,k].
-    """
-    return _sweep(topo, _factor(topo, Mt, G, H, m), G, H, r, m)
+    u, a = _sweeps.down(topo, fwd, (lv(RE), fac.U, fac.Dinv, lv(Rn), lv(Ra), bhat), jnp.zeros((n, k), dtype),
+                        unroll=level_unroll(topo))
+    f = RE.shape[-1]
+    return u.reshape(topo.S, f, k), a.reshape(topo.S, n, k), bhat.reshape(topo.S, n, k)
 
 
 def _reactions(model, T, G, lam):
@@ -319,22 +343,28 @@ def _reactions(model, T, G, lam):
     return w[s, :3], jnp.einsum("bij,bj->bi", T[s], w[s, 3:6])
 
 
-def _tree_solve(topo, tm, W, Z, a_c, fac: _Factors | None = None):
+def _tree_solve(topo, tm, Z, a_c, fac: _Factors | None = None):
     """Tree forward dynamics for ``k`` right-hand sides at once: q^t-space forces ``Z``
-    [S,n,k] and constrained-coordinate accelerations ``a_c`` [S,n,k] (``fac``: the
-    elimination's factors, computed here if not given). Returns ``qddot``, ``J qddot`` and the
-    tree multipliers, each [S,n,k]."""
-    WZ = mm(W, Z)
-    qdd0 = jax.vmap(lambda x: apply_J_inv(topo, tm.G, tm.H, x), -1, -1)(WZ)
-    m = jnp.asarray(topo.constrained, Z.dtype)
-    if fac is None:
-        fac = _factor(topo, tm.Mt, tm.G, tm.H, m)
-    lam, x = _sweep(topo, fac, tm.G, tm.H, m[..., None] * (a_c - qdd0), m)
-    qdd = qdd0 + jax.vmap(lambda y: apply_J_inv(topo, tm.G, tm.H, y), -1, -1)(x)
-    return qdd, WZ + x, lam
+    [S,n,k] and constrained-coordinate accelerations ``a_c`` [S,n,k] (zero off the constrained
+    coordinates; ``fac``: the elimination's factors, computed here if not given). Returns
+    ``qddot``, ``J qddot`` and the tree multipliers ``Lambda = C^T R^T (Mhat qtddot - bhat)``,
+    each [S,n,k], and the factors (for further solves)."""
+    R, Rn = tm.kin.R, tm.kin.Rn
+    RE = free_basis(topo, R)
+    m = jnp.asarray(topo.constrained, Z.dtype)[..., None]
+    a_c = m * a_c
+    Ra = mm(R, a_c)
+    bhat = None
+    if fac is None:  # factorise and sweep the right-hand sides up in one pass
+        fac, bhat = _factor(topo, tm.Mt, RE, Rn, Z, Ra)
+    u, qtdd, bhat = _sweep(topo, fac, RE, Rn, Z, Ra, bhat)
+    idx, valid = topo.free_columns
+    qdd = a_c + jnp.zeros_like(a_c).at[np.arange(topo.S)[:, None], idx].add(jnp.asarray(valid, Z.dtype)[..., None] * u)
+    res = mm(fac.Mhat.reshape(qtdd.shape[:1] + fac.Mhat.shape[2:]), qtdd) - bhat
+    return qdd, qtdd, m * mm(transpose(R), res), fac
 
 
-def _cut_solve(model, tm, W, qdd_p):
+def _cut_solve(model, tm, qdd_p):
     """Tree + cut-joint multipliers (Eq. 29, see :mod:`flexmb._loops`): solve the tree for the
     applied loads and for each cut row's unit force, then ``A Lambda^c = b`` with
     ``A = G_t (J qddot_k)`` and ``b = -bias - 2 alpha gdot - beta^2 g - G_t (J qddot_0)``."""
@@ -346,7 +376,7 @@ def _cut_solve(model, tm, W, qdd_p):
     r = topo.n_cut_rows
     Z = jnp.concatenate([tm.z[..., None], Zc], -1)
     a_c = jnp.concatenate([qdd_p[..., None], jnp.zeros(qdd_p.shape + (r,), qdd_p.dtype)], -1)
-    qdd, Jqdd, lam = _tree_solve(topo, tm, W, Z, a_c)
+    qdd, Jqdd, lam, _ = _tree_solve(topo, tm, Z, a_c)
     Gq = _loops.row_accelerations(topo, ct, Jqdd)
     gains = _loops.row_gains(model)
     b = -ct.bias - 2.0 * gains[:, 0] * ct.gdot - gains[:, 1] ** 2 * ct.g - Gq[:, 0]
@@ -367,12 +397,9 @@ def _tree_primal(model: Model, state: State, t, loads):
     ``G`` and attitudes ``T`` (for the reactions), and what the derivative rule reuses."""
     topo = model.topo
     tm = _terms(model, state, t, loads)
-    W = block_inverse(topo, tm.Mt)
-    m = jnp.asarray(topo.constrained, W.dtype)
-    fac = _factor(topo, tm.Mt, tm.G, tm.H, m)
-    qdd, _, lam = _tree_solve(topo, tm, W, tm.z[..., None], tm.kin.coords.qdd_prescribed[..., None], fac)
+    qdd, _, lam, fac = _tree_solve(topo, tm, tm.z[..., None], tm.kin.coords.qdd_prescribed[..., None])
     out = (_free_part(topo, qdd[..., 0]), lam[..., 0], tm.G, tm.kin.T)
-    return out, (tm, W, fac)
+    return out, (tm, fac)
 
 
 def _free_part(topo, x):
@@ -409,7 +436,7 @@ def _tree_dynamics_jvp(primals, tangents):
     and takes the VJP of the inverse dynamics, which has no inverses or elimination in it."""
     model, state, t, loads = primals
     topo = model.topo
-    out, (tm, W, fac) = _tree_primal(model, state, t, loads)
+    out, (tm, fac) = _tree_primal(model, state, t, loads)
     udot = out[0]
 
     def residual(model, state, t, loads):
@@ -417,12 +444,12 @@ def _tree_dynamics_jvp(primals, tangents):
         return tau, kin.G, kin.T
 
     _, d = eqx.filter_jvp(residual, primals, tangents)
-    dtau, dG, dT = [jnp.zeros(shape, W.dtype) if dx is None else dx
+    dtau, dG, dT = [jnp.zeros(shape, tm.Mt.dtype) if dx is None else dx
                     for shape, dx in zip([(topo.S, topo.ndof), out[2].shape, out[3].shape], d)]
-    free = jnp.asarray(topo.free, W.dtype)
+    free = jnp.asarray(topo.free, tm.Mt.dtype)
     Z = apply_J_inv_T(topo, tm.G, tm.H, -free * dtau)
-    dqdd, _, dlam = _tree_solve(topo, tm, W, Z[..., None], jnp.zeros_like(Z)[..., None], fac)
-    m = jnp.asarray(topo.constrained, W.dtype)
+    dqdd, _, dlam, _ = _tree_solve(topo, tm, Z[..., None], jnp.zeros_like(Z)[..., None], fac)
+    m = jnp.asarray(topo.constrained, tm.Mt.dtype)
     return out, (_free_part(topo, dqdd[..., 0]), m * dtau + dlam[..., 0], dG, dT)
 
 
@@ -443,8 +470,7 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
         from ._loops import cut_wrench
 
         tm = _terms(model, state, t, loads)
-        W = block_inverse(topo, tm.Mt)
-        qdd, lam, lam_c = _cut_solve(model, tm, W, tm.kin.coords.qdd_prescribed)
+        qdd, lam, lam_c = _cut_solve(model, tm, tm.kin.coords.qdd_prescribed)
         cut_f, cut_t = cut_wrench(model, tm.kin.T, tm.kin.D, tm.kin.coords.q[:, NDOF:], lam_c)
         udot, G, T = _free_part(topo, qdd), tm.G, tm.kin.T
     else:

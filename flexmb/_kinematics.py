@@ -188,7 +188,7 @@ def _sequence_rates(A_r, eta, etad):
     b1, b2, b3 = A_r[:, 0], A_r[:, 1], A_r[:, 2]
     R2t = axis_rotation(b2, eta[1]).T
     R3t = axis_rotation(b3, eta[2]).T
-    return R3t @ (R2t @ b1) * etad[0] + R3t @ b2 * etad[1] + b3 * etad[2]
+    return mv(R3t, mv(R2t, b1)) * etad[0] + mv(R3t, b2) * etad[1] + b3 * etad[2]
 
 
 def _joint_blocks(model: Model, s, Tp0, qj, qd, quat, vp):

@@ -489,6 +489,13 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     modal_path = flex_slot | np.where(parent < S, flex_slot[np.minimum(parent, S - 1)], False)
     constrained = mask[:, None] & ~free  # locked or prescribed coordinates carry multipliers
     constrained[:, NDOF:] = False  # padded modes are neither free nor constrained: inert
+    # each slot's free coordinates as columns (the elimination's free basis, padded to the most)
+    n_free = max(1, int(free.sum(1).max(initial=0)))
+    free_idx = np.zeros((S, n_free), int)
+    free_valid = np.zeros((S, n_free), bool)
+    for s in range(S):
+        cols = np.nonzero(free[s])[0]
+        free_idx[s, :len(cols)], free_valid[s, :len(cols)] = cols, True
     topo = Topology(
         L=L, W=W, S=S, n_bodies=len(body_names), nq=len(q_default), nv=len(v_source),
         ndof=ndof, n_modes=n_modes, modal_pad=modal_pad, flex=flex, flex_names=tuple(flex),
@@ -496,7 +503,7 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
         body_names=body_names, joint_names=tuple(joint_names), point_names=tuple(point_names),
         mask=mask, parent=parent, body_of_slot=body_of_slot,
         slot_of_body=np.array([slot_of[b] for b in body_names], int),
-        free=free, prescribed_mask=presc, constrained=constrained,
+        free=free, prescribed_mask=presc, constrained=constrained, free_columns=(free_idx, free_valid),
         is_quat=is_quat, is_euler3=is_euler3, q_slot=q_slot, v_slot=v_slot, quat_slot=quat_slot,
         q_default=np.array(q_default), q_index=q_index, v_index=v_index, v_names=tuple(v_names),
         v_source=np.array(v_source, int).reshape(-1, 2), prescribed=tuple(prescribed),

@@ -62,27 +62,30 @@ def down(topo, step, xs, root, unroll=1):
 
 def up(topo, step, xs, zero, unroll=1):
     """Leaf-to-root sweep. ``step(acc, x) -> (contribution, out)`` on one step's lanes: ``acc``
-    the sum of its children's contributions (``zero`` where it has none), ``x`` the step's slice
-    of ``xs``; a root's contribution is dropped. Returns the ``out`` of every step."""
+    the sum of its children's contributions (``zero``, a pytree, where it has none), ``x`` the
+    step's slice of ``xs``; a root's contribution is dropped. Returns the ``out`` of every step."""
     L, W, S = topo.L, topo.W, topo.S
     if not topo.chunked:
         pw, hp = _lanes(topo)
 
+        def to_parents(c, hp_l, pw_l):
+            c = jnp.where(hp_l.reshape((W,) + (1,) * (c.ndim - 1)), c, 0.0)
+            return jnp.zeros((W + 1,) + c.shape[1:], c.dtype).at[pw_l].add(c)[:W]
+
         def body(acc, inp):
             x, pw_l, hp_l = inp
             c, out = step(acc, x)
-            c = jnp.where(hp_l.reshape((W,) + (1,) * (c.ndim - 1)), c, 0.0)
-            return jnp.zeros((W + 1,) + c.shape[1:], c.dtype).at[pw_l].add(c)[:W], out
+            return tree_map(lambda c: to_parents(c, hp_l, pw_l), c), out
 
-        init = jnp.broadcast_to(zero, (W,) + zero.shape)
+        init = tree_map(lambda z: jnp.broadcast_to(z, (W,) + z.shape), zero)
         return jax.lax.scan(body, init, (xs, pw, hp), reverse=True, unroll=unroll)[1]
 
     pg = topo.parent.reshape(L, W)
 
     def body_chunked(acc, inp):
         x, pg_l, l = inp
-        c, out = step(jax.lax.dynamic_slice_in_dim(acc, l * W, W, 0), x)
-        return acc.at[pg_l].add(c), out  # roots into row S, never read
+        c, out = step(tree_map(lambda a: jax.lax.dynamic_slice_in_dim(a, l * W, W, 0), acc), x)
+        return tree_map(lambda a, c: a.at[pg_l].add(c), acc, c), out  # roots into row S, never read
 
-    init = jnp.broadcast_to(zero, (S + 1,) + zero.shape)
+    init = tree_map(lambda z: jnp.broadcast_to(z, (S + 1,) + z.shape), zero)
     return jax.lax.scan(body_chunked, init, (xs, pg, jnp.arange(L)), reverse=True, unroll=unroll)[1]

@@ -44,15 +44,18 @@ def test_energy_drift_shrinks_with_tolerance():
 
 def test_fixed_step_convergence_order(pendulum):
     """Global error of fixed-step Heun (2), Bosh3 (3) and RK4-class Tsit5 (5) on a damped
-    pendulum shrinks with the solver's order (reference: tight adaptive Dopri8)."""
+    pendulum shrinks with the solver's order. Reference: fixed-step Dopri8 at T/640, whose
+    error (~dt^8) is far below Tsit5's at T/160; an adaptive Dopri8 at rtol 1e-13 was only good
+    to ~3e-11 at the save times, the size of Tsit5's error at T/80, which made the observed
+    order depend on round-off."""
     s = pendulum.state(q={"pivot": {"angle": 1.2}})
     T = 1.0
     ts = jnp.linspace(0.0, T, 11)
-    ref = fm.simulate(pendulum, s, T, ts=ts, solver=diffrax.Dopri8(), rtol=1e-13, atol=1e-13,
+    ref = fm.simulate(pendulum, s, T, ts=ts, solver=diffrax.Dopri8(), adaptive=False, dt0=T / 640,
                       outputs=False)
     for solver, order in ((diffrax.Heun(), 2), (diffrax.Bosh3(), 3), (diffrax.Tsit5(), 5)):
         errs = []
-        for n in (40, 80):
+        for n in (80, 160):
             tr = fm.simulate(pendulum, s, T, ts=ts, solver=solver, adaptive=False, dt0=T / n,
                              outputs=False)
             errs.append(float(jnp.abs(tr.q - ref.q).max() + jnp.abs(tr.u - ref.u).max()))
