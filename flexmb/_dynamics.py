@@ -33,8 +33,9 @@ block is never formed: no fill, O(N) work in O(depth) sequential steps). Root to
 This is the paper's elimination of the multipliers taken on the complementary subspace: the
 per-body system is the ``f_j x f_j`` block of the free coordinates (one for a hinge) instead of
 ``M^t_j`` and the locked-coordinate block ``Dhat_j = C^T G (M^t + K)^{-1} G^T C``, which an
-earlier version inverted (both 6x6 for a hinge; a 32-link chain's forward dynamics took 463 us
-single and 167 us per state batched with it, 329 and 70 with this form). The factors
+earlier version inverted (both 6x6 for a hinge; on the 32-link chain the elimination took
+224 us single and 158 us per state batched with it, 108 and 27 with this form:
+``experiments/profile.py``). The factors
 (``Mhat``, ``U``, ``D^{-1}``, ``P``) do not depend on the right-hand sides, so they are computed
 once (:func:`_factor`) and reused by every solve (:func:`_sweep`).
 
@@ -192,7 +193,7 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
 
 
 def _levels(topo, a):
-    return a.reshape((topo.L, topo.W) + a.shape[1:])
+    return None if a is None else a.reshape((topo.L, topo.W) + a.shape[1:])
 
 
 def free_basis(topo, R):
@@ -264,7 +265,7 @@ def _back_step(RE_l, UD_l, P_l, Rn_l, Z_l, Ra_l, sc):
     contribution ``R^n^T (f - P R a)`` to the parents'."""
     bhat = Z_l + sc
     f = bhat - mm(UD_l, mm(transpose(RE_l), bhat))
-    return bhat, mm(transpose(Rn_l), f - mm(P_l, Ra_l))
+    return bhat, mm(transpose(Rn_l), f if Ra_l is None else f - mm(P_l, Ra_l))
 
 
 def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
@@ -309,7 +310,7 @@ def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bhat=None):
     ``Ra = R a`` (the constrained coordinates' accelerations in q^t space), both [S,n,k]:
     ``bhat`` leaf to root (unless given, ``[L, W, n, k]``: :func:`_factor` with the right-hand
     sides), then ``u``
-    and ``q^t``-ddot root to leaf. Linear in ``(Z, Ra)``. Returns the free accelerations ``u``
+    and ``q^t``-ddot root to leaf. Linear in ``(Z, Ra)`` (``Ra=None``: zero). Returns the free accelerations ``u``
     [S,f,k], ``q^t``-ddot and ``bhat`` [S,n,k]."""
     n, k = Z.shape[-2], Z.shape[-1]
     dtype = Z.dtype
@@ -325,7 +326,7 @@ def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bhat=None):
 
     def fwd(ap, x):
         RE_l, U_l, Dinv_l, Rn_l, Ra_l, bhat_l = x
-        v = Ra_l + mm(Rn_l, ap)
+        v = mm(Rn_l, ap) if Ra_l is None else Ra_l + mm(Rn_l, ap)
         u = mm(Dinv_l, mm(transpose(RE_l), bhat_l) - mm(transpose(U_l), v))
         a = mm(RE_l, u) + v
         return a, (u, a)
@@ -346,20 +347,23 @@ def _reactions(model, T, G, lam):
 def _tree_solve(topo, tm, Z, a_c, fac: _Factors | None = None):
     """Tree forward dynamics for ``k`` right-hand sides at once: q^t-space forces ``Z``
     [S,n,k] and constrained-coordinate accelerations ``a_c`` [S,n,k] (zero off the constrained
-    coordinates; ``fac``: the elimination's factors, computed here if not given). Returns
+    coordinates, ``None`` for zero; ``fac``: the elimination's factors, computed here if not given). Returns
     ``qddot``, ``J qddot`` and the tree multipliers ``Lambda = C^T R^T (Mhat qtddot - bhat)``,
     each [S,n,k], and the factors (for further solves)."""
     R, Rn = tm.kin.R, tm.kin.Rn
     RE = free_basis(topo, R)
     m = jnp.asarray(topo.constrained, Z.dtype)[..., None]
-    a_c = m * a_c
-    Ra = mm(R, a_c)
+    if a_c is not None:
+        a_c = m * a_c
+    Ra = None if a_c is None else mm(R, a_c)
     bhat = None
     if fac is None:  # factorise and sweep the right-hand sides up in one pass
         fac, bhat = _factor(topo, tm.Mt, RE, Rn, Z, Ra)
     u, qtdd, bhat = _sweep(topo, fac, RE, Rn, Z, Ra, bhat)
     idx, valid = topo.free_columns
-    qdd = a_c + jnp.zeros_like(a_c).at[np.arange(topo.S)[:, None], idx].add(jnp.asarray(valid, Z.dtype)[..., None] * u)
+    qdd = jnp.zeros_like(Z).at[np.arange(topo.S)[:, None], idx].add(jnp.asarray(valid, Z.dtype)[..., None] * u)
+    if a_c is not None:
+        qdd = qdd + a_c
     res = mm(fac.Mhat.reshape(qtdd.shape[:1] + fac.Mhat.shape[2:]), qtdd) - bhat
     return qdd, qtdd, m * mm(transpose(R), res), fac
 
@@ -392,14 +396,22 @@ def _cut_solve(model, tm, qdd_p):
     return qdd @ coef, lam @ coef, lam_c
 
 
-def _tree_primal(model: Model, state: State, t, loads):
-    """Tree forward dynamics (no cut joints): ``udot``, ``Lambda`` [S,n], the body blocks
-    ``G`` and attitudes ``T`` (for the reactions), and what the derivative rule reuses."""
-    topo = model.topo
-    tm = _terms(model, state, t, loads)
-    qdd, _, lam, fac = _tree_solve(topo, tm, tm.z[..., None], tm.kin.coords.qdd_prescribed[..., None])
-    out = (_free_part(topo, qdd[..., 0]), lam[..., 0], tm.G, tm.kin.T)
-    return out, (tm, fac)
+def _tree_from_terms(topo, tm: _Terms):
+    """Tree forward dynamics (no cut joints) from the terms: ``udot``, ``Lambda`` [S,n], the
+    body blocks ``G`` and attitudes ``T`` (for the reactions), and the factors."""
+    a_c = tm.kin.coords.qdd_prescribed[..., None] if topo.prescribed else None
+    qdd, _, lam, fac = _tree_solve(topo, tm, tm.z[..., None], a_c)
+    return (_free_part(topo, qdd[..., 0]), lam[..., 0], tm.G, tm.kin.T), fac
+
+
+def _tau_from_terms(topo, tm: _Terms, udot):
+    """The inverse-dynamics residual ``tau = J^T (M^t J qddot - z)`` per slot coordinate
+    (``= J^T (M^t J qddot + y - Q^t) - Q_q``, since ``z = J^{-T} Q_q + Q^t - y``)."""
+    from ._kinematics import linear_sweep
+
+    qdd = _with_free(topo, tm.kin.coords.qdd_prescribed, udot)
+    Jqdd = linear_sweep(topo, tm.kin.Rn, mv(tm.kin.R, qdd))
+    return apply_J_T(topo, tm.kin.Rn, tm.kin.R, mv(tm.Mt, Jqdd) - tm.z)
 
 
 def _free_part(topo, x):
@@ -416,8 +428,8 @@ def _with_free(topo, x, free):
 
 @eqx.filter_custom_jvp
 def _tree_dynamics(model: Model, state: State, t, loads):
-    """:func:`_tree_primal`'s outputs, differentiated implicitly (see :func:`_tree_dynamics_jvp`)."""
-    return _tree_primal(model, state, t, loads)[0]
+    """:func:`_tree_from_terms`'s outputs, differentiated implicitly (see :func:`_tree_dynamics_jvp`)."""
+    return _tree_from_terms(model.topo, _terms(model, state, t, loads))[0]
 
 
 @_tree_dynamics.def_jvp
@@ -426,29 +438,29 @@ def _tree_dynamics_jvp(primals, tangents):
     the solve. ``udot`` is the root of the inverse-dynamics residual ``tau_f(udot; theta) = 0``
     (``tau = M qddot + F - Q``, Eq. 21, on the free coordinates; ``theta`` = model, state, time
     and loads) and the multipliers are ``Lambda = tau_c``. With ``dtau = (d tau/d theta) dtheta``
-    at fixed ``udot`` (one jvp of the order-N inverse dynamics) and ``M_ff = d tau_f/d udot``:
+    at fixed ``udot`` and ``M_ff = d tau_f/d udot``:
 
         d udot = -M_ff^{-1} dtau_f,        d Lambda = dtau_c + M_cf d udot,
 
     and ``M_ff^{-1}`` applied with the primal's own factors: the tree solve with force
     ``-dtau_f`` on the free coordinates and ``a_c = 0`` returns ``d udot`` and ``M_cf d udot``
-    as its multipliers. Reverse mode transposes this linear map (a solve with the same factors)
-    and takes the VJP of the inverse dynamics, which has no inverses or elimination in it."""
+    as its multipliers. ``dtau`` is one jvp of the terms (kinematics, energies, forces: their
+    primal values are the ones the solve uses, evaluated once) followed by the jvp of
+    ``tau = J^T (M^t J qddot - z)`` from them (:func:`_tau_from_terms`: two linear sweeps).
+    Reverse mode transposes this linear map (a solve with the same factors) and takes the VJP
+    of the inverse dynamics, which has no inverses or elimination in it."""
     model, state, t, loads = primals
     topo = model.topo
-    out, (tm, fac) = _tree_primal(model, state, t, loads)
+    tm, dtm = eqx.filter_jvp(_terms, primals, tangents)
+    out, fac = _tree_from_terms(topo, tm)
     udot = out[0]
-
-    def residual(model, state, t, loads):
-        tau, kin = _inverse_tau(model, state, udot, t, loads)
-        return tau, kin.G, kin.T
-
-    _, d = eqx.filter_jvp(residual, primals, tangents)
-    dtau, dG, dT = [jnp.zeros(shape, tm.Mt.dtype) if dx is None else dx
-                    for shape, dx in zip([(topo.S, topo.ndof), out[2].shape, out[3].shape], d)]
+    _, dtau = eqx.filter_jvp(lambda tm: _tau_from_terms(topo, tm, udot), (tm,), (dtm,))
+    zeros = lambda x, dx: jnp.zeros_like(x) if dx is None else dx  # noqa: E731
+    dtau = zeros(tm.z, dtau)
+    dG, dT = zeros(tm.G, dtm.G), zeros(tm.kin.T, dtm.kin.T)
     free = jnp.asarray(topo.free, tm.Mt.dtype)
     Z = apply_J_inv_T(topo, tm.G, tm.H, -free * dtau)
-    dqdd, _, dlam, _ = _tree_solve(topo, tm, Z[..., None], jnp.zeros_like(Z)[..., None], fac)
+    dqdd, _, dlam, _ = _tree_solve(topo, tm, Z[..., None], None, fac)
     m = jnp.asarray(topo.constrained, tm.Mt.dtype)
     return out, (_free_part(topo, dqdd[..., 0]), m * dtau + dlam[..., 0], dG, dT)
 
