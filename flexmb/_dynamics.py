@@ -34,7 +34,7 @@ This is the paper's elimination of the multipliers taken on the complementary su
 per-body system is the ``f_j x f_j`` block of the free coordinates (one for a hinge) instead of
 ``M^t_j`` and the locked-coordinate block ``Dhat_j = C^T G (M^t + K)^{-1} G^T C``, which an
 earlier version inverted (both 6x6 for a hinge; on the 32-link chain the elimination took
-224 us single and 158 us per state batched with it, 108 and 27 with this form:
+224 us single and 158 us per state batched with it, 106 and 24 with this form:
 ``experiments/profile.py``). The factors
 (``Mhat``, ``U``, ``D^{-1}``, ``P``) do not depend on the right-hand sides, so they are computed
 once (:func:`_factor`) and reused by every solve (:func:`_sweep`).
