@@ -206,11 +206,10 @@ def free_basis(topo, R):
 class _Factors(eqx.Module):
     """Per-step factors of the elimination ``[L, W, ...]`` (they depend on ``M^t``, ``R``,
     ``R^n`` and the free coordinates only, not on the right-hand sides): the articulated
-    ``Mhat`` (n, n), ``U = Mhat R E`` (n, f), ``D^{-1}`` (f, f), ``U D^{-1}`` (n, f) and
+    ``Mhat`` (n, n), ``D^{-1}`` (f, f), ``U D^{-1}`` (n, f) with ``U = Mhat R E``, and
     ``P = Mhat - U D^{-1} U^T`` (n, n)."""
 
     Mhat: jax.Array
-    U: jax.Array
     Dinv: jax.Array
     UD: jax.Array
     P: jax.Array
@@ -226,7 +225,7 @@ def _narrow_levels(topo):
 
 
 def _articulate(Mt_l, RE_l, used, Kc):
-    """One step's ``Mhat = M^t + K``, ``U``, ``D^{-1}``, ``U D^{-1}`` and ``P`` (module
+    """One step's ``Mhat = M^t + K``, ``D^{-1}``, ``U D^{-1}`` and ``P`` (module
     docstring); ``D = E^T R^T Mhat R E``, identity on the padded free columns (``used`` [W, f]:
     the real ones)."""
     f = RE_l.shape[-1]
@@ -235,13 +234,13 @@ def _articulate(Mt_l, RE_l, used, Kc):
     D = mm(transpose(RE_l), U) + (1.0 - used)[:, :, None] * jnp.eye(f, dtype=Mt_l.dtype)
     Dinv = spd_inverse(D) * (used[:, :, None] * used[:, None, :])
     UD = mm(U, Dinv)
-    return Mhat, U, Dinv, UD, Mhat - mm(UD, transpose(U))
+    return Mhat, Dinv, UD, Mhat - mm(UD, transpose(U))
 
 
 def _factor_level(Mt_l, RE_l, used, Rn_l, Kc):
     """One step's factors and the contribution ``R^n^T P R^n`` to the parents' ``K``."""
-    Mhat, U, Dinv, UD, P = _articulate(Mt_l, RE_l, used, Kc)
-    return (Mhat, U, Dinv, UD, P), mm(transpose(Rn_l), mm(P, Rn_l))
+    Mhat, Dinv, UD, P = _articulate(Mt_l, RE_l, used, Kc)
+    return (Mhat, Dinv, UD, P), mm(transpose(Rn_l), mm(P, Rn_l))
 
 
 def _factor_rigid_level(fr, Mt_l, RE_l, used, Rn_l, Kc):
@@ -250,22 +249,23 @@ def _factor_rigid_level(fr, Mt_l, RE_l, used, Rn_l, Kc):
     ``K`` and the rows of ``R E`` and ``R^n`` vanish off the rigid coordinates; the parent's
     columns of ``R^n`` are kept, for a flexible parent)."""
     n, k, f = Mt_l.shape[-1], NDOF, RE_l.shape[-1]
-    Mhat, U, Dinv, UD, P = _articulate(Mt_l[:, :k, :k], RE_l[:, :k, :fr], used[:, :fr], Kc[:, :k, :k])
+    Mhat, Dinv, UD, P = _articulate(Mt_l[:, :k, :k], RE_l[:, :k, :fr], used[:, :fr], Kc[:, :k, :k])
     Rn6 = Rn_l[:, :k, :]
 
     def pad(x, rows, cols):
         return jnp.zeros((x.shape[0], rows, cols), x.dtype).at[:, :x.shape[1], :x.shape[2]].set(x)
 
-    return ((embed_block(Mhat, n, 1.0), pad(U, n, f), pad(Dinv, f, f), pad(UD, n, f), embed_block(P, n, 1.0)),
+    return ((embed_block(Mhat, n, 1.0), pad(Dinv, f, f), pad(UD, n, f), embed_block(P, n, 1.0)),
             mm(transpose(Rn6), mm(P, Rn6)))
 
 
 def _back_step(RE_l, UD_l, P_l, Rn_l, Z_l, Ra_l, sc):
-    """One step of the leaf-to-root sweep of the right-hand sides: ``bhat`` and the
-    contribution ``R^n^T (f - P R a)`` to the parents'."""
+    """One step of the leaf-to-root sweep of the right-hand sides: ``bhat``, its free part
+    ``w = E^T R^T bhat`` and the contribution ``R^n^T (f - P R a)`` to the parents'."""
     bhat = Z_l + sc
-    f = bhat - mm(UD_l, mm(transpose(RE_l), bhat))
-    return bhat, mm(transpose(Rn_l), f if Ra_l is None else f - mm(P_l, Ra_l))
+    w = mm(transpose(RE_l), bhat)
+    f = bhat - mm(UD_l, w)
+    return (bhat, w), mm(transpose(Rn_l), f if Ra_l is None else f - mm(P_l, Ra_l))
 
 
 def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
@@ -273,7 +273,7 @@ def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
     step, each body's ``R^n^T P R^n`` folded into its parent's ``K``. Steps of rigid bodies in a
     flexible scene take the 6x6 route (``lax.cond`` on a static per-step flag: one branch runs).
     Given right-hand sides ``Z``, ``Ra`` [S,n,k] (:func:`_sweep`) the same sweep also
-    accumulates their ``bhat``: returns ``(factors, bhat)``, else the factors."""
+    accumulates their ``bhat`` and ``w``: returns ``(factors, (bhat, w))``, else the factors."""
     n = Mt.shape[-1]
     narrow = _narrow_levels(topo)
     rigid = ~topo.flex_slot
@@ -294,8 +294,8 @@ def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
         fac = _Factors(*fac)
         if not rhs:
             return (Kup, sc), fac
-        bhat, up = _back_step(RE_l, fac.UD, fac.P, Rn_l, Z_l, Ra_l, sc)
-        return (Kup, up), (fac, bhat)
+        bw, up = _back_step(RE_l, fac.UD, fac.P, Rn_l, Z_l, Ra_l, sc)
+        return (Kup, up), (fac, bw)
 
     lv = lambda a: _levels(topo, a)  # noqa: E731
     used = jnp.asarray(topo.free_columns[1], Mt.dtype)
@@ -305,33 +305,33 @@ def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
     return _sweeps.up(topo, step, xs, zeros, unroll=level_unroll(topo))
 
 
-def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bhat=None):
+def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bw=None):
     """The two sweeps of the elimination for right-hand sides ``Z`` (q^t-space forces) and
-    ``Ra = R a`` (the constrained coordinates' accelerations in q^t space), both [S,n,k]:
-    ``bhat`` leaf to root (unless given, ``[L, W, n, k]``: :func:`_factor` with the right-hand
-    sides), then ``u``
-    and ``q^t``-ddot root to leaf. Linear in ``(Z, Ra)`` (``Ra=None``: zero). Returns the free accelerations ``u``
-    [S,f,k], ``q^t``-ddot and ``bhat`` [S,n,k]."""
+    ``Ra = R a`` (the constrained coordinates' accelerations in q^t space; ``None``: zero),
+    both [S,n,k]: ``bhat`` and ``w = E^T R^T bhat`` leaf to root (unless given as ``bw``, level
+    shaped: :func:`_factor` with the right-hand sides), then ``u`` and ``q^t``-ddot root to
+    leaf. Linear in ``(Z, Ra)``. Returns ``u`` [S,f,k], ``q^t``-ddot and ``bhat`` [S,n,k]."""
     n, k = Z.shape[-2], Z.shape[-1]
     dtype = Z.dtype
     lv = lambda a: _levels(topo, a)  # noqa: E731
 
     def back(sc, x):
-        bhat, up = _back_step(*x, sc)
-        return up, bhat
+        bw, up = _back_step(*x, sc)
+        return up, bw
 
-    if bhat is None:
-        bhat = _sweeps.up(topo, back, (lv(RE), fac.UD, fac.P, lv(Rn), lv(Z), lv(Ra)), jnp.zeros((n, k), dtype),
+    if bw is None:
+        bw = _sweeps.up(topo, back, (lv(RE), fac.UD, fac.P, lv(Rn), lv(Z), lv(Ra)), jnp.zeros((n, k), dtype),
                           unroll=level_unroll(topo))
 
     def fwd(ap, x):
-        RE_l, U_l, Dinv_l, Rn_l, Ra_l, bhat_l = x
+        RE_l, UD_l, Dinv_l, Rn_l, Ra_l, w_l = x
         v = mm(Rn_l, ap) if Ra_l is None else Ra_l + mm(Rn_l, ap)
-        u = mm(Dinv_l, mm(transpose(RE_l), bhat_l) - mm(transpose(U_l), v))
+        u = mm(Dinv_l, w_l) - mm(transpose(UD_l), v)  # D^{-1} U^T = (U D^{-1})^T
         a = mm(RE_l, u) + v
         return a, (u, a)
 
-    u, a = _sweeps.down(topo, fwd, (lv(RE), fac.U, fac.Dinv, lv(Rn), lv(Ra), bhat), jnp.zeros((n, k), dtype),
+    bhat, w = bw
+    u, a = _sweeps.down(topo, fwd, (lv(RE), fac.UD, fac.Dinv, lv(Rn), lv(Ra), w), jnp.zeros((n, k), dtype),
                         unroll=level_unroll(topo))
     f = RE.shape[-1]
     return u.reshape(topo.S, f, k), a.reshape(topo.S, n, k), bhat.reshape(topo.S, n, k)
@@ -356,10 +356,10 @@ def _tree_solve(topo, tm, Z, a_c, fac: _Factors | None = None):
     if a_c is not None:
         a_c = m * a_c
     Ra = None if a_c is None else mm(R, a_c)
-    bhat = None
+    bw = None
     if fac is None:  # factorise and sweep the right-hand sides up in one pass
-        fac, bhat = _factor(topo, tm.Mt, RE, Rn, Z, Ra)
-    u, qtdd, bhat = _sweep(topo, fac, RE, Rn, Z, Ra, bhat)
+        fac, bw = _factor(topo, tm.Mt, RE, Rn, Z, Ra)
+    u, qtdd, bhat = _sweep(topo, fac, RE, Rn, Z, Ra, bw)
     idx, valid = topo.free_columns
     qdd = jnp.zeros_like(Z).at[np.arange(topo.S)[:, None], idx].add(jnp.asarray(valid, Z.dtype)[..., None] * u)
     if a_c is not None:
@@ -510,18 +510,10 @@ def apply_J_T(topo, Rn, R, w):
 
 def _inverse_tau(model: Model, state: State, udot, t, loads):
     """``tau = J^T (M^t J qddot + y - Q^t) - Q_q`` per slot coordinate ``[S, n]`` (Eq. 21 as
-    products): on free coordinates the effort still to apply, on constrained ones the
-    multiplier. Also returns the kinematics."""
-    from ._kinematics import linear_sweep
-
-    topo = model.topo
+    products, :func:`_tau_from_terms`): on free coordinates the effort still to apply, on
+    constrained ones the multiplier. Also returns the kinematics."""
     tm = _terms(model, state, t, loads)
-    qdd = _with_free(topo, tm.kin.coords.qdd_prescribed, udot)
-    Jqdd = linear_sweep(topo, tm.kin.Rn, mv(tm.kin.R, qdd))
-    eslots, _ = _effort_slots(model, loads, qdd.dtype)
-    Qq = joint_generalized_forces(model, tm.kin.coords, eslots)
-    ext = external_qt_forces(model, tm.kin, loads)
-    return apply_J_T(topo, tm.kin.Rn, tm.kin.R, mv(tm.Mt, Jqdd) + tm.y - ext) - Qq, tm.kin
+    return _tau_from_terms(model.topo, tm, udot), tm.kin
 
 
 @eqx.filter_jit
