@@ -53,14 +53,18 @@ def env(monkeypatch):
 def test_xla_option_appended_before_backend_start(env):
     env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: False)
     assert _xla.apply_xla_defaults()
-    assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false " + _xla.FLAG
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false " + " ".join(_xla.FLAGS)
 
 
 def test_xla_option_user_setting_and_opt_out_win(env):
     env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: False)
     env.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=dot")
+    assert _xla.apply_xla_defaults()  # the user's ynn setting stays; the other one is added
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_experimental_ynn_fusion_type=dot " + _xla.FLAGS[1]
+    both = "--xla_cpu_experimental_ynn_fusion_type=dot --xla_backend_extra_options=a=1"
+    env.setenv("XLA_FLAGS", both)
     assert _xla.apply_xla_defaults()
-    assert os.environ["XLA_FLAGS"] == "--xla_cpu_experimental_ynn_fusion_type=dot"
+    assert os.environ["XLA_FLAGS"] == both
     env.setenv("XLA_FLAGS", "")
     env.setenv("FLEXMB_XLA_DEFAULTS", "0")
     assert not _xla.apply_xla_defaults()
@@ -71,7 +75,7 @@ def test_xla_option_too_late_warns(env):
     env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: True)
     with pytest.warns(UserWarning, match="imported after JAX created its backends"):
         assert not _xla.apply_xla_defaults()
-    assert _xla.FLAG not in os.environ["XLA_FLAGS"]
+    assert not any(flag in os.environ["XLA_FLAGS"] for flag in _xla.FLAGS)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         env.setenv("FLEXMB_XLA_DEFAULTS", "0")
