@@ -25,6 +25,10 @@ What is measured (all in float64, on whatever device JAX uses by default):
   (``mujoco.mj_forward``; ``mujoco.rollout`` of one step per state in C), on equivalent models,
   with an agreement check of the accelerations at one random state, and the ratios ours/Pinocchio
   for a single warm call and for the per-state time in a vmapped batch of ``--compare-batch``.
+  The side-by-side is repeated in a fresh process pinned to one CPU (``sched_setaffinity``
+  before JAX starts; ``--no-one-core`` skips it): XLA:CPU sizes its thread pool by the CPUs a
+  process may use, and on a small machine the hand-offs between its threads add to the latency
+  of a single small call; Pinocchio and MuJoCo are single-threaded either way.
 
 Timings are wall-clock; the load average before and after is recorded because other jobs on
 the machine inflate them (compile times most). Results go to ``<out>/scaling.json`` (raw
@@ -537,9 +541,13 @@ def summary(doc: dict) -> str:
                 ex = [w for w in ("order_n", "dense") if s.get(f"{w}_extrapolated")]
                 lines.append(f"  speed-up at N=512 ({key}): {s['speedup']:.1f}x"
                              + (f" (EXTRAPOLATED: {', '.join(ex)})" if ex else " (measured)"))
-    c = doc.get("compare")
-    if c:
-        lines.append(f"\nside by side, {c['N']}-link chain (per call / per state) [s]:")
+    for c, where in ((doc.get("compare"), ""), (doc.get("compare_one_core"), ", one CPU")):
+        if not c:
+            continue
+        if "skipped" in c:
+            lines.append(f"\nside by side{where} SKIPPED: {c['skipped']}")
+            continue
+        lines.append(f"\nside by side{where}, {c['N']}-link chain (per call / per state) [s]:")
         lines.append(f"  ours      single {fmt(c['ours']['single_s'])}  vmap/state "
                      f"{fmt(c['ours']['vmap_per_state_s'])} (B={c['ours']['vmap_batch']})")
         for lib in ("pinocchio", "mujoco"):
@@ -583,6 +591,10 @@ def parse_args(argv=None):
     p.add_argument("--compare-n", type=int, default=32, help="chain size of the side-by-side")
     p.add_argument("--compare-batch", type=int, help="batch of the side-by-side")
     p.add_argument("--no-compare", action="store_true", help="skip MuJoCo/Pinocchio")
+    p.add_argument("--no-one-core", action="store_true",
+                   help="skip the side-by-side repeated in a process pinned to one CPU")
+    p.add_argument("--compare-only", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--one-core", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     defaults = (dict(sizes=[8, 16, 32], repeats=3, min_time=0.05, batch=128, dense_batch=32,
                      batch_budget=0.2, compare_batch=1024) if a.quick else
@@ -596,8 +608,27 @@ def parse_args(argv=None):
     return a
 
 
+def one_core_compare(args) -> dict:
+    """The side-by-side again, in a fresh process pinned to one CPU before JAX starts (so XLA's
+    thread pool has one thread and a call runs without cross-core hand-offs, as Pinocchio and
+    MuJoCo, which are single-threaded, run in any case)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--compare-only", "--one-core",
+               "--out", tmp, "--repeats", str(args.repeats), "--min-time", str(args.min_time),
+               "--compare-n", str(args.compare_n), "--compare-batch", str(args.compare_batch)]
+        run = subprocess.run(cmd, capture_output=True, text=True)
+        if run.returncode:
+            return {"skipped": f"one-core run failed: {run.stderr[-500:]}"}
+        doc = json.loads((Path(tmp) / "scaling.json").read_text())
+    return {**doc["compare"], "cpu_affinity": doc["machine"].get("cpu_affinity")}
+
+
 def main(argv=None):
     args = parse_args(argv)
+    if args.one_core and hasattr(os, "sched_setaffinity"):  # before JAX creates its CPU client
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     args.out.mkdir(parents=True, exist_ok=True)
     jpath, ppath = args.out / "scaling.json", args.out / "scaling.png"
     cfg = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
@@ -612,12 +643,19 @@ def main(argv=None):
 
     t0 = time.perf_counter()
     check = {}
+    if args.compare_only:
+        doc["compare"] = compare_libraries(args, {}, check)
+        save({})
+        return doc
     results = sweep(args, save, check)
     doc["analysis"] = analyse(results, args)
     save(results)
     if not args.no_compare:
         print("side-by-side with Pinocchio / MuJoCo ...", flush=True)
         doc["compare"] = compare_libraries(args, results["chain"], check)
+        if not args.no_one_core:
+            print("side-by-side on one CPU ...", flush=True)
+            doc["compare_one_core"] = one_core_compare(args)
     doc["wall_s"] = time.perf_counter() - t0
     doc["machine"]["loadavg_end"] = list(os.getloadavg())
     save(results)

@@ -55,9 +55,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _sweeps
+from ._batching import chunk_size, chunked
 from ._energy import joint_generalized_forces, slot_energy_terms, spring_energy
 from ._linalg import embed_block, mm, mtv, mv, spd_inverse, transpose
-from ._kinematics import Kinematics, joint_coordinates, level_unroll, kinematics, point_kinematics
+from ._kinematics import Kinematics, joint_coordinates, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
 
 
@@ -302,7 +303,7 @@ def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
     k = Z.shape[-1] if rhs else 0
     zeros = (jnp.zeros((n, n), Mt.dtype), jnp.zeros((n, k), Mt.dtype))
     xs = (lv(Mt), lv(RE), lv(used), lv(Rn), narrow) + ((lv(Z), lv(Ra)) if rhs else (None, None))
-    return _sweeps.up(topo, step, xs, zeros, unroll=level_unroll(topo))
+    return _sweeps.up(topo, step, xs, zeros)
 
 
 def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bw=None):
@@ -320,8 +321,7 @@ def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bw=None):
         return up, bw
 
     if bw is None:
-        bw = _sweeps.up(topo, back, (lv(RE), fac.UD, fac.P, lv(Rn), lv(Z), lv(Ra)), jnp.zeros((n, k), dtype),
-                          unroll=level_unroll(topo))
+        bw = _sweeps.up(topo, back, (lv(RE), fac.UD, fac.P, lv(Rn), lv(Z), lv(Ra)), jnp.zeros((n, k), dtype))
 
     def fwd(ap, x):
         RE_l, UD_l, Dinv_l, Rn_l, Ra_l, w_l = x
@@ -331,8 +331,7 @@ def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bw=None):
         return a, (u, a)
 
     bhat, w = bw
-    u, a = _sweeps.down(topo, fwd, (lv(RE), fac.UD, fac.Dinv, lv(Rn), lv(Ra), w), jnp.zeros((n, k), dtype),
-                        unroll=level_unroll(topo))
+    u, a = _sweeps.down(topo, fwd, (lv(RE), fac.UD, fac.Dinv, lv(Rn), lv(Ra), w), jnp.zeros((n, k), dtype))
     f = RE.shape[-1]
     return u.reshape(topo.S, f, k), a.reshape(topo.S, n, k), bhat.reshape(topo.S, n, k)
 
@@ -426,10 +425,17 @@ def _with_free(topo, x, free):
     return x.at[src[:, 0], src[:, 1]].set(free) if topo.nv else x
 
 
+def _tree_primal(args):
+    model, state, t, loads = args
+    return _tree_from_terms(model.topo, _terms(model, state, t, loads))[0]
+
+
 @eqx.filter_custom_jvp
 def _tree_dynamics(model: Model, state: State, t, loads):
-    """:func:`_tree_from_terms`'s outputs, differentiated implicitly (see :func:`_tree_dynamics_jvp`)."""
-    return _tree_from_terms(model.topo, _terms(model, state, t, loads))[0]
+    """:func:`_tree_from_terms`'s outputs, differentiated implicitly (see
+    :func:`_tree_dynamics_jvp`); a vmapped batch is evaluated in cache-sized chunks
+    (:func:`flexmb._batching.chunked`)."""
+    return chunked(_tree_primal, chunk_size(model.topo))((model, state, t, loads))
 
 
 @_tree_dynamics.def_jvp
@@ -504,7 +510,7 @@ def apply_J_T(topo, Rn, R, w):
         z = x[1] + acc
         return mtv(x[0], z), z
 
-    z = _sweeps.up(topo, back, (lv(Rn), lv(w)), jnp.zeros(n, w.dtype), unroll=level_unroll(topo))
+    z = _sweeps.up(topo, back, (lv(Rn), lv(w)), jnp.zeros(n, w.dtype))
     return mtv(R, z.reshape(topo.S, n))
 
 

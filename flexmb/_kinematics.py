@@ -29,18 +29,6 @@ from ._model import Model, State
 from ._rotation import axis_rotation, chart_of, expm2, inverse3, quat_to_matrix, rotvec_to_matrix, skew
 
 
-FULL_UNROLL_LEVELS = 8
-
-
-def level_unroll(topo) -> int:
-    """Unrolling of the level scans: complete for trees of at most ``FULL_UNROLL_LEVELS``
-    levels (the loop disappears and XLA fuses across levels: on a 4-link chain the forward
-    simulation ran 1.33x and its gradient 1.28x faster, an 8-link chain's forward dynamics
-    1.14x single and 1.24x batched), none beyond, so compile time stays bounded and flat in
-    depth (at most eight copies of a sweep step)."""
-    return topo.L if topo.L <= FULL_UNROLL_LEVELS else 1
-
-
 class JointCoordinates(eqx.Module):
     """Per-slot full joint coordinates ``[S, 6]`` (locked ones zero), their rates, the
     prescribed accelerations, and the base quaternion of quaternion joints ``[S, 4]``."""
@@ -163,8 +151,7 @@ def poses(model: Model, qj, quat):
         return (T, D), (T, D)
 
     root = (jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype))
-    T, D = _sweeps.down(topo, step, (d.reshape(L, W, 3), Rrel.reshape(L, W, 3, 3)), root,
-                        unroll=level_unroll(topo))
+    T, D = _sweeps.down(topo, step, (d.reshape(L, W, 3), Rrel.reshape(L, W, 3, 3)), root)
     return T.reshape(topo.S, 3, 3), D.reshape(topo.S, 3)
 
 
@@ -177,8 +164,7 @@ def linear_sweep(topo, B, x):
         y = mv(xs[0], yp) + xs[1]
         return y, y
 
-    y = _sweeps.down(topo, step, (B.reshape(L, W, n, -1), x.reshape(L, W, n)), jnp.zeros(n, x.dtype),
-                     unroll=level_unroll(topo))
+    y = _sweeps.down(topo, step, (B.reshape(L, W, n, -1), x.reshape(L, W, n)), jnp.zeros(n, x.dtype))
     return y.reshape(topo.S, n)
 
 

@@ -32,7 +32,7 @@ def _lanes(topo):
     return np.where(has_parent, topo.parent % W, W).reshape(topo.L, W), has_parent.reshape(topo.L, W)
 
 
-def down(topo, step, xs, root, unroll=1):
+def down(topo, step, xs, root):
     """Root-to-leaf sweep. ``step(yp, x) -> (y, out)`` on one step's lanes: ``yp`` the parents'
     ``y`` (``root``, one entry, for bodies on the inertial frame), ``x`` the step's slice of
     ``xs`` (pytree of ``[L, W, ...]``). Returns the ``out`` of every step, ``[L, W, ...]``."""
@@ -46,7 +46,7 @@ def down(topo, step, xs, root, unroll=1):
             return step(yp, x)
 
         init = tree_map(lambda r: jnp.broadcast_to(r, (W,) + r.shape), root)
-        return jax.lax.scan(body, init, (xs, pw), unroll=unroll)[1]
+        return jax.lax.scan(body, init, (xs, pw))[1]
 
     pg = topo.parent.reshape(L, W)
 
@@ -57,10 +57,10 @@ def down(topo, step, xs, root, unroll=1):
         return buf, out
 
     init = tree_map(lambda r: jnp.broadcast_to(r, (S + 1,) + r.shape), root)
-    return jax.lax.scan(body_chunked, init, (xs, pg, jnp.arange(L)), unroll=unroll)[1]
+    return jax.lax.scan(body_chunked, init, (xs, pg, jnp.arange(L)))[1]
 
 
-def up(topo, step, xs, zero, unroll=1):
+def up(topo, step, xs, zero):
     """Leaf-to-root sweep. ``step(acc, x) -> (contribution, out)`` on one step's lanes: ``acc``
     the sum of its children's contributions (``zero``, a pytree, where it has none), ``x`` the
     step's slice of ``xs``; a root's contribution is dropped. Returns the ``out`` of every step."""
@@ -78,7 +78,7 @@ def up(topo, step, xs, zero, unroll=1):
             return tree_map(lambda c: to_parents(c, hp_l, pw_l), c), out
 
         init = tree_map(lambda z: jnp.broadcast_to(z, (W,) + z.shape), zero)
-        return jax.lax.scan(body, init, (xs, pw, hp), reverse=True, unroll=unroll)[1]
+        return jax.lax.scan(body, init, (xs, pw, hp), reverse=True)[1]
 
     pg = topo.parent.reshape(L, W)
 
@@ -88,4 +88,4 @@ def up(topo, step, xs, zero, unroll=1):
         return tree_map(lambda a, c: a.at[pg_l].add(c), acc, c), out  # roots into row S, never read
 
     init = tree_map(lambda z: jnp.broadcast_to(z, (S + 1,) + z.shape), zero)
-    return jax.lax.scan(body_chunked, init, (xs, pg, jnp.arange(L)), reverse=True, unroll=unroll)[1]
+    return jax.lax.scan(body_chunked, init, (xs, pg, jnp.arange(L)), reverse=True)[1]

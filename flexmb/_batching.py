@@ -1,0 +1,82 @@
+"""Batches processed a cache-sized chunk at a time.
+
+Under ``jax.vmap`` every array of the order-N dynamics gains a batch axis, and a level sweep
+carries the whole batch through each step: a batch of 1024 states of the 32-link chain moves
+~9 MB per stacked ``[L, B, 6, 6]`` array, several times the per-core L2 cache. Past a batch
+of a few hundred the per-state time then doubles. :func:`chunked` gives a function a batching
+rule (``jax.custom_batching.custom_vmap``) that maps over the batch in chunks of
+:func:`chunk_size` states (``lax.map`` over chunks, ``vmap`` within one); the result is the
+same as plain ``vmap``'s, state by state. Measured on warm order-N forward dynamics (2-core
+CPU, float64, per state; plain vmap -> chunked): 32-link chain, batch 1024: 47.3 -> 26.4 us
+(chunks of 256); 128-link chain, batch 512: 225 -> 103 us (64); 127-body binary tree, batch
+512: 330 -> 126 us (32); 8-link chain, batch 2048: 8.2 -> 4.8 us (512).
+
+Only the primal is chunked: derivatives go through their own rules (forward-mode tangents of a
+batch are vmapped whole), and ``custom_vmap`` itself is never differentiated in reverse mode.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+#: slot-states per chunk (a 6-wide slot of one state counts 1, an n-wide one (n/6)^2): the
+#: best chunks measured were 512 states of an 8-slot chain, 256 of a 32-slot one, 32-64 of
+#: 128-144 slots (see the module docstring).
+SLOT_STATES = 8192
+MIN_CHUNK, MAX_CHUNK = 16, 1024
+
+
+def chunk_size(topo) -> int:
+    """States per chunk for a model of ``topo.S`` slots of width ``6 + n_modes``: the power
+    of two nearest below ``SLOT_STATES / (S (width/6)^2)``, within ``[MIN_CHUNK, MAX_CHUNK]``."""
+    weight = topo.S * ((6 + topo.n_modes) / 6.0) ** 2
+    c = 2 ** int(np.floor(np.log2(max(SLOT_STATES / weight, 1.0))))
+    return int(min(max(c, MIN_CHUNK), MAX_CHUNK))
+
+
+def chunked(fun, size: int):
+    """``fun(args)`` (one pytree argument, arrays and static leaves) that, under ``vmap``,
+    evaluates ``vmap(fun)`` on at most ``size`` states at a time. A batch that does not fill
+    its last chunk is padded with copies of its last state, whose results are dropped."""
+    def call(args):
+        dyn, static = eqx.partition(args, eqx.is_array)
+        return _chunked_call(dyn, static, fun, size)
+    return call
+
+
+def _chunked_call(dyn, static, fun, size):
+    treedef = jax.tree.structure(dyn)
+
+    @jax.custom_batching.custom_vmap
+    def f(dyn):
+        return fun(eqx.combine(dyn, static))
+
+    @f.def_vmap
+    def rule(axis_size, in_batched, dyn):
+        leaves = treedef.flatten_up_to(dyn)
+        idx = [i for i, b in enumerate(treedef.flatten_up_to(in_batched[0])) if b]
+
+        def one(xs):  # the batched leaves (axis 0) -> fun's outputs, batched
+            def at(xs):
+                ls = list(leaves)
+                for i, x in zip(idx, xs):
+                    ls[i] = x
+                return fun(eqx.combine(jax.tree.unflatten(treedef, ls), static))
+            return jax.vmap(at)(xs)
+
+        xs = [leaves[i] for i in idx]
+        if axis_size <= size:
+            out = one(xs)
+        else:
+            n = -(-axis_size // size)
+            pad = n * size - axis_size
+            if pad:
+                xs = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)], 0) for x in xs]
+            out = jax.lax.map(one, [x.reshape((n, size) + x.shape[1:]) for x in xs])
+            out = jax.tree.map(lambda x: x.reshape((n * size,) + x.shape[2:])[:axis_size], out)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return f(dyn)

@@ -1,0 +1,73 @@
+"""Batches evaluated in chunks (flexmb/_batching.py): the same values as state-by-state calls."""
+
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import flexmb as fm
+from flexmb import _batching, scenes
+
+
+def test_chunked_equals_vmap_with_padding_unbatched_and_nested():
+    def fun(a):
+        x, y, tag = a
+        assert tag == "static"
+        return {"o": jnp.sin(x) * y, "s": jnp.sum(x) * y}
+
+    g = _batching.chunked(fun, 8)
+    x = jnp.asarray(np.random.default_rng(0).normal(size=(37, 3)))  # 5 chunks, the last padded
+    ys = jnp.linspace(0.5, 2.0, 37)
+    want = {"o": jnp.sin(x) * ys[:, None], "s": jnp.sum(x, -1) * ys}
+    got = jax.jit(jax.vmap(lambda x, y: g((x, y, "static"))))(x, ys)
+    jax.tree.map(lambda a, b: np.testing.assert_array_equal(a, b), got, want)
+    # one argument unbatched, and a second vmap outside
+    got = jax.vmap(lambda x: g((x, jnp.asarray(2.0), "static")))(x)
+    np.testing.assert_array_equal(got["o"], jnp.sin(x) * 2.0)
+    got = jax.vmap(jax.vmap(lambda x, y: g((x, y, "static")), in_axes=(0, None)), in_axes=(None, 0))(x, ys[:3])
+    np.testing.assert_array_equal(got["o"], jnp.sin(x)[None] * ys[:3, None, None])
+    # the chunks really are mapped: a scan of 5 chunks in the batched program
+    jaxpr = str(jax.make_jaxpr(jax.vmap(lambda x, y: g((x, y, "static"))))(x, ys))
+    assert "length=5" in jaxpr
+
+
+def test_chunk_size_follows_the_model():
+    """The chunks measured best (module docstring): 512-1024 states of 8 slots, 256 of 32,
+    32-64 of 128-144; flexible slots weigh by their width squared."""
+    topo = lambda S, n=0: SimpleNamespace(S=S, n_modes=n)  # noqa: E731
+    assert _batching.chunk_size(fm.compile_scene(scenes.chain(32)).topo) == 256
+    assert _batching.chunk_size(topo(8)) == 1024
+    assert _batching.chunk_size(topo(128)) == 64
+    assert _batching.chunk_size(topo(144)) == 32
+    assert _batching.chunk_size(topo(32, 6)) == 64
+    assert _batching.chunk_size(topo(4096)) == _batching.MIN_CHUNK
+    assert _batching.chunk_size(topo(1)) == _batching.MAX_CHUNK
+
+
+def test_batched_dynamics_in_chunks_match_single_calls(monkeypatch):
+    """A vmapped batch of forward dynamics over states and a model parameter, evaluated in
+    chunks of 16 (three chunks, the last padded), equals the state-by-state calls; and its
+    derivative under vmap (which is not chunked) still works."""
+    monkeypatch.setattr(_batching, "SLOT_STATES", 1)  # every model: chunks of MIN_CHUNK
+    model = fm.compile_scene(scenes.random_tree(5, seed=3, topology="random"))
+    B = 37
+    states = [scenes.random_state(model, s) for s in range(B)]
+    S = jax.tree.map(lambda *a: jnp.stack(a), *states)
+    masses = jnp.linspace(0.5, 1.5, B)
+
+    def acc(st, m):
+        return fm.forward_dynamics(fm.replace_body_param(model, "mass", "b1", m), st)
+
+    batched = jax.jit(jax.vmap(acc))
+    jaxpr = str(jax.make_jaxpr(jax.vmap(acc))(S, masses))
+    assert f"length={-(-B // _batching.MIN_CHUNK)}" in jaxpr
+    d = batched(S, masses)
+    for i in (0, 17, B - 1):
+        one = acc(states[i], masses[i])
+        for f in ("udot", "reaction_force", "reaction_torque"):
+            np.testing.assert_allclose(getattr(d, f)[i], getattr(one, f), rtol=1e-12, atol=1e-12)
+    g = jax.vmap(jax.grad(lambda m, st: jnp.sum(acc(st, m).udot ** 2)))(masses[:3], jax.tree.map(lambda a: a[:3], S))
+    g0 = jax.grad(lambda m: jnp.sum(acc(states[0], m).udot ** 2))(masses[0])
+    np.testing.assert_allclose(g[0], g0, rtol=1e-12)
