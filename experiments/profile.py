@@ -8,8 +8,8 @@ Times cumulative prefixes of the pipeline, jitted and warm, for a hinge chain of
 one scan, accelerations and multipliers root to leaf). Each stage's
 own cost is the difference to the previous prefix. Both a single call and the per-state time
 of a vmapped batch are reported, with the dispatch floor (an empty jitted call) and the
-number of kernels XLA launches per call (outside the level scans, and per step of each scan:
-on XLA:CPU a call costs roughly the launches it makes).
+number of kernels XLA launches per call (outside the level scans, the scans compiled whole
+into one kernel each, and per step of any scan run step by step).
 
     python experiments/profile.py [--quick] [--n 32] [--batch 1024]
 
@@ -57,9 +57,10 @@ def stages(model):
 
 
 def kernel_counts(f, args):
-    """Kernels XLA launches for one call of jitted ``f``: fused ops (and copies) in the entry
-    computation and in the body of each ``while`` loop (a scan over levels), from the
-    optimised HLO."""
+    """Kernels XLA launches for one call of jitted ``f``, from the optimised HLO of its entry
+    computation: fused ops (and copies, dots, custom calls), loops compiled whole into one
+    kernel (``call``s tagged ``xla_cpu_small_call``: every level scan, with the XLA option
+    flexmb sets), and the per-step kernels of any loop still run step by step (``while``)."""
     import re
 
     txt = jax.jit(f).lower(*args).compile().as_text()
@@ -72,11 +73,13 @@ def kernel_counts(f, args):
             entry = cur if m.group(1) else entry
         elif cur and line.startswith("  "):
             comps[cur].append(line)
-
-    def count(name):
-        return sum(1 for l in comps[name] if re.search(r"= \S+ (fusion|copy|dot|custom-call|scatter|gather)\(", l))
-
-    return {"entry": count(entry), "loop_bodies": [count(b) for b in re.findall(r"body=%([\w.\-]+)", txt)]}
+    op = lambda l, names: re.search(r"= (?:\([^=]*\)|\S+) (%s)\(" % names, l)  # noqa: E731
+    kernels = "fusion|copy|dot|custom-call|scatter|gather"
+    lines = comps[entry]
+    whole = [l for l in lines if op(l, "call") and "xla_cpu_small_call" in l]
+    stepwise = [re.search(r"body=%([\w.\-]+)", l).group(1) for l in lines if op(l, "while")]
+    return {"entry": sum(1 for l in lines if op(l, kernels)), "whole_loops": len(whole),
+            "stepwise_loop_bodies": [sum(1 for l in comps[b] if op(l, kernels)) for b in stepwise]}
 
 
 def best_time(f, args, repeats, min_time):
