@@ -12,9 +12,10 @@
   step, kernel by kernel, unless its body moves fewer bytes per iteration than this threshold:
   then the whole loop is emitted as one kernel. A level step of the elimination moves more than
   the default, so every step of it paid a few kernel launches. With every loop compiled whole,
-  warm single calls (2-core CPU, float64, one process each, ``default`` -> ``set``) took 121 ->
-  109 us on the 32-link chain, 533 -> 265 us at 256 links, 1903 -> 977 us at 1024; compile
-  times were unchanged (1.3-1.7 s).
+  back-to-back warm calls (2-core CPU, float64, one process each, ``default`` -> ``set``, time
+  per call) took 121 -> 109 us on the 32-link chain, 533 -> 265 us at 256 links and
+  1903 -> 977 us at 1024; compile times were unchanged (1.3-1.7 s). Rolled and unrolled level
+  scans then run equally fast, so flexmb no longer unrolls them.
 
 XLA reads ``XLA_FLAGS`` once, when JAX first creates its CPU backend, so the settings take
 effect only if flexmb is imported before the first JAX computation (``import jax`` and
