@@ -107,10 +107,11 @@ def _parent_index(topo):
     return np.where(topo.parent < topo.S, topo.parent, topo.S)
 
 
-def apply_J_inv_T(topo, G, H, w):
-    """``(J^{-T} w)_j = G_j^T w_j + sum_children H_c^T w_c``."""
+def apply_J_inv_T(topo, G, Rn, w):
+    """``(J^{-T} w)_j = G_j^T w_j + sum_children H_c^T w_c`` with ``H_c = -G_c R^n_c``, i.e.
+    ``H_c^T w_c = -R^n_c^T (G_c^T w_c)``: two matrix-vector products per body, ``H`` never formed."""
     own = mtv(G, w)
-    up = mtv(H, w)
+    up = -mtv(Rn, own)
     acc = jnp.zeros((topo.S + 1, w.shape[-1]), w.dtype).at[_parent_index(topo)].add(up)
     return own + acc[:-1]
 
@@ -176,7 +177,6 @@ class _Terms(eqx.Module):
     Mt: jax.Array
     y: jax.Array
     G: jax.Array
-    H: jax.Array
     z: jax.Array  # J^{-T} Q_q + Q^t - y
 
 
@@ -186,11 +186,10 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
     dtype = kin.T.dtype
     Mt, y, _, _ = slot_energy_terms(model, kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
     G = kin.G
-    H = -mm(G, kin.Rn)
     eslots, _ = _effort_slots(model, loads, dtype)
     Qq = joint_generalized_forces(model, kin.coords, eslots)
-    z = apply_J_inv_T(topo, G, H, Qq) + external_qt_forces(model, kin, loads) - y
-    return _Terms(kin, Mt, y, G, H, z)
+    z = apply_J_inv_T(topo, G, kin.Rn, Qq) + external_qt_forces(model, kin, loads) - y
+    return _Terms(kin, Mt, y, G, z)
 
 
 def _levels(topo, a):
@@ -465,7 +464,7 @@ def _tree_dynamics_jvp(primals, tangents):
     dtau = zeros(tm.z, dtau)
     dG, dT = zeros(tm.G, dtm.G), zeros(tm.kin.T, dtm.kin.T)
     free = jnp.asarray(topo.free, tm.Mt.dtype)
-    Z = apply_J_inv_T(topo, tm.G, tm.H, -free * dtau)
+    Z = apply_J_inv_T(topo, tm.G, tm.kin.Rn, -free * dtau)
     dqdd, _, dlam, _ = _tree_solve(topo, tm, Z[..., None], None, fac)
     m = jnp.asarray(topo.constrained, tm.Mt.dtype)
     return out, (_free_part(topo, dqdd[..., 0]), m * dtau + dlam[..., 0], dG, dT)
