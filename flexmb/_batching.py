@@ -23,8 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 #: slot-states per chunk (a 6-wide slot of one state counts 1, an n-wide one (n/6)^2): the
-#: best chunks measured were 512 states of an 8-slot chain, 256 of a 32-slot one, 32-64 of
-#: 128-144 slots (see the module docstring).
+#: best chunks measured were 512-1024 states of an 8-slot chain, 256 of a 32-slot one, 32-64
+#: of 128-144 slots (see the module docstring).
 SLOT_STATES = 8192
 MIN_CHUNK, MAX_CHUNK = 16, 1024
 
@@ -43,40 +43,34 @@ def chunked(fun, size: int):
     its last chunk is padded with copies of its last state, whose results are dropped."""
     def call(args):
         dyn, static = eqx.partition(args, eqx.is_array)
-        return _chunked_call(dyn, static, fun, size)
-    return call
+        treedef = jax.tree.structure(dyn)
 
+        @jax.custom_batching.custom_vmap
+        def f(dyn):
+            return fun(eqx.combine(dyn, static))
 
-def _chunked_call(dyn, static, fun, size):
-    treedef = jax.tree.structure(dyn)
+        @f.def_vmap
+        def rule(axis_size, in_batched, dyn):
+            leaves = treedef.flatten_up_to(dyn)
+            idx = [i for i, b in enumerate(treedef.flatten_up_to(in_batched[0])) if b]
 
-    @jax.custom_batching.custom_vmap
-    def f(dyn):
-        return fun(eqx.combine(dyn, static))
-
-    @f.def_vmap
-    def rule(axis_size, in_batched, dyn):
-        leaves = treedef.flatten_up_to(dyn)
-        idx = [i for i, b in enumerate(treedef.flatten_up_to(in_batched[0])) if b]
-
-        def one(xs):  # the batched leaves (axis 0) -> fun's outputs, batched
-            def at(xs):
+            def at(xs):  # one state: the batched leaves replaced by their slices
                 ls = list(leaves)
                 for i, x in zip(idx, xs):
                     ls[i] = x
                 return fun(eqx.combine(jax.tree.unflatten(treedef, ls), static))
-            return jax.vmap(at)(xs)
 
-        xs = [leaves[i] for i in idx]
-        if axis_size <= size:
-            out = one(xs)
-        else:
-            n = -(-axis_size // size)
-            pad = n * size - axis_size
-            if pad:
-                xs = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)], 0) for x in xs]
-            out = jax.lax.map(one, [x.reshape((n, size) + x.shape[1:]) for x in xs])
-            out = jax.tree.map(lambda x: x.reshape((n * size,) + x.shape[2:])[:axis_size], out)
-        return out, jax.tree.map(lambda _: True, out)
+            xs = [leaves[i] for i in idx]
+            if axis_size <= size:
+                out = jax.vmap(at)(xs)
+            else:
+                n = -(-axis_size // size)
+                pad = n * size - axis_size
+                if pad:
+                    xs = [jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)], 0) for x in xs]
+                out = jax.lax.map(jax.vmap(at), [x.reshape((n, size) + x.shape[1:]) for x in xs])
+                out = jax.tree.map(lambda x: x.reshape((n * size,) + x.shape[2:])[:axis_size], out)
+            return out, jax.tree.map(lambda _: True, out)
 
-    return f(dyn)
+        return f(dyn)
+    return call
