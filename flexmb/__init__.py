@@ -2,7 +2,8 @@
 
 Pipeline (one module per idea): scene description (:mod:`._scene`) -> compiled level-ordered
 tree (:mod:`._model`; flexible bodies reduced by :mod:`._flexible` and :mod:`._shapes`) -> kinematics (:mod:`._kinematics`) -> energies (:mod:`._energy`) ->
-order-N dynamics (:mod:`._dynamics`; vmapped batches in cache-sized chunks, :mod:`._batching`)
+order-N dynamics (:mod:`._dynamics`; sweeps by level, :mod:`._sweeps`, over runs of steps of one
+block width, :mod:`._runs`; vmapped batches in cache-sized chunks, :mod:`._batching`)
 with the dense reference (:mod:`._dense`) -> integration
 (:mod:`._simulate`); closed loops through cut joints in :mod:`._loops`; flexible-body outputs
 in :mod:`._deformation`.

@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-#: slot-states per chunk (a 6-wide slot of one state counts 1, an n-wide one (n/6)^2): the
+#: slot-states per chunk (a 6-wide slot of one state counts 1, an n-wide one (n/6)^2,
+#: :func:`flexmb._runs.width_weight`): the
 #: best chunks measured were 512-1024 states of an 8-slot chain, 256 of a 32-slot one, 32-64
 #: of 128-144 slots (see the module docstring).
 SLOT_STATES = 8192
@@ -30,9 +31,12 @@ MIN_CHUNK, MAX_CHUNK = 16, 1024
 
 
 def chunk_size(topo) -> int:
-    """States per chunk for a model of ``topo.S`` slots of width ``6 + n_modes``: the power
-    of two nearest below ``SLOT_STATES / (S (width/6)^2)``, within ``[MIN_CHUNK, MAX_CHUNK]``."""
-    weight = topo.S * ((6 + topo.n_modes) / 6.0) ** 2
+    """States per chunk for a model whose slots have block widths ``w`` (6, or ``6 + n_modes``
+    in runs of steps with flexible bodies, :mod:`flexmb._runs`): the power of two nearest below
+    ``SLOT_STATES / sum_slots (w/6)^2``, within ``[MIN_CHUNK, MAX_CHUNK]``."""
+    from ._runs import width_weight
+
+    weight = width_weight(topo)
     c = 2 ** int(np.floor(np.log2(max(SLOT_STATES / weight, 1.0))))
     return int(min(max(c, MIN_CHUNK), MAX_CHUNK))
 

@@ -24,7 +24,9 @@ its row is ``Mhat_j qtddot_j - bhat_j = G_j^T C_j Lambda_j`` with
 
 because the free rows of ``R_j^T (Mhat_j qtddot_j - bhat_j)`` carry no multiplier. ``P_j`` is
 the Schur complement of the body's free coordinates, folded into its parent (a sibling group's
-block is never formed: no fill, O(N) work in O(depth) sequential steps). Root to leaf, with
+block is never formed: no fill, O(N) work in O(depth) sequential steps). In a flexible
+scene the steps whose bodies are all rigid work on their 6-wide blocks (:mod:`flexmb._runs`:
+the padded modal coordinates decouple exactly). Root to leaf, with
 ``v_j = R_j a_j + R^n_j qtddot_p``,
 
     u_j = D_j^{-1} (E_j^T R_j^T bhat_j - U_j^T v_j),    qtddot_j = R_j E_j u_j + v_j,
@@ -47,17 +49,15 @@ elimination in it) and one more solve with the same factors. Reverse mode transp
 
 from __future__ import annotations
 
-import functools
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _sweeps
+from . import _runs, _sweeps
 from ._batching import chunk_size, chunked
 from ._energy import joint_generalized_forces, slot_energy_terms, spring_energy
-from ._linalg import embed_block, mm, mtv, mv, spd_inverse, transpose
+from ._linalg import mm, mtv, spd_inverse, transpose
 from ._kinematics import Kinematics, joint_coordinates, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
 
@@ -110,8 +110,8 @@ def _parent_index(topo):
 def apply_J_inv_T(topo, G, Rn, w):
     """``(J^{-T} w)_j = G_j^T w_j + sum_children H_c^T w_c`` with ``H_c = -G_c R^n_c``, i.e.
     ``H_c^T w_c = -R^n_c^T (G_c^T w_c)``: two matrix-vector products per body, ``H`` never formed."""
-    own = mtv(G, w)
-    up = -mtv(Rn, own)
+    own = _runs.mtv(topo, G, w)
+    up = -_runs.mtv(topo, Rn, own)
     acc = jnp.zeros((topo.S + 1, w.shape[-1]), w.dtype).at[_parent_index(topo)].add(up)
     return own + acc[:-1]
 
@@ -192,36 +192,29 @@ def _terms(model: Model, state: State, t, loads) -> _Terms:
     return _Terms(kin, Mt, y, G, z)
 
 
-def _levels(topo, a):
-    return None if a is None else a.reshape((topo.L, topo.W) + a.shape[1:])
-
-
 def free_basis(topo, R):
-    """``R_j E_j`` ``[S, n, f]``: the columns of ``R_j`` of body ``j``'s free coordinates
-    (``E_j`` selects them; ``f`` the most any body has, zero columns pad the rest)."""
+    """``R_j E_j`` per run ``[S_r, w, f]``: the columns of ``R_j`` of body ``j``'s free
+    coordinates (``E_j`` selects them; ``f`` the most any body of the run has, zero columns pad
+    the rest)."""
     idx, valid = topo.free_columns
-    return jnp.take_along_axis(R, jnp.asarray(idx)[:, None, :], -1) * jnp.asarray(valid, R.dtype)[:, None, :]
+    out = []
+    for r, Rr in zip(topo.runs, R):
+        sl = _runs.run_slots(topo, r)
+        i, v = idx[sl, :r.f], valid[sl, :r.f]
+        out.append(jnp.take_along_axis(Rr, jnp.asarray(i)[:, None, :], -1) * jnp.asarray(v, Rr.dtype)[:, None, :])
+    return tuple(out)
 
 
 class _Factors(eqx.Module):
-    """Per-step factors of the elimination ``[L, W, ...]`` (they depend on ``M^t``, ``R``,
-    ``R^n`` and the free coordinates only, not on the right-hand sides): the articulated
-    ``Mhat`` (n, n), ``D^{-1}`` (f, f), ``U D^{-1}`` (n, f) with ``U = Mhat R E``, and
-    ``P = Mhat - U D^{-1} U^T`` (n, n)."""
+    """Per-step factors of the elimination ``[l1 - l0, W, ...]`` for one run of steps (they
+    depend on ``M^t``, ``R``, ``R^n`` and the free coordinates only, not on the right-hand
+    sides): the articulated ``Mhat`` (w, w), ``D^{-1}`` (f, f), ``U D^{-1}`` (w, f) with
+    ``U = Mhat R E``, and ``P = Mhat - U D^{-1} U^T`` (w, w)."""
 
     Mhat: jax.Array
     Dinv: jax.Array
     UD: jax.Array
     P: jax.Array
-
-
-def _narrow_levels(topo):
-    """Steps whose bodies are all rigid (padding lanes count as rigid): their blocks are
-    ``diag(B_6, I)`` with the padded modal coordinates inert, so they are factorised on the
-    6x6 block alone (:func:`_factor`). None in a rigid scene (nothing is padded there)."""
-    if topo.ndof == NDOF:
-        return np.zeros(topo.L, bool)
-    return ~topo.flex_slot.reshape(topo.L, topo.W).any(1)
 
 
 def _articulate(Mt_l, RE_l, used, Kc):
@@ -237,28 +230,6 @@ def _articulate(Mt_l, RE_l, used, Kc):
     return Mhat, Dinv, UD, Mhat - mm(UD, transpose(U))
 
 
-def _factor_level(Mt_l, RE_l, used, Rn_l, Kc):
-    """One step's factors and the contribution ``R^n^T P R^n`` to the parents' ``K``."""
-    Mhat, Dinv, UD, P = _articulate(Mt_l, RE_l, used, Kc)
-    return (Mhat, Dinv, UD, P), mm(transpose(Rn_l), mm(P, Rn_l))
-
-
-def _factor_rigid_level(fr, Mt_l, RE_l, used, Rn_l, Kc):
-    """:func:`_factor_level` for a step of rigid bodies: the same factors from the 6x6 blocks
-    and the first ``fr`` free columns, the most a rigid body has (``M^t`` is ``diag(M_6, I)``;
-    ``K`` and the rows of ``R E`` and ``R^n`` vanish off the rigid coordinates; the parent's
-    columns of ``R^n`` are kept, for a flexible parent)."""
-    n, k, f = Mt_l.shape[-1], NDOF, RE_l.shape[-1]
-    Mhat, Dinv, UD, P = _articulate(Mt_l[:, :k, :k], RE_l[:, :k, :fr], used[:, :fr], Kc[:, :k, :k])
-    Rn6 = Rn_l[:, :k, :]
-
-    def pad(x, rows, cols):
-        return jnp.zeros((x.shape[0], rows, cols), x.dtype).at[:, :x.shape[1], :x.shape[2]].set(x)
-
-    return ((embed_block(Mhat, n, 1.0), pad(Dinv, f, f), pad(UD, n, f), embed_block(P, n, 1.0)),
-            mm(transpose(Rn6), mm(P, Rn6)))
-
-
 def _back_step(RE_l, UD_l, P_l, Rn_l, Z_l, Ra_l, sc):
     """One step of the leaf-to-root sweep of the right-hand sides: ``bhat``, its free part
     ``w = E^T R^T bhat`` and the contribution ``R^n^T (f - P R a)`` to the parents'."""
@@ -268,59 +239,60 @@ def _back_step(RE_l, UD_l, P_l, Rn_l, Z_l, Ra_l, sc):
     return (bhat, w), mm(transpose(Rn_l), f if Ra_l is None else f - mm(P_l, Ra_l))
 
 
+def _rhs_runs(topo, X):
+    """Full right-hand sides ``[S, n, k]`` (or ``None``) as per-run level arrays ``[., W, w, k]``."""
+    if X is None:
+        return (None,) * len(topo.runs)
+    return _runs.levels(topo, _runs.split(topo, X, "w", None))
+
+
 def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
     """Leaf-to-root factorisation (module docstring): ``Mhat_j``, ``D_j^{-1}``, ``P_j`` step by
-    step, each body's ``R^n^T P R^n`` folded into its parent's ``K``. Steps of rigid bodies in a
-    flexible scene take the 6x6 route (``lax.cond`` on a static per-step flag: one branch runs).
-    Given right-hand sides ``Z``, ``Ra`` [S,n,k] (:func:`_sweep`) the same sweep also
-    accumulates their ``bhat`` and ``w``: returns ``(factors, (bhat, w))``, else the factors."""
-    n = Mt.shape[-1]
-    narrow = _narrow_levels(topo)
-    rigid = ~topo.flex_slot
-    fr = max(1, int(topo.free_columns[1][rigid].sum(1).max(initial=0)))
-    rigid_level = functools.partial(_factor_rigid_level, fr)
+    step, each body's ``R^n^T P R^n`` folded into its parent's ``K``; every run of steps works
+    on its own block width (:mod:`flexmb._runs`: 6 for steps of rigid bodies). Given
+    right-hand sides ``Z``, ``Ra`` [S,n,k] (:func:`_sweep`) the same sweep also accumulates
+    their ``bhat`` and ``w``: returns per-run ``(factors, (bhat, w))``, else per-run factors."""
     rhs = Z is not None
 
     def step(acc, x):
         Kc, sc = acc
-        Mt_l, RE_l, used_l, Rn_l, nar_l, Z_l, Ra_l = x
-        args = (Mt_l, RE_l, used_l, Rn_l, Kc)
-        if narrow.all():
-            fac, Kup = rigid_level(*args)
-        elif narrow.any():
-            fac, Kup = jax.lax.cond(nar_l, rigid_level, _factor_level, *args)
-        else:
-            fac, Kup = _factor_level(*args)
-        fac = _Factors(*fac)
+        Mt_l, RE_l, used_l, Rn_l, Z_l, Ra_l = x
+        Mhat, Dinv, UD, P = _articulate(Mt_l, RE_l, used_l, Kc)
+        fac = _Factors(Mhat, Dinv, UD, P)
+        Kup = mm(transpose(Rn_l), mm(P, Rn_l))
         if not rhs:
             return (Kup, sc), fac
-        bw, up = _back_step(RE_l, fac.UD, fac.P, Rn_l, Z_l, Ra_l, sc)
+        bw, up = _back_step(RE_l, UD, P, Rn_l, Z_l, Ra_l, sc)
         return (Kup, up), (fac, bw)
 
-    lv = lambda a: _levels(topo, a)  # noqa: E731
-    used = jnp.asarray(topo.free_columns[1], Mt.dtype)
+    lv = lambda a: _runs.levels(topo, a)  # noqa: E731
+    dtype = Mt[0].dtype
+    used = _runs.split(topo, jnp.asarray(topo.free_columns[1], dtype), "f")
     k = Z.shape[-1] if rhs else 0
-    zeros = (jnp.zeros((n, n), Mt.dtype), jnp.zeros((n, k), Mt.dtype))
-    xs = (lv(Mt), lv(RE), lv(used), lv(Rn), narrow) + ((lv(Z), lv(Ra)) if rhs else (None, None))
-    return _sweeps.up(topo, step, xs, zeros)
+    zeros = tuple((jnp.zeros((r.w, r.w), dtype), jnp.zeros((r.w, k), dtype)) for r in topo.runs)
+    xs = tuple(zip(lv(Mt), lv(RE), lv(used), lv(Rn), _rhs_runs(topo, Z), _rhs_runs(topo, Ra)))
+    return _sweeps.up_runs(topo, step, xs, zeros)
 
 
-def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bw=None):
+def _sweep(topo, facs, RE, Rn, Z, Ra, bw=None):
     """The two sweeps of the elimination for right-hand sides ``Z`` (q^t-space forces) and
     ``Ra = R a`` (the constrained coordinates' accelerations in q^t space; ``None``: zero),
-    both [S,n,k]: ``bhat`` and ``w = E^T R^T bhat`` leaf to root (unless given as ``bw``, level
-    shaped: :func:`_factor` with the right-hand sides), then ``u`` and ``q^t``-ddot root to
-    leaf. Linear in ``(Z, Ra)``. Returns ``u`` [S,f,k], ``q^t``-ddot and ``bhat`` [S,n,k]."""
-    n, k = Z.shape[-2], Z.shape[-1]
+    both [S,n,k]: ``bhat`` and ``w = E^T R^T bhat`` leaf to root (unless given as ``bw``, per
+    run: :func:`_factor` with the right-hand sides), then ``u`` and ``q^t``-ddot root to leaf.
+    Linear in ``(Z, Ra)``. Returns per run ``u`` [S_r,f,k], ``q^t``-ddot and ``bhat`` [S_r,w,k]."""
+    k = Z.shape[-1]
     dtype = Z.dtype
-    lv = lambda a: _levels(topo, a)  # noqa: E731
+    lv = lambda a: _runs.levels(topo, a)  # noqa: E731
+    Zs, Ras = _rhs_runs(topo, Z), _rhs_runs(topo, Ra)
 
     def back(sc, x):
         bw, up = _back_step(*x, sc)
         return up, bw
 
     if bw is None:
-        bw = _sweeps.up(topo, back, (lv(RE), fac.UD, fac.P, lv(Rn), lv(Z), lv(Ra)), jnp.zeros((n, k), dtype))
+        xs = tuple((RE_r, f.UD, f.P, Rn_r, Z_r, Ra_r)
+                   for RE_r, f, Rn_r, Z_r, Ra_r in zip(lv(RE), facs, lv(Rn), Zs, Ras))
+        bw = _sweeps.up_runs(topo, back, xs, tuple(jnp.zeros((r.w, k), dtype) for r in topo.runs))
 
     def fwd(ap, x):
         RE_l, UD_l, Dinv_l, Rn_l, Ra_l, w_l = x
@@ -329,41 +301,45 @@ def _sweep(topo, fac: _Factors, RE, Rn, Z, Ra, bw=None):
         a = mm(RE_l, u) + v
         return a, (u, a)
 
-    bhat, w = bw
-    u, a = _sweeps.down(topo, fwd, (lv(RE), fac.UD, fac.Dinv, lv(Rn), lv(Ra), w), jnp.zeros((n, k), dtype))
-    f = RE.shape[-1]
-    return u.reshape(topo.S, f, k), a.reshape(topo.S, n, k), bhat.reshape(topo.S, n, k)
+    xs = tuple((RE_r, f.UD, f.Dinv, Rn_r, Ra_r, b[1])
+               for RE_r, f, Rn_r, Ra_r, b in zip(lv(RE), facs, lv(Rn), Ras, bw))
+    ua = _sweeps.down_runs(topo, fwd, xs, tuple(jnp.zeros((r.wp, k), dtype) for r in topo.runs))
+    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+    return (tuple(flat(u) for u, _ in ua), tuple(flat(a) for _, a in ua), tuple(flat(b[0]) for b in bw))
 
 
 def _reactions(model, T, G, lam):
     """Constraint wrench on each body from its joint: ``G_j^T C_j Lambda_j`` in q^t space."""
-    w = mtv(G, lam)
+    w = _runs.mtv(model.topo, G, lam)
     s = model.topo.slot_of_body
     return w[s, :3], jnp.einsum("bij,bj->bi", T[s], w[s, 3:6])
 
 
-def _tree_solve(topo, tm, Z, a_c, fac: _Factors | None = None):
+def _tree_solve(topo, tm, Z, a_c, fac=None):
     """Tree forward dynamics for ``k`` right-hand sides at once: q^t-space forces ``Z``
     [S,n,k] and constrained-coordinate accelerations ``a_c`` [S,n,k] (zero off the constrained
-    coordinates, ``None`` for zero; ``fac``: the elimination's factors, computed here if not given). Returns
-    ``qddot``, ``J qddot`` and the tree multipliers ``Lambda = C^T R^T (Mhat qtddot - bhat)``,
-    each [S,n,k], and the factors (for further solves)."""
+    coordinates, ``None`` for zero; ``fac``: the elimination's per-run factors, computed here
+    if not given). Returns ``qddot``, ``J qddot`` and the tree multipliers ``Lambda = C^T R^T
+    (Mhat qtddot - bhat)``, each [S,n,k], and the factors (for further solves)."""
     R, Rn = tm.kin.R, tm.kin.Rn
+    n = Z.shape[1]
     RE = free_basis(topo, R)
     m = jnp.asarray(topo.constrained, Z.dtype)[..., None]
     if a_c is not None:
         a_c = m * a_c
-    Ra = None if a_c is None else mm(R, a_c)
+    Ra = None if a_c is None else _runs.mv(topo, R, a_c)
     bw = None
     if fac is None:  # factorise and sweep the right-hand sides up in one pass
-        fac, bw = _factor(topo, tm.Mt, RE, Rn, Z, Ra)
+        fac, bw = zip(*_factor(topo, tm.Mt, RE, Rn, Z, Ra))
     u, qtdd, bhat = _sweep(topo, fac, RE, Rn, Z, Ra, bw)
+    res = tuple(mm(transpose(Rr), mm(f.Mhat.reshape(a.shape[:1] + f.Mhat.shape[2:]), a) - b)
+                for Rr, f, a, b in zip(R, fac, qtdd, bhat))
     idx, valid = topo.free_columns
+    u = _runs.join(topo, u, idx.shape[1], None)
     qdd = jnp.zeros_like(Z).at[np.arange(topo.S)[:, None], idx].add(jnp.asarray(valid, Z.dtype)[..., None] * u)
     if a_c is not None:
         qdd = qdd + a_c
-    res = mm(fac.Mhat.reshape(qtdd.shape[:1] + fac.Mhat.shape[2:]), qtdd) - bhat
-    return qdd, qtdd, m * mm(transpose(R), res), fac
+    return qdd, _runs.join(topo, qtdd, n, None), m * _runs.join(topo, res, n, None), fac
 
 
 def _cut_solve(model, tm, qdd_p):
@@ -408,8 +384,8 @@ def _tau_from_terms(topo, tm: _Terms, udot):
     from ._kinematics import linear_sweep
 
     qdd = _with_free(topo, tm.kin.coords.qdd_prescribed, udot)
-    Jqdd = linear_sweep(topo, tm.kin.Rn, mv(tm.kin.R, qdd))
-    return apply_J_T(topo, tm.kin.Rn, tm.kin.R, mv(tm.Mt, Jqdd) - tm.z)
+    Jqdd = linear_sweep(topo, tm.kin.Rn, _runs.mv(topo, tm.kin.R, qdd))
+    return apply_J_T(topo, tm.kin.Rn, tm.kin.R, _runs.mv(topo, tm.Mt, Jqdd) - tm.z)
 
 
 def _free_part(topo, x):
@@ -462,11 +438,12 @@ def _tree_dynamics_jvp(primals, tangents):
     _, dtau = eqx.filter_jvp(lambda tm: _tau_from_terms(topo, tm, udot), (tm,), (dtm,))
     zeros = lambda x, dx: jnp.zeros_like(x) if dx is None else dx  # noqa: E731
     dtau = zeros(tm.z, dtau)
-    dG, dT = zeros(tm.G, dtm.G), zeros(tm.kin.T, dtm.kin.T)
-    free = jnp.asarray(topo.free, tm.Mt.dtype)
+    dG = jax.tree_util.tree_map(jnp.zeros_like, tm.G) if dtm.G is None else dtm.G
+    dT = zeros(tm.kin.T, dtm.kin.T)
+    free = jnp.asarray(topo.free, tm.z.dtype)
     Z = apply_J_inv_T(topo, tm.G, tm.kin.Rn, -free * dtau)
     dqdd, _, dlam, _ = _tree_solve(topo, tm, Z[..., None], None, fac)
-    m = jnp.asarray(topo.constrained, tm.Mt.dtype)
+    m = jnp.asarray(topo.constrained, tm.z.dtype)
     return out, (_free_part(topo, dqdd[..., 0]), m * dtau + dlam[..., 0], dG, dT)
 
 
@@ -501,16 +478,17 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
 
 
 def apply_J_T(topo, Rn, R, w):
-    """``J^T w = R^T (U - R^n)^{-T} w``: leaf-to-root recursion ``z_j = w_j + sum_c R^n_c^T z_c``."""
+    """``J^T w = R^T (U - R^n)^{-T} w``: leaf-to-root recursion ``z_j = w_j + sum_c R^n_c^T z_c``
+    (``Rn``, ``R`` per run, ``w`` [S, n])."""
     n = w.shape[-1]
-    lv = lambda a: _levels(topo, a)  # noqa: E731
 
     def back(acc, x):
         z = x[1] + acc
         return mtv(x[0], z), z
 
-    z = _sweeps.up(topo, back, (lv(Rn), lv(w)), jnp.zeros(n, w.dtype))
-    return mtv(R, z.reshape(topo.S, n))
+    xs = tuple(zip(_runs.levels(topo, Rn), _runs.levels(topo, _runs.split(topo, w, "w"))))
+    z = _sweeps.up_runs(topo, back, xs, tuple(jnp.zeros(r.w, w.dtype) for r in topo.runs))
+    return _runs.mtv(topo, R, _runs.join(topo, tuple(x.reshape(-1, x.shape[-1]) for x in z), n))
 
 
 def _inverse_tau(model: Model, state: State, udot, t, loads):
@@ -578,7 +556,8 @@ def mass_matrix_t(model: Model, state: State, t=0.0):
     """Per-body ``M^t_j`` (Eq. 16) in the local chart, scene body order ``[N, n, n]``."""
     model.check_state(state)
     tm = _terms(model, state, t, None)
-    return tm.Mt[model.topo.slot_of_body]
+    n = model.topo.ndof
+    return _runs.join(model.topo, tm.Mt, n, n, fill=1.0)[model.topo.slot_of_body]
 
 
 @eqx.filter_jit
@@ -588,16 +567,17 @@ def transformation_matrix(model: Model, state: State, t=0.0):
     model.check_state(state)
     topo = model.topo
     kin = kinematics(model, state, t)
+    n = topo.ndof
+    Rn_full, R_full = _runs.join(topo, kin.Rn, n, n), _runs.join(topo, kin.R, n, n, fill=1.0)
     N = topo.n_bodies
     sb = topo.slot_of_body
     body_of = {int(s): i for i, s in enumerate(sb)}
-    n = topo.ndof
     U_minus_Rn = jnp.eye(n * N, dtype=kin.T.dtype)
     Rbig = jnp.zeros((n * N, n * N), kin.T.dtype)
     for i, s in enumerate(sb):
-        Rbig = Rbig.at[n * i:n * i + n, n * i:n * i + n].set(kin.R[s])
+        Rbig = Rbig.at[n * i:n * i + n, n * i:n * i + n].set(R_full[s])
         p = int(topo.parent[s])
         if p < topo.S:
             k = body_of[p]
-            U_minus_Rn = U_minus_Rn.at[n * i:n * i + n, n * k:n * k + n].set(-kin.Rn[s])
+            U_minus_Rn = U_minus_Rn.at[n * i:n * i + n, n * k:n * k + n].set(-Rn_full[s])
     return jnp.linalg.solve(U_minus_Rn, Rbig)

@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _runs
 from ._flexible import nonlinear_strain_energy
 from ._model import NDOF, Model
 from ._linalg import embed_block, interleave, mm, mtv, mv
@@ -156,9 +157,9 @@ def body_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
 
 
 def slot_energy_terms(model: Model, T, D, v, a, delta):
-    """:func:`body_energy_terms` of every slot, ``M^t`` ``[S, n, n]``, ``y`` ``[S, n]``, ``K``,
-    ``P`` ``[S]``, from the poses ``T``, ``D``, rates ``v``, ``J-dot qdot`` ``a`` and modal
-    coordinates ``delta``.
+    """:func:`body_energy_terms` of every slot: ``M^t`` per run of steps of one block width
+    (:mod:`flexmb._runs`, ``[S_r, w, w]``), ``y`` ``[S, n]``, ``K``, ``P`` ``[S]``, from the
+    poses ``T``, ``D``, rates ``v``, ``J-dot qdot`` ``a`` and modal coordinates ``delta``.
 
     In a flexible scene the rigid bodies take the closed form on their 6x6 block (their padded
     modal coordinates are inert: unit mass, no coupling, no force) and only the flexible bodies
@@ -168,7 +169,8 @@ def slot_energy_terms(model: Model, T, D, v, a, delta):
     S = jnp.arange(topo.S)
     terms = jax.vmap(lambda s, T, D, v, a, d: body_energy_terms(model, s, T, D, v, a, d))
     if not topo.n_modes or topo.rigid_terms != "closed-form":
-        return terms(S, T, D, v, a, delta)
+        Mt, y, K, P = terms(S, T, D, v, a, delta)
+        return _runs.split(topo, Mt, "w", "w"), y, K, P
     fs, rs = np.nonzero(topo.flex_slot)[0], np.nonzero(~topo.flex_slot)[0]
     nd = topo.ndof
     Mt_f, y_f, K_f, P_f = terms(fs, T[fs], D[fs], v[fs], a[fs], delta[fs])
@@ -176,8 +178,8 @@ def slot_energy_terms(model: Model, T, D, v, a, delta):
         rs, T[rs], D[rs], v[rs], a[rs])
     join = lambda r, f: interleave([r, f], [rs, fs])  # noqa: E731
     # padded modal coordinates of a rigid body: unit mass, no force
-    return (join(embed_block(Mt6, nd, 1.0), Mt_f), join(embed_block(y6, nd), y_f),
-            join(K_r, K_f), join(P_r, P_f))
+    Mt = _runs.assemble(topo, [(fs, Mt_f), (rs, Mt6)], "w", "w", fill=1.0)
+    return Mt, join(embed_block(y6, nd), y_f), join(K_r, K_f), join(P_r, P_f)
 
 
 def rigid_energy_terms(model: Model, s, T0, D0, qtd, a):

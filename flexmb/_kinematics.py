@@ -23,8 +23,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _sweeps
-from ._linalg import embed_block, interleave, mm, mtv, mv
+from . import _runs, _sweeps
+from ._linalg import embed_block, mm, mtv, mv
 from ._model import Model, State
 from ._rotation import axis_rotation, chart_of, expm2, inverse3, quat_to_matrix, rotvec_to_matrix, skew
 
@@ -119,7 +119,8 @@ class Kinematics(eqx.Module):
     Attributes:
         T, D: body attitude (F_j -> F_I) and origin position.
         T_parent, D_parent: the same of the parent (inertial frame for roots).
-        Rn, R, G: the blocks ``R^n_j``, ``R_j`` and ``G_j = R_j^{-1}`` (6x6).
+        Rn, R, G: the blocks ``R^n_j``, ``R_j`` and ``G_j = R_j^{-1}``, per run of steps of
+            one block width (:mod:`flexmb._runs`; ``_runs.join`` gives ``[S, n, n]``).
         v: ``q^t``-dot (``[Ddot, omega_body]``); a: the ``J-dot qdot`` term.
         coords: the joint coordinates used.
     """
@@ -156,16 +157,18 @@ def poses(model: Model, qj, quat):
 
 
 def linear_sweep(topo, B, x):
-    """Root-to-leaf recursion ``y_j = B_j y_p + x_j`` (``B`` [S,n,n], ``x`` [S,n])."""
-    L, W = topo.L, topo.W
+    """Root-to-leaf recursion ``y_j = B_j y_p + x_j``: ``B`` per run ``[S_r, w, wp]``
+    (:mod:`flexmb._runs`), ``x`` and ``y`` ``[S, n]``."""
     n = x.shape[-1]
 
     def step(yp, xs):
         y = mv(xs[0], yp) + xs[1]
         return y, y
 
-    y = _sweeps.down(topo, step, (B.reshape(L, W, n, -1), x.reshape(L, W, n)), jnp.zeros(n, x.dtype))
-    return y.reshape(topo.S, n)
+    xs = tuple(zip(_runs.levels(topo, B), _runs.levels(topo, _runs.split(topo, x, "w"))))
+    roots = tuple(jnp.zeros(r.wp, x.dtype) for r in topo.runs)
+    ys = _sweeps.down_runs(topo, step, xs, roots)
+    return _runs.join(topo, tuple(y.reshape(-1, y.shape[-1]) for y in ys), n)
 
 
 def _sequence_rates(A_r, eta, etad):
@@ -226,13 +229,13 @@ def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
     root = jnp.asarray(topo.parent >= topo.S)
     blocks = jax.vmap(lambda s, Tp0, qj, qd, qu: _joint_blocks(model, s, Tp0, qj, qd, qu, zero6)[:2])
     Rn, R = blocks(S, Tp, c.q, c.qd, c.quat)
-    Rn = jnp.where(root[:, None, None], 0.0, Rn)
+    Rn = (jnp.where(root[:, None, None], 0.0, Rn),)  # one run: a rigid scene is 6 wide
     v = linear_sweep(topo, Rn, mv(R, c.qd))
     vp = _gather_parent(topo, v, zero6)
     _, _, G, b = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))(
         S, Tp, c.q, c.qd, c.quat, vp)
     a = linear_sweep(topo, Rn, b)
-    return Kinematics(T, D, Tp, Dp, Rn, R, G, v, a, c)
+    return Kinematics(T, D, Tp, Dp, Rn, (R,), (G,), v, a, c)
 
 
 def _phi(model, s, T0, Tp0, qtp, qj, quat):
@@ -264,18 +267,25 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
         return jax.jacfwd(f, argnums=(0, 1))(qtp_of(Dp0, dp0), qj)
 
     # slots whose map involves no modal coordinates (rigid body, rigid parent) take the
-    # closed-form joint blocks on their 6x6 part; their padded modal coordinates pass through
+    # closed-form joint blocks on their 6x6 part; the blocks are stored per run of steps of one
+    # width (:mod:`flexmb._runs`): 6 wide where a step's bodies are all rigid, n elsewhere
     fs, rs = np.nonzero(topo.modal_path)[0], np.nonzero(~topo.modal_path)[0]
-    join = lambda r, f: interleave([r, f], [rs, fs])  # noqa: E731
     rigid_blocks = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))
+    root = np.asarray(topo.parent >= topo.S)
 
     Rn_f, R_f = jax.vmap(blocks)(fs, T[fs], Tp[fs], Dp[fs], dp[fs], c.q[fs], c.quat[fs])
-    Rn6, R6, _, _ = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], jnp.zeros((len(rs), 6), dtype))
-    Rn = join(embed_block(Rn6, nd), Rn_f)
-    R = join(embed_block(R6, nd, 1.0), R_f)
-    root = jnp.asarray(topo.parent >= topo.S)
-    Rn = jnp.where(root[:, None, None], 0.0, Rn)
-    v = linear_sweep(topo, Rn, mv(R, c.qd))
+    Rn6, R6, G6, _ = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], jnp.zeros((len(rs), 6), dtype))
+    Rn_f = jnp.where(root[fs, None, None], 0.0, Rn_f)
+    Rn6 = jnp.where(root[rs, None, None], 0.0, Rn6)
+    # R = blockdiag(P, J_r, U) with P orthogonal: its inverse block by block
+    G_f = jnp.zeros_like(R_f)
+    G_f = G_f.at[:, :3, :3].set(jnp.swapaxes(R_f[:, :3, :3], -1, -2))
+    G_f = G_f.at[:, 3:6, 3:6].set(jax.vmap(inverse3)(R_f[:, 3:6, 3:6]))
+    G_f = G_f.at[:, 6:, 6:].set(jnp.eye(nd - 6, dtype=dtype))
+    Rn = _runs.assemble(topo, [(fs, Rn_f), (rs, Rn6)], "w", "wp")
+    R = _runs.assemble(topo, [(fs, R_f), (rs, R6)], "w", "w", fill=1.0)
+    G = _runs.assemble(topo, [(fs, G_f), (rs, G6)], "w", "w", fill=1.0)
+    v = linear_sweep(topo, Rn, _runs.mv(topo, R, c.qd))
     vp = _gather_parent(topo, v, jnp.zeros(nd, dtype))
 
     def second(s, T0, Tp0, Dp0, dp0, qj, quat, vp, qd):
@@ -286,13 +296,8 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
 
     b_f = jax.vmap(second)(fs, T[fs], Tp[fs], Dp[fs], dp[fs], c.q[fs], c.quat[fs], vp[fs], c.qd[fs])
     b6 = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], vp[rs, :6])[3]
-    b = join(embed_block(b6, nd), b_f)
+    b = jnp.concatenate([embed_block(b6, nd), b_f])[np.argsort(np.concatenate([rs, fs]))]
     a = linear_sweep(topo, Rn, b)
-    # R = blockdiag(P, J_r, U) with P orthogonal: its inverse block by block
-    G = jnp.zeros_like(R)
-    G = G.at[:, :3, :3].set(jnp.swapaxes(R[:, :3, :3], -1, -2))
-    G = G.at[:, 3:6, 3:6].set(jax.vmap(inverse3)(R[:, 3:6, 3:6]))
-    G = G.at[:, 6:, 6:].set(jnp.eye(nd - 6, dtype=dtype))
     return Kinematics(T, D, Tp, Dp, Rn, R, G, v, a, c)
 
 

@@ -496,8 +496,11 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     for s in range(S):
         cols = np.nonzero(free[s])[0]
         free_idx[s, :len(cols)], free_valid[s, :len(cols)] = cols, True
+    from ._runs import level_runs
+
+    runs = level_runs(L, W, ndof, NDOF, flex_slot, free.sum(1), chunked)
     topo = Topology(
-        L=L, W=W, S=S, n_bodies=len(body_names), nq=len(q_default), nv=len(v_source),
+        runs=runs, L=L, W=W, S=S, n_bodies=len(body_names), nq=len(q_default), nv=len(v_source),
         ndof=ndof, n_modes=n_modes, modal_pad=modal_pad, flex=flex, flex_names=tuple(flex),
         flex_parent=np.array([j.parent in flex for j in (joint_of[b] for b in body_names)]).any(),
         body_names=body_names, joint_names=tuple(joint_names), point_names=tuple(point_names),

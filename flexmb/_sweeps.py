@@ -14,6 +14,10 @@ Two carries, chosen at compile time by the layout (``topo.chunked``):
   the carry holds every slot ``[S + 1, ...]`` (row ``S``: the inertial frame), read and written
   by slot index. Chunking is only chosen for wide trees, whose steps are few; a chain always
   has one step per level.
+
+:func:`down_runs` and :func:`up_runs` sweep arrays stored per run of steps of one block width
+(:mod:`flexmb._runs`): one scan per run, the carry handed from run to run (it changes width at
+a boundary, where it is the parents' width by construction).
 """
 
 from __future__ import annotations
@@ -89,3 +93,62 @@ def up(topo, step, xs, zero):
 
     init = tree_map(lambda z: jnp.broadcast_to(z, (S + 1,) + z.shape), zero)
     return jax.lax.scan(body_chunked, init, (xs, pg, jnp.arange(L)), reverse=True)[1]
+
+
+def _scan(body, carry, xs, r, reverse=False):
+    """``lax.scan`` over a run's steps; a one-step run (whose carry may change width: its
+    parents' width differs from its own) is the step itself."""
+    if r.l1 - r.l0 > 1:
+        return jax.lax.scan(body, carry, xs, reverse=reverse)
+    carry, out = body(carry, tree_map(lambda x: x[0], xs))
+    return carry, tree_map(lambda o: o[None], out)
+
+
+def down_runs(topo, step, xs, roots):
+    """:func:`down` over per-run inputs: ``xs`` and ``roots`` one entry per run of
+    ``topo.runs`` (``roots``: the value of a missing parent at that run's parent width).
+    Returns the ``out`` of every run's steps, per run."""
+    if topo.chunked:
+        return (down(topo, step, xs[0], roots[0]),)
+    pw, _ = _lanes(topo)
+    W = topo.W
+    outs, carry = [], None
+
+    for r, x, root in zip(topo.runs, xs, roots):
+        def body(carry, inp, root=root):
+            x, pw_l = inp
+            yp = tree_map(lambda c, rt: jnp.concatenate([c, rt[None]], 0)[pw_l], carry, root)
+            return step(yp, x)
+
+        if carry is None:
+            carry = tree_map(lambda rt: jnp.broadcast_to(rt, (W,) + rt.shape), root)
+        carry, out = _scan(body, carry, (x, pw[r.l0:r.l1]), r)
+        outs.append(out)
+    return tuple(outs)
+
+
+def up_runs(topo, step, xs, zeros):
+    """:func:`up` over per-run inputs: ``xs`` and ``zeros`` (a childless body's accumulator at
+    that run's width) one entry per run of ``topo.runs``. Returns the ``out`` of every run's
+    steps, per run."""
+    if topo.chunked:
+        return (up(topo, step, xs[0], zeros[0]),)
+    pw, hp = _lanes(topo)
+    W = topo.W
+
+    def to_parents(c, hp_l, pw_l):
+        c = jnp.where(hp_l.reshape((W,) + (1,) * (c.ndim - 1)), c, 0.0)
+        return jnp.zeros((W + 1,) + c.shape[1:], c.dtype).at[pw_l].add(c)[:W]
+
+    def body(acc, inp):
+        x, pw_l, hp_l = inp
+        c, out = step(acc, x)
+        return tree_map(lambda c: to_parents(c, hp_l, pw_l), c), out
+
+    outs, carry = [None] * len(topo.runs), None
+    for i in reversed(range(len(topo.runs))):
+        r = topo.runs[i]
+        if carry is None:
+            carry = tree_map(lambda z: jnp.broadcast_to(z, (W,) + z.shape), zeros[i])
+        carry, outs[i] = _scan(body, carry, (xs[i], pw[r.l0:r.l1], hp[r.l0:r.l1]), r, reverse=True)
+    return tuple(outs)

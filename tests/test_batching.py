@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import flexmb as fm
+from flexmb._runs import Run
 from flexmb import _batching, scenes
 
 
@@ -35,7 +36,9 @@ def test_chunked_equals_vmap_with_padding_unbatched_and_nested():
 def test_chunk_size_follows_the_model():
     """The chunks measured best (module docstring): 512-1024 states of 8 slots, 256 of 32,
     32-64 of 128-144; flexible slots weigh by their width squared."""
-    topo = lambda S, n=0: SimpleNamespace(S=S, n_modes=n)  # noqa: E731
+    def topo(S, n=0):
+        return SimpleNamespace(S=S, W=1, runs=(Run(0, S, 6 + n, 6 + n, 1),))
+
     assert _batching.chunk_size(fm.compile_scene(scenes.chain(32)).topo) == 256
     assert _batching.chunk_size(topo(8)) == 1024
     assert _batching.chunk_size(topo(128)) == 64
@@ -43,6 +46,9 @@ def test_chunk_size_follows_the_model():
     assert _batching.chunk_size(topo(32, 6)) == 64
     assert _batching.chunk_size(topo(4096)) == _batching.MIN_CHUNK
     assert _batching.chunk_size(topo(1)) == _batching.MAX_CHUNK
+    # only the runs of steps with flexible bodies are wide: a rigid chain with one beam
+    mixed = SimpleNamespace(S=32, W=1, runs=(Run(0, 1, 12, 12, 1), Run(1, 2, 6, 12, 1), Run(2, 32, 6, 6, 1)))
+    assert _batching.chunk_size(mixed) == 128
 
 
 def test_batched_dynamics_in_chunks_match_single_calls(monkeypatch):
