@@ -73,7 +73,8 @@ def kernel_counts(f, args):
             entry = cur if m.group(1) else entry
         elif cur and line.startswith("  "):
             comps[cur].append(line)
-    op = lambda l, names: re.search(r"= (?:\([^=]*\)|\S+) (%s)\(" % names, l)  # noqa: E731
+    # an op's result type: a shape, or a tuple of shapes (which may hold "/*index=5*/")
+    op = lambda l, names: re.search(r"= (?:\([^()]*\)|\S+) (%s)\(" % names, l)  # noqa: E731
     kernels = "fusion|copy|dot|custom-call|scatter|gather"
     lines = comps[entry]
     whole = [l for l in lines if op(l, "call") and "xla_cpu_small_call" in l]

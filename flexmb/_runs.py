@@ -15,9 +15,10 @@ The steps ``0 .. L-1`` are cut into runs of consecutive steps with the same bloc
 own arrays ``[S_r, w, wp]``; a sweep's carry changes width at a run boundary, where it is the
 parents' width by construction. A rigid chain carrying one flexible body is four runs: the
 rigid bodies above it, the flexible body, its rigid child (6 rows, ``n`` parent columns) and the
-rest. Steps mixing rigid and flexible bodies stay ``n`` wide. Each run is a scan per sweep
-(compiled separately), so at most :data:`MAX_RUNS` are made: past that the shortest all-rigid
-stretches are widened.
+rest. Steps mixing rigid and flexible bodies stay ``n`` wide. A run boundary costs kernels,
+so stretches of fewer than :data:`MIN_NARROW` all-rigid steps stay wide, and each run is a
+scan per sweep (compiled separately), so at most :data:`MAX_RUNS` are made: past that the
+shortest all-rigid stretches are widened.
 
 Per-run arrays are tuples with one entry per run (``topo.runs``), the run's slots
 ``[l0 W, l1 W)`` in slot order; :func:`split` cuts full ``[S, n, ...]`` arrays into them,
@@ -35,6 +36,11 @@ from . import _linalg
 
 #: most runs per sweep (each run is one scan in every sweep of the dynamics)
 MAX_RUNS = 8
+#: stretches of fewer all-rigid steps than this stay wide: a run boundary costs kernels a
+#: short stretch does not save (forward dynamics, one CPU, 8-mode beam in a rigid chain, 1 -> 4:
+#: 8-chain 257 -> 235 us, 64-chain 343 -> 313 us, 16-chains equal within the noise; all wide:
+#: 234 us and 556 us)
+MIN_NARROW = 4
 
 
 class Run(NamedTuple):
@@ -48,7 +54,7 @@ class Run(NamedTuple):
     f: int
 
 
-def level_runs(L, W, ndof, rigid_width, flex_slot, n_free, chunked, max_runs=MAX_RUNS):
+def level_runs(L, W, ndof, rigid_width, flex_slot, n_free, chunked, max_runs=None, min_narrow=None):
     """The runs of a layout: ``flex_slot`` [S] (the slot's body is flexible), ``n_free`` [S]
     (its free coordinates). One run of width ``ndof`` in a rigid scene and in chunked layouts
     (their carry holds every slot, one width)."""
@@ -66,20 +72,28 @@ def level_runs(L, W, ndof, rigid_width, flex_slot, n_free, chunked, max_runs=MAX
         ends = starts[1:] + [L]
         return tuple(Run(a, b, int(w[a]), int(wp[a]), f_of(a, b)) for a, b in zip(starts, ends))
 
-    runs = cut(wide)
-    while len(runs) > max_runs:  # widen the shortest stretch of all-rigid steps
-        stretches, l = [], 0
+    def stretches(wide):  # (length, first, end) of every stretch of all-rigid steps
+        out, l = [], 0
         while l < L:
             if not wide[l]:
                 e = l
                 while e < L and not wide[e]:
                     e += 1
-                stretches.append((e - l, l, e))
+                out.append((e - l, l, e))
                 l = e
             else:
                 l += 1
-        _, a, b = min(stretches)
-        wide = wide.copy()
+        return out
+
+    max_runs = MAX_RUNS if max_runs is None else max_runs
+    min_narrow = MIN_NARROW if min_narrow is None else min_narrow
+    wide = wide.copy()
+    for k, a, b in stretches(wide):
+        if k < min_narrow:
+            wide[a:b] = True
+    runs = cut(wide)
+    while len(runs) > max_runs:  # widen the shortest stretch of all-rigid steps
+        _, a, b = min(stretches(wide))
         wide[a:b] = True
         runs = cut(wide)
     return runs

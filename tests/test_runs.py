@@ -9,6 +9,7 @@ import pytest
 
 import flexmb as fm
 from flexmb import scenes
+from flexmb import _runs
 from flexmb._runs import MAX_RUNS, level_runs
 
 jax.config.update("jax_enable_x64", True)
@@ -32,19 +33,22 @@ def test_level_runs_layouts():
     n = 14
     L, W = 10, 2
     free = np.ones(L * W, int)
-    rigid = level_runs(L, W, 6, 6, np.zeros(L * W, bool), free, False)
+    rigid = level_runs(L, W, 6, 6, np.zeros(L * W, bool), free, False, min_narrow=1)
     assert [(r.l0, r.l1, r.w, r.wp) for r in rigid] == [(0, 10, 6, 6)]
     flex = np.zeros(L * W, bool)
     flex[2 * W + 1] = True  # one flexible body in step 2
-    runs = level_runs(L, W, n, 6, flex, free, False)
+    runs = level_runs(L, W, n, 6, flex, free, False, min_narrow=1)
     assert [(r.l0, r.l1, r.w, r.wp) for r in runs] == [(0, 2, 6, 6), (2, 3, n, 6), (3, 4, 6, n), (4, 10, 6, 6)]
     w = _check_layout(runs, L, flex.reshape(L, W).any(1), n)
     assert (w == 6).sum() == L - 1
+    # a stretch of rigid steps shorter than min_narrow stays wide
+    runs = level_runs(L, W, n, 6, flex, free, False, min_narrow=3)
+    assert [(r.l0, r.l1, r.w, r.wp) for r in runs] == [(0, 3, n, n), (3, 4, 6, n), (4, 10, 6, 6)]
     # chunked layouts and too many runs: widened, still consistent
     assert len(level_runs(L, W, n, 6, flex, free, True)) == 1
     alt = np.zeros((30, W), bool)
     alt[::3, 0] = True
-    runs = level_runs(30, W, n, 6, alt.ravel(), np.ones(30 * W, int), False)
+    runs = level_runs(30, W, n, 6, alt.ravel(), np.ones(30 * W, int), False, min_narrow=1)
     assert len(runs) <= MAX_RUNS
     w = _check_layout(runs, 30, alt.any(1), n)
     assert (w == 6).any()  # the longest rigid stretches stay narrow
@@ -70,16 +74,18 @@ def _chain(flexible, n_bodies):
     return fm.compile_scene(fm.Scene(bodies, joints, fm.UniformGravity((0.0, -9.81, 0.0))))
 
 
-@pytest.mark.parametrize("flexible,n_bodies", [((2,), 6), ((0, 2, 4, 6), 9)], ids=["one-beam", "merged"])
-def test_runs_match_dense(flexible, n_bodies):
+@pytest.mark.parametrize("flexible,n_bodies,max_runs", [((4,), 10, MAX_RUNS), ((0, 5), 10, 4)],
+                         ids=["one-beam", "merged"])
+def test_runs_match_dense(flexible, n_bodies, max_runs, monkeypatch):
     """Order-N vs dense accelerations and multipliers on chains whose runs start, end and
     change width at flexible bodies, the second one (a beam at the root) with more runs than
-    ``MAX_RUNS`` (widened); the narrow runs' blocks really are 6 wide."""
+    allowed (widened); the narrow runs' blocks really are 6 wide."""
+    monkeypatch.setattr(_runs, "MAX_RUNS", max_runs)
     model = _chain(flexible, n_bodies)
     topo = model.topo
     runs = topo.runs
     _check_layout(runs, topo.L, topo.flex_slot.reshape(topo.L, topo.W).any(1), topo.ndof)
-    assert len(runs) <= MAX_RUNS and any(r.w == 6 for r in runs)
+    assert len(runs) <= max_runs and any(r.w == 6 for r in runs)
     s = scenes.random_state(model, 1, scale=0.3)
     kin = fm.kinematics(model, s)
     for r, Rn, R in zip(runs, kin.Rn, kin.R):
