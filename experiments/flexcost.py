@@ -6,8 +6,11 @@ flexible chain.
     python experiments/flexcost.py            # full run
     python experiments/flexcost.py --quick    # smoke run
 
-Times are medians of repeated jitted calls (float64, CPU) measured in one run; the ratios are
-what to read, the absolute values depend on the machine's load.
+Times are medians of repeated jitted calls (float64, CPU) measured in one run; the marginal
+cost of a rigid body takes the least of interleaved rounds (the six chains visited in turn),
+which this VM's load swings disturb least. The ratios are what to read, the absolute values
+depend on the machine's load. Run it pinned to one CPU (``taskset -c 0``) for single-call
+latency (README, "Performance").
 """
 
 from __future__ import annotations
@@ -41,6 +44,28 @@ def timed(model, repeats):
         out.block_until_ready()
         ts.append((time.perf_counter() - t0) / 10)
     return float(np.median(ts)), compile_s
+
+
+def timed_call(model):
+    """A compiled, warmed call of the model's forward dynamics (no arguments)."""
+    s = scenes.random_state(model, 0, scale=0.05)
+    f = jax.jit(lambda s: fm.forward_dynamics(model, s).udot)
+    f(s).block_until_ready()
+    return lambda: f(s)
+
+
+def interleaved(calls, rounds):
+    """Per call, the least 10-call mean over ``rounds`` rounds that visit every call in turn
+    (load drift hits all of them alike; the least is the call's own cost)."""
+    best = [float("inf")] * len(calls)
+    for _ in range(rounds):
+        for i, c in enumerate(calls):
+            t0 = time.perf_counter()
+            for _ in range(10):
+                out = c()
+            out.block_until_ready()
+            best[i] = min(best[i], (time.perf_counter() - t0) / 10)
+    return best
 
 
 def beam(name, n, L=1.0):
@@ -101,12 +126,17 @@ def main():
     # (body 1, nm modes): the slope of the call time in N separates the padding the rigid bodies
     # carry from the flexible body's own (fixed) cost
     msizes = [4, 8] if args.quick else [16, 32, 64]
-    marg = {"N": msizes, "rigid_s": [], "one_flexible_s": []}
-    for n in msizes:
-        marg["rigid_s"].append(timed(chain(n, ()), reps)[0])
-        marg["one_flexible_s"].append(timed(chain(n, (1,), nm), reps)[0])
-        print(f"chain of {n}: rigid {marg['rigid_s'][-1] * 1e6:.0f} us, one flexible "
-              f"{marg['one_flexible_s'][-1] * 1e6:.0f} us", flush=True)
+    marg = {"N": msizes, "rigid_s": [], "one_flexible_s": [],
+            "timing": "min over interleaved rounds of 10-call means (compiled first)"}
+    models = [(kind, n, chain(n, ()) if kind == "rigid_s" else chain(n, (1,), nm))
+              for n in msizes for kind in ("rigid_s", "one_flexible_s")]
+    calls = [timed_call(m) for _, _, m in models]
+    best = interleaved(calls, reps * 3)
+    for (kind, n, _), t in zip(models, best):
+        marg[kind].append(t)
+    for i, n in enumerate(msizes):
+        print(f"chain of {n}: rigid {marg['rigid_s'][i] * 1e6:.0f} us, one flexible "
+              f"{marg['one_flexible_s'][i] * 1e6:.0f} us", flush=True)
     dn = msizes[-1] - msizes[0]
     marg["per_rigid_body_rigid_scene_s"] = (marg["rigid_s"][-1] - marg["rigid_s"][0]) / dn
     marg["per_rigid_body_flexible_scene_s"] = (marg["one_flexible_s"][-1] - marg["one_flexible_s"][0]) / dn
