@@ -42,15 +42,7 @@ def down(topo, step, xs, root):
     ``xs`` (pytree of ``[L, W, ...]``). Returns the ``out`` of every step, ``[L, W, ...]``."""
     L, W, S = topo.L, topo.W, topo.S
     if not topo.chunked:
-        pw, _ = _lanes(topo)
-
-        def body(carry, inp):
-            x, pw_l = inp
-            yp = tree_map(lambda c, r: jnp.concatenate([c, r[None]], 0)[pw_l], carry, root)
-            return step(yp, x)
-
-        init = tree_map(lambda r: jnp.broadcast_to(r, (W,) + r.shape), root)
-        return jax.lax.scan(body, init, (xs, pw))[1]
+        return _down_lanes(topo, step, ((0, L),), (xs,), (root,))[0]
 
     pg = topo.parent.reshape(L, W)
 
@@ -70,19 +62,7 @@ def up(topo, step, xs, zero):
     step's slice of ``xs``; a root's contribution is dropped. Returns the ``out`` of every step."""
     L, W, S = topo.L, topo.W, topo.S
     if not topo.chunked:
-        pw, hp = _lanes(topo)
-
-        def to_parents(c, hp_l, pw_l):
-            c = jnp.where(hp_l.reshape((W,) + (1,) * (c.ndim - 1)), c, 0.0)
-            return jnp.zeros((W + 1,) + c.shape[1:], c.dtype).at[pw_l].add(c)[:W]
-
-        def body(acc, inp):
-            x, pw_l, hp_l = inp
-            c, out = step(acc, x)
-            return tree_map(lambda c: to_parents(c, hp_l, pw_l), c), out
-
-        init = tree_map(lambda z: jnp.broadcast_to(z, (W,) + z.shape), zero)
-        return jax.lax.scan(body, init, (xs, pw, hp), reverse=True)[1]
+        return _up_lanes(topo, step, ((0, L),), (xs,), (zero,))[0]
 
     pg = topo.parent.reshape(L, W)
 
@@ -95,44 +75,35 @@ def up(topo, step, xs, zero):
     return jax.lax.scan(body_chunked, init, (xs, pg, jnp.arange(L)), reverse=True)[1]
 
 
-def _scan(body, carry, xs, r, reverse=False):
-    """``lax.scan`` over a run's steps; a one-step run (whose carry may change width: its
-    parents' width differs from its own) is the step itself."""
-    if r.l1 - r.l0 > 1:
+def _scan(body, carry, xs, n, reverse=False):
+    """``lax.scan`` over ``n`` steps; a one-step segment (a run whose carry may change width:
+    its parents' width differs from its own) is the step itself."""
+    if n > 1:
         return jax.lax.scan(body, carry, xs, reverse=reverse)
     carry, out = body(carry, tree_map(lambda x: x[0], xs))
     return carry, tree_map(lambda o: o[None], out)
 
 
-def down_runs(topo, step, xs, roots):
-    """:func:`down` over per-run inputs: ``xs`` and ``roots`` one entry per run of
-    ``topo.runs`` (``roots``: the value of a missing parent at that run's parent width).
-    Returns the ``out`` of every run's steps, per run."""
-    if topo.chunked:
-        return (down(topo, step, xs[0], roots[0]),)
+def _down_lanes(topo, step, segments, xs, roots):
+    """Root-to-leaf over consecutive segments ``(l0, l1)`` of the steps (one carry of a step's
+    lanes, handed from segment to segment), ``xs`` and ``roots`` one entry per segment."""
     pw, _ = _lanes(topo)
-    W = topo.W
     outs, carry = [], None
-
-    for r, x, root in zip(topo.runs, xs, roots):
+    for (l0, l1), x, root in zip(segments, xs, roots):
         def body(carry, inp, root=root):
             x, pw_l = inp
             yp = tree_map(lambda c, rt: jnp.concatenate([c, rt[None]], 0)[pw_l], carry, root)
             return step(yp, x)
 
         if carry is None:
-            carry = tree_map(lambda rt: jnp.broadcast_to(rt, (W,) + rt.shape), root)
-        carry, out = _scan(body, carry, (x, pw[r.l0:r.l1]), r)
+            carry = tree_map(lambda rt: jnp.broadcast_to(rt, (topo.W,) + rt.shape), root)
+        carry, out = _scan(body, carry, (x, pw[l0:l1]), l1 - l0)
         outs.append(out)
     return tuple(outs)
 
 
-def up_runs(topo, step, xs, zeros):
-    """:func:`up` over per-run inputs: ``xs`` and ``zeros`` (a childless body's accumulator at
-    that run's width) one entry per run of ``topo.runs``. Returns the ``out`` of every run's
-    steps, per run."""
-    if topo.chunked:
-        return (up(topo, step, xs[0], zeros[0]),)
+def _up_lanes(topo, step, segments, xs, zeros):
+    """Leaf-to-root over consecutive segments (:func:`_down_lanes`), last segment first."""
     pw, hp = _lanes(topo)
     W = topo.W
 
@@ -145,10 +116,28 @@ def up_runs(topo, step, xs, zeros):
         c, out = step(acc, x)
         return tree_map(lambda c: to_parents(c, hp_l, pw_l), c), out
 
-    outs, carry = [None] * len(topo.runs), None
-    for i in reversed(range(len(topo.runs))):
-        r = topo.runs[i]
+    outs, carry = [None] * len(segments), None
+    for i in reversed(range(len(segments))):
+        l0, l1 = segments[i]
         if carry is None:
             carry = tree_map(lambda z: jnp.broadcast_to(z, (W,) + z.shape), zeros[i])
-        carry, outs[i] = _scan(body, carry, (xs[i], pw[r.l0:r.l1], hp[r.l0:r.l1]), r, reverse=True)
+        carry, outs[i] = _scan(body, carry, (xs[i], pw[l0:l1], hp[l0:l1]), l1 - l0, reverse=True)
     return tuple(outs)
+
+
+def down_runs(topo, step, xs, roots):
+    """:func:`down` over per-run inputs: ``xs`` and ``roots`` one entry per run of
+    ``topo.runs`` (``roots``: the value of a missing parent at that run's parent width).
+    Returns the ``out`` of every run's steps, per run."""
+    if topo.chunked:
+        return (down(topo, step, xs[0], roots[0]),)
+    return _down_lanes(topo, step, tuple((r.l0, r.l1) for r in topo.runs), xs, roots)
+
+
+def up_runs(topo, step, xs, zeros):
+    """:func:`up` over per-run inputs: ``xs`` and ``zeros`` (a childless body's accumulator at
+    that run's width) one entry per run of ``topo.runs``. Returns the ``out`` of every run's
+    steps, per run."""
+    if topo.chunked:
+        return (up(topo, step, xs[0], zeros[0]),)
+    return _up_lanes(topo, step, tuple((r.l0, r.l1) for r in topo.runs), xs, zeros)
