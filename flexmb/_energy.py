@@ -294,8 +294,10 @@ def joint_generalized_forces(model: Model, coords, effort_slots):
     dP = jax.vmap(jax.grad(lambda s, q, qu: spring_potential(model, s, q, qu), argnums=1))(
         idx, coords.q[:, :NDOF], coords.quat)
     Q = -dP - model.damping * coords.qd[:, :NDOF]
-    if topo.n_modes:  # Rayleigh dissipation 1/2 deltadot^T C deltadot
-        Qd = -jnp.einsum("sij,sj->si", model.modal_damping, coords.qd[:, NDOF:])
+    if topo.n_modes:  # Rayleigh dissipation 1/2 deltadot^T C deltadot (flexible bodies only)
+        fs, rs = np.nonzero(topo.flex_slot)[0], np.nonzero(~topo.flex_slot)[0]
+        Qd = -jnp.einsum("sij,sj->si", model.modal_damping[fs], coords.qd[fs, NDOF:])
+        Qd = interleave([jnp.zeros((len(rs), topo.n_modes), Q.dtype), Qd], [rs, fs])
         Q = jnp.concatenate([Q, Qd], -1)
     Q = Q + effort_slots
     return jnp.where(jnp.asarray(topo.free), Q, 0.0)

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _runs, _sweeps
-from ._linalg import embed_block, mm, mtv, mv
+from ._linalg import embed_block, interleave, mm, mtv, mv
 from ._model import Model, State
 from ._rotation import axis_rotation, chart_of, expm2, inverse3, quat_to_matrix, rotvec_to_matrix, skew
 
@@ -101,6 +101,12 @@ def relative_transform(model: Model, s, qj, quat, delta_p=None):
     return d, mm(R_J, R_rel)
 
 
+def _flexible_parent(topo):
+    """Slots whose parent is a flexible body ``[S]``."""
+    has = topo.parent < topo.S
+    return has & topo.flex_slot[np.where(has, topo.parent, 0)]
+
+
 def parent_modes(topo, qj):
     """Each slot's parent's modal coordinates ``[S, n]`` (zeros for roots)."""
     m = qj[:, 6:]
@@ -144,7 +150,14 @@ def poses(model: Model, qj, quat):
     dtype = qj.dtype
 
     rel = jax.vmap(lambda s, q, qu, dp: relative_transform(model, s, q, qu, dp))
-    d, Rrel = rel(jnp.arange(topo.S), qj, quat, parent_modes(topo, qj))
+    if not topo.n_modes:
+        d, Rrel = rel(jnp.arange(topo.S), qj, quat, None)
+    else:  # only a flexible parent moves and turns the joint frame (static slot lists)
+        fp = np.nonzero(_flexible_parent(topo))[0]
+        rp = np.setdiff1d(np.arange(topo.S), fp)
+        d_f, R_f = rel(fp, qj[fp], quat[fp], parent_modes(topo, qj)[fp])
+        d_r, R_r = jax.vmap(lambda s, q, qu: relative_transform(model, s, q, qu))(rp, qj[rp], quat[rp])
+        d, Rrel = interleave([d_r, d_f], [rp, fp]), interleave([R_r, R_f], [rp, fp])
 
     def step(yp, x):
         (Tp, Dp), (d_l, R_l) = yp, x
