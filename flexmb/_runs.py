@@ -13,7 +13,7 @@ The steps ``0 .. L-1`` are cut into runs of consecutive steps with the same bloc
 (6 when every body of the step is rigid, ``n`` otherwise) and the same parent width ``wp``
 (the previous step's ``w``). Each run is one ``lax.scan`` (:mod:`flexmb._sweeps`) over its
 own arrays ``[S_r, w, wp]``; a sweep's carry changes width at a run boundary, where it is the
-parents' width by construction. A rigid chain carrying one flexible body is four runs: the
+parents' width by construction. A rigid chain carrying one flexible body is (at most) four runs: the
 rigid bodies above it, the flexible body, its rigid child (6 rows, ``n`` parent columns) and the
 rest. Steps mixing rigid and flexible bodies stay ``n`` wide. A run boundary costs kernels,
 so stretches of fewer than :data:`MIN_NARROW` all-rigid steps stay wide, and each run is a
