@@ -239,13 +239,6 @@ def _back_step(RE_l, UD_l, P_l, Rn_l, Z_l, Ra_l, sc):
     return (bhat, w), mm(transpose(Rn_l), f if Ra_l is None else f - mm(P_l, Ra_l))
 
 
-def _rhs_runs(topo, X):
-    """Full right-hand sides ``[S, n, k]`` (or ``None``) as per-run level arrays ``[., W, w, k]``."""
-    if X is None:
-        return (None,) * len(topo.runs)
-    return _runs.levels(topo, _runs.split(topo, X, "w", None))
-
-
 def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
     """Leaf-to-root factorisation (module docstring): ``Mhat_j``, ``D_j^{-1}``, ``P_j`` step by
     step, each body's ``R^n^T P R^n`` folded into its parent's ``K``; every run of steps works
@@ -270,7 +263,8 @@ def _factor(topo, Mt, RE, Rn, Z=None, Ra=None):
     used = _runs.split(topo, jnp.asarray(topo.free_columns[1], dtype), "f")
     k = Z.shape[-1] if rhs else 0
     zeros = tuple((jnp.zeros((r.w, r.w), dtype), jnp.zeros((r.w, k), dtype)) for r in topo.runs)
-    xs = tuple(zip(lv(Mt), lv(RE), lv(used), lv(Rn), _rhs_runs(topo, Z), _rhs_runs(topo, Ra)))
+    rhs_runs = lambda X: _runs.split_levels(topo, X, "w", None)  # noqa: E731
+    xs = tuple(zip(lv(Mt), lv(RE), lv(used), lv(Rn), rhs_runs(Z), rhs_runs(Ra)))
     return _sweeps.up_runs(topo, step, xs, zeros)
 
 
@@ -283,7 +277,7 @@ def _sweep(topo, facs, RE, Rn, Z, Ra, bw=None):
     k = Z.shape[-1]
     dtype = Z.dtype
     lv = lambda a: _runs.levels(topo, a)  # noqa: E731
-    Zs, Ras = _rhs_runs(topo, Z), _rhs_runs(topo, Ra)
+    Zs, Ras = _runs.split_levels(topo, Z, "w", None), _runs.split_levels(topo, Ra, "w", None)
 
     def back(sc, x):
         bw, up = _back_step(*x, sc)
@@ -304,8 +298,7 @@ def _sweep(topo, facs, RE, Rn, Z, Ra, bw=None):
     xs = tuple((RE_r, f.UD, f.Dinv, Rn_r, Ra_r, b[1])
                for RE_r, f, Rn_r, Ra_r, b in zip(lv(RE), facs, lv(Rn), Ras, bw))
     ua = _sweeps.down_runs(topo, fwd, xs, tuple(jnp.zeros((r.wp, k), dtype) for r in topo.runs))
-    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-    return (tuple(flat(u) for u, _ in ua), tuple(flat(a) for _, a in ua), tuple(flat(b[0]) for b in bw))
+    return (_runs.flat(u for u, _ in ua), _runs.flat(a for _, a in ua), _runs.flat(b[0] for b in bw))
 
 
 def _reactions(model, T, G, lam):
@@ -486,9 +479,9 @@ def apply_J_T(topo, Rn, R, w):
         z = x[1] + acc
         return mtv(x[0], z), z
 
-    xs = tuple(zip(_runs.levels(topo, Rn), _runs.levels(topo, _runs.split(topo, w, "w"))))
+    xs = tuple(zip(_runs.levels(topo, Rn), _runs.split_levels(topo, w, "w")))
     z = _sweeps.up_runs(topo, back, xs, tuple(jnp.zeros(r.w, w.dtype) for r in topo.runs))
-    return _runs.mtv(topo, R, _runs.join(topo, tuple(x.reshape(-1, x.shape[-1]) for x in z), n))
+    return _runs.mtv(topo, R, _runs.join(topo, _runs.flat(z), n))
 
 
 def _inverse_tau(model: Model, state: State, udot, t, loads):

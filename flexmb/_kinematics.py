@@ -101,12 +101,6 @@ def relative_transform(model: Model, s, qj, quat, delta_p=None):
     return d, mm(R_J, R_rel)
 
 
-def _flexible_parent(topo):
-    """Slots whose parent is a flexible body ``[S]``."""
-    has = topo.parent < topo.S
-    return has & topo.flex_slot[np.where(has, topo.parent, 0)]
-
-
 def parent_modes(topo, qj):
     """Each slot's parent's modal coordinates ``[S, n]`` (zeros for roots)."""
     m = qj[:, 6:]
@@ -153,9 +147,9 @@ def poses(model: Model, qj, quat):
     if not topo.n_modes:
         d, Rrel = rel(jnp.arange(topo.S), qj, quat, None)
     else:  # only a flexible parent moves and turns the joint frame (static slot lists)
-        fp = np.nonzero(_flexible_parent(topo))[0]
+        fp = np.nonzero(topo.parent_flexible)[0]
         rp = np.setdiff1d(np.arange(topo.S), fp)
-        d_f, R_f = rel(fp, qj[fp], quat[fp], parent_modes(topo, qj)[fp])
+        d_f, R_f = rel(fp, qj[fp], quat[fp], qj[topo.parent[fp], 6:])  # every fp has a parent
         d_r, R_r = jax.vmap(lambda s, q, qu: relative_transform(model, s, q, qu))(rp, qj[rp], quat[rp])
         d, Rrel = interleave([d_r, d_f], [rp, fp]), interleave([R_r, R_f], [rp, fp])
 
@@ -178,10 +172,9 @@ def linear_sweep(topo, B, x):
         y = mv(xs[0], yp) + xs[1]
         return y, y
 
-    xs = tuple(zip(_runs.levels(topo, B), _runs.levels(topo, _runs.split(topo, x, "w"))))
+    xs = tuple(zip(_runs.levels(topo, B), _runs.split_levels(topo, x, "w")))
     roots = tuple(jnp.zeros(r.wp, x.dtype) for r in topo.runs)
-    ys = _sweeps.down_runs(topo, step, xs, roots)
-    return _runs.join(topo, tuple(y.reshape(-1, y.shape[-1]) for y in ys), n)
+    return _runs.join(topo, _runs.flat(_sweeps.down_runs(topo, step, xs, roots)), n)
 
 
 def _sequence_rates(A_r, eta, etad):
@@ -309,7 +302,7 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
 
     b_f = jax.vmap(second)(fs, T[fs], Tp[fs], Dp[fs], dp[fs], c.q[fs], c.quat[fs], vp[fs], c.qd[fs])
     b6 = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], vp[rs, :6])[3]
-    b = jnp.concatenate([embed_block(b6, nd), b_f])[np.argsort(np.concatenate([rs, fs]))]
+    b = interleave([embed_block(b6, nd), b_f], [rs, fs])
     a = linear_sweep(topo, Rn, b)
     return Kinematics(T, D, Tp, Dp, Rn, R, G, v, a, c)
 

@@ -486,7 +486,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     flex_slot = np.zeros(S, bool)  # the slot's body is flexible
     flex_slot[[slot_of[b] for b in flex]] = True
     # the slot's coordinate map involves modal coordinates (its body's or its parent's)
-    modal_path = flex_slot | np.where(parent < S, flex_slot[np.minimum(parent, S - 1)], False)
+    parent_flexible = np.where(parent < S, flex_slot[np.minimum(parent, S - 1)], False)
+    modal_path = flex_slot | parent_flexible
     constrained = mask[:, None] & ~free  # locked or prescribed coordinates carry multipliers
     constrained[:, NDOF:] = False  # padded modes are neither free nor constrained: inert
     # each slot's free coordinates as columns (the elimination's free basis, padded to the most)
@@ -513,7 +514,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
         point_slot=np.array(point_slot, int), joint_slot=np.array(slot_of_joint, int),
         rotation_kind=("quat" if is_quat[mask].all() else "seq" if not is_quat[mask].any() else "mixed"),
         euler_joints=tuple((s, joint_names[body_of_slot[s]]) for s in np.nonzero(is_euler3)[0]),
-        rigid_terms=rigid_terms, flex_slot=flex_slot, modal_path=modal_path, chunked=chunked,
+        rigid_terms=rigid_terms, flex_slot=flex_slot, parent_flexible=parent_flexible,
+        modal_path=modal_path, chunked=chunked,
         **cut_static,
     )
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731

@@ -146,6 +146,16 @@ def levels(topo, parts):
                  for r, p in zip(topo.runs, parts))
 
 
+def split_levels(topo, x, *spec):
+    """:func:`split` then :func:`levels`; ``None`` for every run if ``x`` is ``None``."""
+    return (None,) * len(topo.runs) if x is None else levels(topo, split(topo, x, *spec))
+
+
+def flat(parts):
+    """Per-run ``[l1 - l0, W, ...]`` sweep outputs back as ``[S_r, ...]`` (inverse of :func:`levels`)."""
+    return tuple(p.reshape((-1,) + p.shape[2:]) for p in parts)
+
+
 def assemble(topo, groups, *spec, fill=0.0):
     """Per-run arrays from per-kind results: ``groups`` is ``[(slots, blocks), ...]``, static
     slot lists covering every slot once with their blocks ``[len(slots), ...]``; each block is
