@@ -57,9 +57,10 @@ import numpy as np
 from . import _runs, _sweeps
 from ._batching import chunk_size, chunked
 from ._energy import joint_generalized_forces, slot_energy_terms, spring_energy
-from ._linalg import mm, mtv, spd_inverse, transpose
+from ._linalg import mm, mtv, put, spd_inverse, transpose
 from ._kinematics import Kinematics, joint_coordinates, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
+from ._xla import single_kernel
 
 
 class Loads(eqx.Module):
@@ -103,8 +104,15 @@ class Dynamics(eqx.Module):
                 for s, k, _, j, c in model.topo.prescribed}
 
 
-def _parent_index(topo):
-    return np.where(topo.parent < topo.S, topo.parent, topo.S)
+def _column_of_free(topo) -> np.ndarray:
+    """``[S, n]``: for each column of a slot's coordinates, its index among that slot's free
+    coordinates (``topo.free_columns``), or the number of those columns (a zero row) if it is
+    not free; the inverse of ``free_columns``, so that scattering back is a gather."""
+    idx, valid = topo.free_columns
+    out = np.full((topo.S, topo.ndof), idx.shape[1], int)
+    s, k = np.nonzero(valid)
+    out[s, idx[s, k]] = k
+    return out
 
 
 def apply_J_inv_T(topo, G, Rn, w):
@@ -112,8 +120,7 @@ def apply_J_inv_T(topo, G, Rn, w):
     ``H_c^T w_c = -R^n_c^T (G_c^T w_c)``: two matrix-vector products per body, ``H`` never formed."""
     own = _runs.mtv(topo, G, w)
     up = -_runs.mtv(topo, Rn, own)
-    acc = jnp.zeros((topo.S + 1, w.shape[-1]), w.dtype).at[_parent_index(topo)].add(up)
-    return own + acc[:-1]
+    return own + _sweeps.sum_children(up, topo.parent, topo.S)
 
 
 def external_qt_forces(model: Model, kin: Kinematics, loads: Loads | None):
@@ -134,14 +141,14 @@ def external_qt_forces(model: Model, kin: Kinematics, loads: Loads | None):
             parts = [f, jnp.cross(r, fb), jnp.einsum("pin,pi->pn", model.point_modes, fb)]
         else:
             parts = [f, jnp.cross(model.points, fb)]
-        Qt = Qt.at[s].add(jnp.concatenate(parts, -1))
+        Qt = Qt + _sweeps.sum_children(jnp.concatenate(parts, -1), s, topo.S)
     if loads.body_torque is not None:
         tau = jnp.asarray(loads.body_torque, dtype)
         if tau.shape != (topo.n_bodies, 3):
             raise SceneError(f"loads: field 'body_torque' must have shape ({topo.n_bodies}, 3), got {tau.shape}")
         s = topo.slot_of_body
         tb = jnp.einsum("bji,bj->bi", kin.T[s], tau)
-        Qt = Qt.at[s, 3:6].add(tb)
+        Qt = Qt + put(jnp.zeros_like(Qt), (s[:, None], np.arange(3, 6)), tb)
     return Qt
 
 
@@ -155,7 +162,7 @@ def _effort_slots(model: Model, loads: Loads | None, dtype):
         raise SceneError(f"loads: field 'effort' must have shape ({topo.nv},), got {eff.shape}")
     src = topo.v_source
     if topo.nv:
-        e = e.at[src[:, 0], src[:, 1]].set(eff)
+        e = put(e, (src[:, 0], src[:, 1]), eff)
     return e, eff
 
 
@@ -329,7 +336,8 @@ def _tree_solve(topo, tm, Z, a_c, fac=None):
                 for Rr, f, a, b in zip(R, fac, qtdd, bhat))
     idx, valid = topo.free_columns
     u = _runs.join(topo, u, idx.shape[1], None)
-    qdd = jnp.zeros_like(Z).at[np.arange(topo.S)[:, None], idx].add(jnp.asarray(valid, Z.dtype)[..., None] * u)
+    qdd = jnp.take_along_axis(jnp.concatenate([u, jnp.zeros_like(u[:, :1])], 1),
+                              jnp.asarray(_column_of_free(topo))[..., None], 1)
     if a_c is not None:
         qdd = qdd + a_c
     return qdd, _runs.join(topo, qtdd, n, None), m * _runs.join(topo, res, n, None), fac
@@ -390,7 +398,7 @@ def _free_part(topo, x):
 def _with_free(topo, x, free):
     """``x`` [S, n] with the free coordinates' entries set to ``free`` (inverse of :func:`_free_part`)."""
     src = topo.v_source
-    return x.at[src[:, 0], src[:, 1]].set(free) if topo.nv else x
+    return put(x, (src[:, 0], src[:, 1]), free) if topo.nv else x
 
 
 def _tree_primal(args):
@@ -440,15 +448,34 @@ def _tree_dynamics_jvp(primals, tangents):
     return out, (_free_part(topo, dqdd[..., 0]), m * dtau + dlam[..., 0], dG, dT)
 
 
-@eqx.filter_jit
 def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
                      gimbal_tol: float = 1e-6) -> Dynamics:
     """Order-N forward dynamics: accelerations of the free coordinates and joint reactions
     (cut joints included: their multipliers by Eq. 29, see :mod:`flexmb._loops`).
 
     Differentiable in every input; without cut joints its derivatives come from the implicit
-    function theorem (:func:`_tree_dynamics_jvp`), forward and reverse mode."""
+    function theorem (:func:`_tree_dynamics_jvp`), forward and reverse mode. On the CPU a call
+    is one XLA kernel where the scene allows it (:func:`flexmb._xla.single_kernel`)."""
     model.check_state(state)
+    if _traced(state, t, loads):  # inside the caller's trace: a model it closes over stays constant
+        return _forward_dynamics(model, state, t, loads, gimbal_tol)
+    return _forward_dynamics_jit(model, state, t, loads, gimbal_tol)
+
+
+def _traced(*args) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args))
+
+
+def _rigid(model, *args) -> bool:
+    """Rigid scenes only. Warm single calls, 2-core CPU, least of 15 interleaved rounds, one
+    kernel vs as it is: a rigid 16-link chain 52 vs 109 us, but one clamped beam with 2 (8)
+    modes 253 vs 135 (189 vs 163) us and a 16-link chain with one beam 333 vs 299 us: the
+    flexible terms compile worse in XLA's whole-loop emitter (not analysed further)."""
+    return model.topo.n_modes == 0
+
+
+@single_kernel(when=_rigid)
+def _forward_dynamics(model: Model, state: State, t, loads, gimbal_tol) -> Dynamics:
     topo = model.topo
     coords = joint_coordinates(model, state, t)
     dtype = coords.q.dtype
@@ -468,6 +495,9 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
     _, eff = _effort_slots(model, loads, dtype)
     sb = topo.slot_of_body
     return Dynamics(udot, qdd[sb], lam[sb], f, tau, eff, cut_f, cut_t)
+
+
+_forward_dynamics_jit = eqx.filter_jit(_forward_dynamics)
 
 
 def apply_J_T(topo, Rn, R, w):

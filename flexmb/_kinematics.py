@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _runs, _sweeps
-from ._linalg import embed_block, interleave, mm, mtv, mv
+from ._linalg import embed_block, interleave, mm, mtv, mv, put
 from ._model import Model, State
 from ._rotation import axis_rotation, chart_of, expm2, inverse3, quat_to_matrix, rotvec_to_matrix, skew
 
@@ -57,12 +57,16 @@ def joint_coordinates(model: Model, state: State, t=0.0) -> JointCoordinates:
     qj = jnp.where(topo.is_quat[:, None] & rot_cols, 0.0, qj)
     qddp = jnp.zeros_like(qj)
     t = jnp.asarray(t, dtype)
-    for s, k, fn, _, _ in topo.prescribed:
-        val = lambda tt, fn=fn: jnp.asarray(fn(tt), dtype)  # noqa: E731
-        rate = lambda tt, val=val: jax.jvp(val, (tt,), (jnp.ones_like(tt),))[1]  # noqa: E731
-        v, r = jax.jvp(val, (t,), (jnp.ones_like(t),))
-        acc = jax.jvp(rate, (t,), (jnp.ones_like(t),))[1]
-        qj, qdj, qddp = qj.at[s, k].set(v), qdj.at[s, k].set(r), qddp.at[s, k].set(acc)
+    if topo.prescribed:
+        vals = []
+        for s, k, fn, _, _ in topo.prescribed:
+            val = lambda tt, fn=fn: jnp.asarray(fn(tt), dtype)  # noqa: E731
+            rate = lambda tt, val=val: jax.jvp(val, (tt,), (jnp.ones_like(tt),))[1]  # noqa: E731
+            v, r = jax.jvp(val, (t,), (jnp.ones_like(t),))
+            vals.append((v, r, jax.jvp(rate, (t,), (jnp.ones_like(t),))[1]))
+        idx = (np.array([p[0] for p in topo.prescribed]), np.array([p[1] for p in topo.prescribed]))
+        v, r, acc = (jnp.stack([jnp.reshape(x[i], ()) for x in vals]) for i in range(3))
+        qj, qdj, qddp = put(qj, idx, v), put(qdj, idx, r), put(qddp, idx, acc)
     return JointCoordinates(qj, qdj, qddp, quat)
 
 
@@ -284,10 +288,11 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
     Rn_f = jnp.where(root[fs, None, None], 0.0, Rn_f)
     Rn6 = jnp.where(root[rs, None, None], 0.0, Rn6)
     # R = blockdiag(P, J_r, U) with P orthogonal: its inverse block by block
-    G_f = jnp.zeros_like(R_f)
-    G_f = G_f.at[:, :3, :3].set(jnp.swapaxes(R_f[:, :3, :3], -1, -2))
-    G_f = G_f.at[:, 3:6, 3:6].set(jax.vmap(inverse3)(R_f[:, 3:6, 3:6]))
-    G_f = G_f.at[:, 6:, 6:].set(jnp.eye(nd - 6, dtype=dtype))
+    z3 = jnp.zeros_like(R_f[:, :3, :3])
+    G_f = jnp.concatenate([
+        jnp.concatenate([jnp.swapaxes(R_f[:, :3, :3], -1, -2), z3], -1),
+        jnp.concatenate([z3, jax.vmap(inverse3)(R_f[:, 3:6, 3:6])], -1)], -2)
+    G_f = embed_block(G_f, nd, 1.0)
     Rn = _runs.assemble(topo, [(fs, Rn_f), (rs, Rn6)], "w", "wp")
     R = _runs.assemble(topo, [(fs, R_f), (rs, R6)], "w", "w", fill=1.0)
     G = _runs.assemble(topo, [(fs, G_f), (rs, G6)], "w", "w", fill=1.0)
@@ -337,10 +342,10 @@ def position_derivative(model: Model, state: State):
     scalar_q = [i for (key, (i, n)) in topo.q_index.items() if n == 1]
     scalar_v = [topo.v_index[key][0] for (key, (i, n)) in topo.q_index.items() if n == 1]
     if scalar_q:
-        qdot = qdot.at[np.array(scalar_q)].set(state.u[np.array(scalar_v)])
+        qdot = put(qdot, (np.array(scalar_q),), state.u[np.array(scalar_v)])
     quats = [(i, topo.v_index[key][0]) for (key, (i, n)) in topo.q_index.items() if n == 4]
     if quats:
         qi = np.array([i for i, _ in quats])[:, None] + np.arange(4)
         vi = np.array([v for _, v in quats])[:, None] + np.arange(3)
-        qdot = qdot.at[qi].set(quat_rate(state.q[qi], state.u[vi]))
+        qdot = put(qdot, (qi,), quat_rate(state.q[qi], state.u[vi]))
     return qdot

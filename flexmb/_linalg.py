@@ -41,8 +41,24 @@ def embed_block(x, n, diag=0.0):
     k, m = x.shape[0], x.shape[1]
     if x.ndim == 2:
         return jnp.concatenate([x, jnp.zeros((k, n - m), x.dtype)], -1)
-    rest = diag * jnp.eye(n, dtype=x.dtype).at[:m, :m].set(0.0)
-    return jnp.zeros((k, n, n), x.dtype).at[:, :m, :m].set(x) + rest
+    rest = diag * np.diag((np.arange(n) >= m).astype(float))
+    return jnp.pad(x, ((0, 0), (0, n - m), (0, n - m))) + jnp.asarray(rest, x.dtype)
+
+
+def put(x, index, values):
+    """``x.at[index].set(values)`` as a gather, for a static ``index`` (a tuple of integer
+    arrays over the leading axes of ``x``, broadcast together, no repeats): the result reads
+    each entry from ``x`` or from ``values``. XLA:CPU compiles a gather into the surrounding
+    kernel, a scatter never (:func:`flexmb._xla.single_kernel`)."""
+    index = tuple(np.broadcast_arrays(*(np.asarray(i) for i in index)))
+    k = len(index)
+    lead, rest = x.shape[:k], x.shape[k:]
+    n = int(np.prod(lead))
+    pos = np.ravel_multi_index(index, lead).ravel()
+    table = np.arange(n)
+    table[pos] = n + np.arange(pos.size)
+    vals = jnp.broadcast_to(jnp.asarray(values, x.dtype), index[0].shape + rest).reshape((-1,) + rest)
+    return jnp.concatenate([x.reshape((n,) + rest), vals])[table].reshape(x.shape)
 
 
 def interleave(parts, indices):
@@ -57,9 +73,9 @@ CHOLESKY_FROM = 10
 
 @jax.custom_jvp
 def spd_inverse(A):
-    """Inverse of a batch of small symmetric positive definite matrices by unrolled
-    Gauss-Jordan elimination (no pivoting is needed for SPD). Plain elementwise ops that XLA
-    fuses, instead of a LAPACK call per scan step. From ``CHOLESKY_FROM`` rows on (flexible
+    """Inverse of a batch of small symmetric positive definite matrices in closed form
+    (adjugates up to 3x3, block Schur complements above: no pivoting is needed for SPD).
+    Plain elementwise ops that XLA fuses, instead of a LAPACK call per scan step. From ``CHOLESKY_FROM`` rows on (flexible
     bodies' blocks) LAPACK's Cholesky measured faster than the unrolled elimination and is
     used instead (a 16-body chain with two 8-mode beams, 14x14 blocks: 1.43 -> 0.98 ms).
 
@@ -69,12 +85,32 @@ def spd_inverse(A):
     eye = jnp.eye(n, dtype=A.dtype)
     if n >= CHOLESKY_FROM:
         return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A), jnp.broadcast_to(eye, A.shape))
-    M = jnp.concatenate([A, jnp.broadcast_to(eye, A.shape)], -1)
-    rows = jnp.arange(n)[:, None]
-    for k in range(n):
-        piv = M[..., k:k + 1, :] / M[..., k:k + 1, k:k + 1]
-        M = jnp.where(rows == k, piv, M - M[..., :, k:k + 1] * piv)
-    return M[..., n:]
+    return _block_inverse(A)
+
+
+def _block_inverse(A):
+    """Inverse of small SPD blocks in closed form: adjugates up to 3x3, and above by the
+    2x2 block (Schur complement) formula on a leading block of at most 3 rows."""
+    n = A.shape[-1]
+    if n == 1:
+        return 1.0 / A
+    if n == 2:
+        a, b, c, d = A[..., 0, 0], A[..., 0, 1], A[..., 1, 0], A[..., 1, 1]
+        det = a * d - b * c
+        return jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-c, a], -1)], -2) / det[..., None, None]
+    if n == 3:
+        c0, c1, c2 = A[..., :, 0], A[..., :, 1], A[..., :, 2]
+        r = jnp.stack([jnp.cross(c1, c2), jnp.cross(c2, c0), jnp.cross(c0, c1)], -2)
+        return r / jnp.sum(c0 * r[..., 0, :], -1)[..., None, None]
+    k = min(3, n // 2)
+    a, b, d = A[..., :k, :k], A[..., :k, k:], A[..., k:, k:]
+    ai = _block_inverse(a)
+    aib = mm(ai, b)                                  # a^{-1} b
+    si = _block_inverse(d - mm(transpose(b), aib))   # (d - b^T a^{-1} b)^{-1}
+    top_right = -mm(aib, si)
+    top_left = ai - mm(top_right, transpose(aib))
+    return jnp.concatenate([jnp.concatenate([top_left, top_right], -1),
+                            jnp.concatenate([transpose(top_right), si], -1)], -2)
 
 
 @spd_inverse.defjvp

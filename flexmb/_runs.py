@@ -119,10 +119,9 @@ def resize(x, sizes, fill=0.0):
     keep = x.shape[x.ndim - len(sizes):]
     if keep == sizes:
         return x
-    out = jnp.zeros(lead + sizes, x.dtype).at[(...,) + tuple(slice(0, k) for k in keep)].set(x)
+    out = jnp.pad(x, [(0, 0)] * len(lead) + [(0, s - k) for k, s in zip(keep, sizes)])
     if fill and len(sizes) == 2 and sizes[0] == sizes[1] and keep[0] == keep[1]:
-        d = np.arange(keep[0], sizes[0])
-        out = out.at[..., d, d].set(fill)
+        out = out + jnp.asarray(fill * np.diag((np.arange(sizes[0]) >= keep[0]).astype(float)), x.dtype)
     return out
 
 

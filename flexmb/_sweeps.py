@@ -29,6 +29,45 @@ import numpy as np
 tree_map = jax.tree_util.tree_map
 
 
+#: Child sums are gathers (each parent reads its children's rows, padded to the most children
+#: any parent has) while that padding stays cheap, scatter-adds beyond. XLA:CPU compiles a
+#: small loop, or a whole small call, as one kernel only if it holds no scatter.
+MAX_GATHER_CHILDREN = 16
+
+
+def children_table(parent, n_parents: int) -> np.ndarray | None:
+    """``[n_parents, C]`` indices of each parent's children (``parent[c] == p``; an entry
+    ``>= n_parents`` in ``parent`` means none), padded with ``len(parent)``; None where the
+    padding would not pay (:data:`MAX_GATHER_CHILDREN`)."""
+    parent = np.asarray(parent)
+    n = len(parent)
+    has = parent < n_parents
+    counts = np.bincount(parent[has], minlength=n_parents)
+    C = int(counts.max()) if counts.size else 0
+    if C > MAX_GATHER_CHILDREN and n_parents * C > 8 * n:
+        return None
+    table = np.full((n_parents, max(C, 1)), n, int)
+    fill = np.zeros(n_parents, int)
+    for c in np.flatnonzero(has):
+        p = parent[c]
+        table[p, fill[p]] = c
+        fill[p] += 1
+    return table
+
+
+def sum_children(x, parent, n_parents: int, table=None):
+    """``acc[p] = sum_{c: parent[c] = p} x[c]`` for ``x`` ``[n, ...]``, ``[n_parents, ...]``;
+    children whose ``parent`` is ``>= n_parents`` are dropped. A gather over
+    :func:`children_table` where it pays (``table``: a precomputed one), else a scatter-add."""
+    if table is None:
+        table = children_table(parent, n_parents)
+    if table is None:
+        idx = np.minimum(np.asarray(parent), n_parents)
+        return jnp.zeros((n_parents + 1,) + x.shape[1:], x.dtype).at[idx].add(x)[:n_parents]
+    xz = jnp.concatenate([x, jnp.zeros((1,) + x.shape[1:], x.dtype)], 0)
+    return xz[table].sum(1)
+
+
 def _lanes(topo):
     """Each slot's parent lane in the previous step (``W``: none), and whether it has a parent."""
     W = topo.W
@@ -63,6 +102,19 @@ def up(topo, step, xs, zero):
     L, W, S = topo.L, topo.W, topo.S
     if not topo.chunked:
         return _up_lanes(topo, step, ((0, L),), (xs,), (zero,))[0]
+
+    table = children_table(topo.parent, S)
+    if table is not None:  # the carry holds every slot's contribution, read by its parent
+        kids = table.reshape(L, W, -1)
+
+        def body_gather(buf, inp):
+            x, kids_l, l = inp
+            acc = tree_map(lambda b, z: z + b[kids_l].sum(1), buf, zero)
+            c, out = step(acc, x)
+            return tree_map(lambda b, v: jax.lax.dynamic_update_slice_in_dim(b, v, l * W, 0), buf, c), out
+
+        init = tree_map(lambda z: jnp.zeros((S + 1,) + z.shape, z.dtype), zero)
+        return jax.lax.scan(body_gather, init, (xs, kids, jnp.arange(L)), reverse=True)[1]
 
     pg = topo.parent.reshape(L, W)
 
@@ -106,22 +158,37 @@ def _up_lanes(topo, step, segments, xs, zeros):
     """Leaf-to-root over consecutive segments (:func:`_down_lanes`), last segment first."""
     pw, hp = _lanes(topo)
     W = topo.W
+    # each step's children lanes per parent lane of the step before (W: none), or None
+    tables = [children_table(np.where(h, p, W), W) for p, h in zip(pw, hp)]
+    if all(t is not None for t in tables):
+        C = max(t.shape[1] for t in tables)
+        kids = np.stack([np.pad(t, ((0, 0), (0, C - t.shape[1])), constant_values=W) for t in tables])
 
-    def to_parents(c, hp_l, pw_l):
-        c = jnp.where(hp_l.reshape((W,) + (1,) * (c.ndim - 1)), c, 0.0)
-        return jnp.zeros((W + 1,) + c.shape[1:], c.dtype).at[pw_l].add(c)[:W]
+        def body(acc, inp):
+            x, kids_l = inp
+            c, out = step(acc, x)
+            return tree_map(lambda c: jnp.concatenate([c, jnp.zeros_like(c[:1])], 0)[kids_l].sum(1), c), out
 
-    def body(acc, inp):
-        x, pw_l, hp_l = inp
-        c, out = step(acc, x)
-        return tree_map(lambda c: to_parents(c, hp_l, pw_l), c), out
+        per_step = kids
+    else:
+        def to_parents(c, hp_l, pw_l):
+            c = jnp.where(hp_l.reshape((W,) + (1,) * (c.ndim - 1)), c, 0.0)
+            return jnp.zeros((W + 1,) + c.shape[1:], c.dtype).at[pw_l].add(c)[:W]
+
+        def body(acc, inp):
+            x, (pw_l, hp_l) = inp
+            c, out = step(acc, x)
+            return tree_map(lambda c: to_parents(c, hp_l, pw_l), c), out
+
+        per_step = (pw, hp)
 
     outs, carry = [None] * len(segments), None
     for i in reversed(range(len(segments))):
         l0, l1 = segments[i]
         if carry is None:
             carry = tree_map(lambda z: jnp.broadcast_to(z, (W,) + z.shape), zeros[i])
-        carry, outs[i] = _scan(body, carry, (xs[i], pw[l0:l1], hp[l0:l1]), l1 - l0, reverse=True)
+        steps = tree_map(lambda a: a[l0:l1], per_step)
+        carry, outs[i] = _scan(body, carry, (xs[i], steps), l1 - l0, reverse=True)
     return tuple(outs)
 
 

@@ -47,6 +47,7 @@ def test_spd_inverse_value_and_derivative_rule(n):
 def env(monkeypatch):
     monkeypatch.delenv("FLEXMB_XLA_DEFAULTS", raising=False)
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    monkeypatch.setattr(_xla, "_ONE_KERNEL", _xla._ONE_KERNEL)  # restored after the test
     return monkeypatch
 
 
