@@ -9,7 +9,9 @@ rule (``jax.custom_batching.custom_vmap``) that maps over the batch in chunks of
 same as plain ``vmap``'s, state by state. Measured on warm order-N forward dynamics (2-core
 CPU, float64, per state; plain vmap -> chunked): 32-link chain, batch 1024: 47.3 -> 26.4 us
 (chunks of 256); 128-link chain, batch 512: 225 -> 103 us (64); 127-body binary tree, batch
-512: 330 -> 126 us (32); 8-link chain, batch 2048: 8.2 -> 4.8 us (512).
+512: 330 -> 126 us (32); 8-link chain, batch 2048: 8.2 -> 4.8 us (512). Since the rigid
+path has no scatters and closed-form inverses its best chunks are much smaller (32-link chain,
+batch 1024: 16.4 us per state in chunks of 16, 28.6 in chunks of 256: :data:`RIGID_SLOT_STATES`).
 
 Only the primal is chunked: derivatives go through their own rules (forward-mode tangents of a
 batch are vmapped whole), and ``custom_vmap`` itself is never differentiated in reverse mode.
@@ -23,21 +25,29 @@ import jax.numpy as jnp
 import numpy as np
 
 #: slot-states per chunk (a 6-wide slot of one state counts 1, an n-wide one (n/6)^2,
-#: :func:`flexmb._runs.width_weight`): the
-#: best chunks measured were 512-1024 states of an 8-slot chain, 256 of a 32-slot one, 32-64
-#: of 128-144 slots (see the module docstring).
+#: :func:`flexmb._runs.width_weight`) in scenes with flexible bodies: a 16-link chain with two
+#: 4-mode beams, batch 512, per state: chunks of 8 / 16 / 64 / 256 states took 48.2 / 41.2 /
+#: 39.0 / 32.9 us.
 SLOT_STATES = 8192
-MIN_CHUNK, MAX_CHUNK = 16, 1024
+#: the same for rigid scenes, whose forward dynamics (scatter-free, closed-form inverses) runs
+#: best in small chunks: per state in batches of 1024 (2-core CPU, least of 7 interleaved
+#: rounds), 32-link chain chunks of 8 / 16 / 64 / 256: 17.2 / 16.4 / 20.5 / 28.6 us; 128-link
+#: chain 4 / 16 / 64: 70.2 / 74.2 / 110 us; 127-body binary tree 4 / 16: 77.8 / 101 us; random
+#: 20-body tree 8 / 16 / 256: 33.0 / 33.2 / 46.4 us; 8-link chain 64 / 1024: 4.4 / 5.3 us.
+RIGID_SLOT_STATES = 512
+MIN_CHUNK, MAX_CHUNK = 4, 1024
 
 
 def chunk_size(topo) -> int:
     """States per chunk for a model whose slots have block widths ``w`` (6, or ``6 + n_modes``
     in runs of steps with flexible bodies, :mod:`flexmb._runs`): the power of two nearest below
-    ``SLOT_STATES / sum_slots (w/6)^2``, within ``[MIN_CHUNK, MAX_CHUNK]``."""
+    ``SLOT_STATES / sum_slots (w/6)^2`` (``RIGID_SLOT_STATES`` for rigid scenes), within
+    ``[MIN_CHUNK, MAX_CHUNK]``."""
     from ._runs import width_weight
 
     weight = width_weight(topo)
-    c = 2 ** int(np.floor(np.log2(max(SLOT_STATES / weight, 1.0))))
+    budget = SLOT_STATES if topo.n_modes else RIGID_SLOT_STATES
+    c = 2 ** int(np.floor(np.log2(max(budget / weight, 1.0))))
     return int(min(max(c, MIN_CHUNK), MAX_CHUNK))
 
 

@@ -81,6 +81,27 @@ def select_rotation(model: Model, s, quat_value, seq_value):
     return jnp.where(jnp.asarray(model.topo.is_quat)[s], quat_value(), seq_value())
 
 
+def rotations_in_use(topo) -> tuple:
+    """Which of the three sequence rotations ``Rot(b_k, eta_k)`` any non-quaternion slot can
+    turn (a free or prescribed coordinate there). A rotation that none can turn is the identity
+    in every slot (its coordinate is locked at zero) and is left out: a chain of hinges
+    evaluates one rotation per joint, not three (each a sine and a cosine per body)."""
+    moving = (np.asarray(topo.free) | np.asarray(topo.prescribed_mask))[:, 3:6]
+    seq = ~np.asarray(topo.is_quat, bool)
+    return tuple(bool(x) for x in moving[seq].any(0)) if seq.any() else (False, False, False)
+
+
+def sequence_rotation(A_r, eta, used):
+    """``Rot(b1, eta1) Rot(b2, eta2) Rot(b3, eta3)`` about the columns ``b_k`` of ``A_r``, the
+    rotations not ``used`` (:func:`rotations_in_use`) left out."""
+    R = None
+    for k in range(3):
+        if used[k]:
+            Rk = axis_rotation(A_r[:, k], eta[k])
+            R = Rk if R is None else mm(R, Rk)
+    return jnp.eye(3, dtype=eta.dtype) if R is None else R
+
+
 def relative_transform(model: Model, s, qj, quat, delta_p=None):
     """Pose of child frame F_j in its parent frame for slot ``s``: translation ``d`` and rotation.
 
@@ -100,8 +121,7 @@ def relative_transform(model: Model, s, qj, quat, delta_p=None):
     eta = qj[3:6]
     R_rel = select_rotation(
         model, s, lambda: mm(quat_to_matrix(quat), expm2(eta)),
-        lambda: mm(mm(axis_rotation(A_r[:, 0], eta[0]), axis_rotation(A_r[:, 1], eta[1])),
-                   axis_rotation(A_r[:, 2], eta[2])))
+        lambda: sequence_rotation(A_r, eta, rotations_in_use(model.topo)))
     return d, mm(R_J, R_rel)
 
 
@@ -181,13 +201,13 @@ def linear_sweep(topo, B, x):
     return _runs.join(topo, _runs.flat(_sweeps.down_runs(topo, step, xs, roots)), n)
 
 
-def _sequence_rates(A_r, eta, etad):
+def _sequence_rates(A_r, eta, etad, used=(True, True, True)):
     """Body-frame angular velocity of ``Rot(b1, eta1) Rot(b2, eta2) Rot(b3, eta3)``:
-    ``omega = R3^T R2^T b1 etad1 + R3^T b2 etad2 + b3 etad3`` (``b_i`` the columns of A_r)."""
+    ``omega = R3^T R2^T b1 etad1 + R3^T b2 etad2 + b3 etad3`` (``b_i`` the columns of A_r;
+    rotations not ``used`` are the identity)."""
     b1, b2, b3 = A_r[:, 0], A_r[:, 1], A_r[:, 2]
-    R2t = axis_rotation(b2, eta[1]).T
-    R3t = axis_rotation(b3, eta[2]).T
-    return mv(R3t, mv(R2t, b1)) * etad[0] + mv(R3t, b2) * etad[1] + b3 * etad[2]
+    turn = lambda k, v: mtv(axis_rotation(A_r[:, k], eta[k]), v) if used[k] else v  # noqa: E731
+    return turn(2, turn(1, b1)) * etad[0] + turn(2, b2) * etad[1] + b3 * etad[2]
 
 
 def _joint_blocks(model: Model, s, Tp0, qj, qd, quat, vp):
@@ -208,10 +228,11 @@ def _joint_blocks(model: Model, s, Tp0, qj, qd, quat, vp):
     d, Rrel = relative_transform(model, s, qj, quat)
     C = Rrel  # includes R_J
     eta, etad = qj[3:6], qd[3:6]
+    used = rotations_in_use(model.topo)
     Jr = select_rotation(model, s, lambda: jnp.eye(3, dtype=dtype),
-                         lambda: jax.jacfwd(lambda ed: _sequence_rates(A_r, eta, ed))(etad))
+                         lambda: jax.jacfwd(lambda ed: _sequence_rates(A_r, eta, ed, used))(etad))
     Jdot = select_rotation(model, s, lambda: jnp.zeros(3, dtype),
-                           lambda: jax.jvp(lambda e: _sequence_rates(A_r, e, etad), (eta,), (etad,))[1])
+                           lambda: jax.jvp(lambda e: _sequence_rates(A_r, e, etad, used), (eta,), (etad,))[1])
     P = mm(mm(Tp0, R_J), A_t)
     Z = jnp.zeros((3, 3), dtype)
     Rn = jnp.block([[jnp.eye(3, dtype=dtype), -mm(Tp0, skew(d))], [Z, C.T]])

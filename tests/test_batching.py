@@ -34,28 +34,30 @@ def test_chunked_equals_vmap_with_padding_unbatched_and_nested():
 
 
 def test_chunk_size_follows_the_model():
-    """The chunks measured best (module docstring): 512-1024 states of 8 slots, 256 of 32,
-    32-64 of 128-144; flexible slots weigh by their width squared."""
+    """The chunks measured best (module docstring): rigid scenes in small chunks (64 states of
+    8 slots, 16 of 32, 4 of 128), flexible ones in large chunks, their flexible slots weighing
+    by their width squared."""
     def topo(S, n=0):
-        return SimpleNamespace(S=S, W=1, runs=(Run(0, S, 6 + n, 6 + n, 1),))
+        return SimpleNamespace(S=S, W=1, n_modes=n, runs=(Run(0, S, 6 + n, 6 + n, 1),))
 
-    assert _batching.chunk_size(fm.compile_scene(scenes.chain(32)).topo) == 256
-    assert _batching.chunk_size(topo(8)) == 1024
-    assert _batching.chunk_size(topo(128)) == 64
-    assert _batching.chunk_size(topo(144)) == 32
+    assert _batching.chunk_size(fm.compile_scene(scenes.chain(32)).topo) == 16
+    assert _batching.chunk_size(topo(8)) == 64
+    assert _batching.chunk_size(topo(128)) == 4
+    assert _batching.chunk_size(topo(144)) == _batching.MIN_CHUNK
     assert _batching.chunk_size(topo(32, 6)) == 64
-    assert _batching.chunk_size(topo(4096)) == _batching.MIN_CHUNK
-    assert _batching.chunk_size(topo(1)) == _batching.MAX_CHUNK
+    assert _batching.chunk_size(topo(4096, 6)) == _batching.MIN_CHUNK
+    assert _batching.chunk_size(topo(1, 1)) == _batching.MAX_CHUNK
     # only the runs of steps with flexible bodies are wide: a rigid chain with one beam
-    mixed = SimpleNamespace(S=32, W=1, runs=(Run(0, 1, 12, 12, 1), Run(1, 2, 6, 12, 1), Run(2, 32, 6, 6, 1)))
+    mixed = SimpleNamespace(S=32, W=1, n_modes=6,
+                            runs=(Run(0, 1, 12, 12, 1), Run(1, 2, 6, 12, 1), Run(2, 32, 6, 6, 1)))
     assert _batching.chunk_size(mixed) == 128
 
 
 def test_batched_dynamics_in_chunks_match_single_calls(monkeypatch):
     """A vmapped batch of forward dynamics over states and a model parameter, evaluated in
-    chunks of 16 (three chunks, the last padded), equals the state-by-state calls; and its
-    derivative under vmap (which is not chunked) still works."""
-    monkeypatch.setattr(_batching, "SLOT_STATES", 1)  # every model: chunks of MIN_CHUNK
+    chunks of MIN_CHUNK (ten chunks of 4, the last padded), equals the state-by-state calls;
+    and its derivative under vmap (which is not chunked) still works."""
+    monkeypatch.setattr(_batching, "RIGID_SLOT_STATES", 1)  # every model: chunks of MIN_CHUNK
     model = fm.compile_scene(scenes.random_tree(5, seed=3, topology="random"))
     B = 37
     states = [scenes.random_state(model, s) for s in range(B)]
