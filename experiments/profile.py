@@ -7,7 +7,8 @@ Times cumulative prefixes of the pipeline, jitted and warm, for a hinge chain of
 ``forward`` (+ the level-ordered elimination: factors and right-hand sides leaf to root in
 one scan, accelerations and multipliers root to leaf). Each stage's
 own cost is the difference to the previous prefix. Both a single call and the per-state time
-of a vmapped batch are reported, with the dispatch floor (an empty jitted call) and the
+of a vmapped batch are reported (each prefix evaluated as ``forward_dynamics`` is: a single
+call as one kernel, ``flexmb._xla.single_kernel``, a batch in chunks, ``flexmb._batching``), with the dispatch floor (an empty jitted call) and the
 number of kernels XLA launches per call (outside the level scans, the scans compiled whole
 into one kernel each, and per step of any scan run step by step).
 
@@ -31,7 +32,9 @@ import jax.numpy as jnp  # noqa: E402
 
 import flexmb as fm  # noqa: E402
 from flexmb import scenes  # noqa: E402
+from flexmb._batching import chunk_size, chunked  # noqa: E402
 from flexmb._dynamics import _terms  # noqa: E402
+from flexmb._xla import single_kernel  # noqa: E402
 from flexmb._kinematics import joint_coordinates, kinematics, poses  # noqa: E402
 
 
@@ -111,9 +114,14 @@ def main(argv=None):
     st = scenes.random_state(model, 0)
     qb, ub = jnp.tile(st.q, (B, 1)), jnp.tile(st.u, (B, 1))
     single, batched = {}, {}
+    size = chunk_size(model.topo)
     for name, f in stages(model).items():
-        single[name] = best_time(jax.jit(f), (st.q, st.u), repeats, min_time)
-        batched[name] = best_time(jax.jit(jax.vmap(f)), (qb, ub), repeats, min_time) / B
+        # every prefix runs as forward_dynamics does: one kernel per single call, a batch in
+        # cache-sized chunks, so that the differences between prefixes are stage costs
+        one = f if name == "forward" else single_kernel(f)
+        single[name] = best_time(jax.jit(one), (st.q, st.u), repeats, min_time)
+        many = f if name == "forward" else (lambda q, u, f=f: chunked(lambda a: f(*a), size)((q, u)))
+        batched[name] = best_time(jax.jit(jax.vmap(many)), (qb, ub), repeats, min_time) / B
         print(f"{name:12s} single {single[name]*1e6:9.1f} us   batched {batched[name]*1e6:8.2f} us/state", flush=True)
     floor = best_time(jax.jit(lambda q, u: u + 1.0), (st.q, st.u), repeats, min_time)
     kernels = kernel_counts(stages(model)["forward"], (st.q, st.u))

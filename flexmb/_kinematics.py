@@ -83,9 +83,11 @@ def select_rotation(model: Model, s, quat_value, seq_value):
 
 def rotations_in_use(topo) -> tuple:
     """Which of the three sequence rotations ``Rot(b_k, eta_k)`` any non-quaternion slot can
-    turn (a free or prescribed coordinate there). A rotation that none can turn is the identity
-    in every slot (its coordinate is locked at zero) and is left out: a chain of hinges
-    evaluates one rotation per joint, not three (each a sine and a cosine per body)."""
+    turn (a free or prescribed coordinate there). A rotation that none can turn has its
+    coordinate locked at zero in every slot, where ``expm2(eta_k b_k)`` equals it to second
+    order (value, and the first and second derivatives the dense route and the flexible
+    kinematics take with respect to locked coordinates): a chain of hinges evaluates one
+    sine and cosine per joint, not three."""
     moving = (np.asarray(topo.free) | np.asarray(topo.prescribed_mask))[:, 3:6]
     seq = ~np.asarray(topo.is_quat, bool)
     return tuple(bool(x) for x in moving[seq].any(0)) if seq.any() else (False, False, False)
@@ -93,13 +95,12 @@ def rotations_in_use(topo) -> tuple:
 
 def sequence_rotation(A_r, eta, used):
     """``Rot(b1, eta1) Rot(b2, eta2) Rot(b3, eta3)`` about the columns ``b_k`` of ``A_r``, the
-    rotations not ``used`` (:func:`rotations_in_use`) left out."""
+    rotations not ``used`` (:func:`rotations_in_use`) by their second-order expansion."""
     R = None
     for k in range(3):
-        if used[k]:
-            Rk = axis_rotation(A_r[:, k], eta[k])
-            R = Rk if R is None else mm(R, Rk)
-    return jnp.eye(3, dtype=eta.dtype) if R is None else R
+        Rk = axis_rotation(A_r[:, k], eta[k]) if used[k] else expm2(A_r[:, k] * eta[k])
+        R = Rk if R is None else mm(R, Rk)
+    return R
 
 
 def relative_transform(model: Model, s, qj, quat, delta_p=None):
@@ -204,7 +205,8 @@ def linear_sweep(topo, B, x):
 def _sequence_rates(A_r, eta, etad, used=(True, True, True)):
     """Body-frame angular velocity of ``Rot(b1, eta1) Rot(b2, eta2) Rot(b3, eta3)``:
     ``omega = R3^T R2^T b1 etad1 + R3^T b2 etad2 + b3 etad3`` (``b_i`` the columns of A_r;
-    rotations not ``used`` are the identity)."""
+    rotations not ``used`` are the identity: their coordinates are locked at zero, and this
+    is differentiated with respect to ``etad`` and, along ``etad``, to ``eta`` only)."""
     b1, b2, b3 = A_r[:, 0], A_r[:, 1], A_r[:, 2]
     turn = lambda k, v: mtv(axis_rotation(A_r[:, k], eta[k]), v) if used[k] else v  # noqa: E731
     return turn(2, turn(1, b1)) * etad[0] + turn(2, b2) * etad[1] + b3 * etad[2]

@@ -17,6 +17,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     ("loops.py", ["--quick", "--t-end", "1.0"]),
     ("flexcost.py", ["--quick"]),
     ("spinup.py", ["--quick", "--t-end", "0.5"]),
+    ("onekernel.py", ["--quick"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]
