@@ -50,7 +50,7 @@ def beam_chain(n_bodies, flexible, n_modes):
 
 
 def cases(quick):
-    rigid = {"chain 8": scenes.chain(8), "random tree 6 (every joint type)": scenes.random_tree(6, seed=3)}
+    rigid = {"chain 8": scenes.chain(8)}
     if not quick:
         rigid = {"chain 32": scenes.chain(32), "chain 128": scenes.chain(128),
                  "binary tree 31": scenes.binary_tree(31), "star 16 (free hub)": scenes.star(16),
