@@ -64,8 +64,12 @@ def sum_children(x, parent, n_parents: int, table=None):
     if table is None:
         idx = np.minimum(np.asarray(parent), n_parents)
         return jnp.zeros((n_parents + 1,) + x.shape[1:], x.dtype).at[idx].add(x)[:n_parents]
-    xz = jnp.concatenate([x, jnp.zeros((1,) + x.shape[1:], x.dtype)], 0)
-    return xz[table].sum(1)
+    return gather_sum(x, table)
+
+
+def gather_sum(x, table):
+    """``out[p] = sum_k x[table[p, k]]``, entries ``len(x)`` reading a zero row."""
+    return jnp.concatenate([x, jnp.zeros((1,) + x.shape[1:], x.dtype)], 0)[table].sum(1)
 
 
 def _lanes(topo):
@@ -167,7 +171,7 @@ def _up_lanes(topo, step, segments, xs, zeros):
         def body(acc, inp):
             x, kids_l = inp
             c, out = step(acc, x)
-            return tree_map(lambda c: jnp.concatenate([c, jnp.zeros_like(c[:1])], 0)[kids_l].sum(1), c), out
+            return tree_map(lambda c: gather_sum(c, kids_l), c), out
 
         per_step = kids
     else:
