@@ -57,7 +57,7 @@ import numpy as np
 from . import _runs, _sweeps
 from ._batching import chunk_size, chunked
 from ._energy import joint_generalized_forces, slot_energy_terms, spring_energy
-from ._linalg import mm, mtv, put, spd_inverse, transpose
+from ._linalg import mm, mtv, mv, put, spd_inverse, transpose
 from ._kinematics import Kinematics, joint_coordinates, kinematics, point_kinematics
 from ._model import NDOF, Model, SceneError, State
 from ._xla import single_kernel
@@ -135,10 +135,10 @@ def external_qt_forces(model: Model, kin: Kinematics, loads: Loads | None):
         if f.shape != (len(topo.point_names), 3):
             raise SceneError(f"loads: field 'point_force' must have shape ({len(topo.point_names)}, 3), got {f.shape}")
         s = topo.point_slot
-        fb = jnp.einsum("pji,pj->pi", kin.T[s], f)  # body-frame force
+        fb = mtv(kin.T[s], f)  # body-frame force
         if topo.n_modes:  # on the deformed point; modal force Phi^T f_body
-            r = model.points + jnp.einsum("pin,pn->pi", model.point_modes, kin.coords.q[s, NDOF:])
-            parts = [f, jnp.cross(r, fb), jnp.einsum("pin,pi->pn", model.point_modes, fb)]
+            r = model.points + mv(model.point_modes, kin.coords.q[s, NDOF:])
+            parts = [f, jnp.cross(r, fb), mtv(model.point_modes, fb)]
         else:
             parts = [f, jnp.cross(model.points, fb)]
         Qt = Qt + _sweeps.sum_children(jnp.concatenate(parts, -1), s, topo.S)
@@ -147,7 +147,7 @@ def external_qt_forces(model: Model, kin: Kinematics, loads: Loads | None):
         if tau.shape != (topo.n_bodies, 3):
             raise SceneError(f"loads: field 'body_torque' must have shape ({topo.n_bodies}, 3), got {tau.shape}")
         s = topo.slot_of_body
-        tb = jnp.einsum("bji,bj->bi", kin.T[s], tau)
+        tb = mtv(kin.T[s], tau)
         Qt = Qt + put(jnp.zeros_like(Qt), (s[:, None], np.arange(3, 6)), tb)
     return Qt
 
@@ -312,7 +312,7 @@ def _reactions(model, T, G, lam):
     """Constraint wrench on each body from its joint: ``G_j^T C_j Lambda_j`` in q^t space."""
     w = _runs.mtv(model.topo, G, lam)
     s = model.topo.slot_of_body
-    return w[s, :3], jnp.einsum("bij,bj->bi", T[s], w[s, 3:6])
+    return w[s, :3], mv(T[s], w[s, 3:6])
 
 
 def _tree_solve(topo, tm, Z, a_c, fac=None):
@@ -466,15 +466,15 @@ def _traced(*args) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args))
 
 
-def _rigid(model, *args) -> bool:
-    """Rigid scenes only. Warm single calls, 2-core CPU, least of 15 interleaved rounds, one
-    kernel vs as it is: a rigid 16-link chain 52 vs 109 us, but one clamped beam with 2 (8)
-    modes 253 vs 135 (189 vs 163) us and a 16-link chain with one beam 333 vs 299 us: the
-    flexible terms compile worse in XLA's whole-loop emitter (not analysed further)."""
-    return model.topo.n_modes == 0
+def _one_kernel(model, *args) -> bool:
+    """The model's choice (``compile_scene(one_kernel=...)``; by default rigid scenes only).
+    Warm single calls, 2-core CPU, least of 15 interleaved rounds, as it is vs one kernel: a
+    rigid 16-link chain 109 vs 52 us; one clamped beam with 8 modes 187 vs 113-178 us, a 16-link
+    chain holding one such beam 294-436 vs 196-276 us, and the compile 4.4 vs 14.7 s."""
+    return model.topo.one_kernel
 
 
-@single_kernel(when=_rigid)
+@single_kernel(when=_one_kernel)
 def _forward_dynamics(model: Model, state: State, t, loads, gimbal_tol) -> Dynamics:
     topo = model.topo
     coords = joint_coordinates(model, state, t)

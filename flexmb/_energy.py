@@ -28,7 +28,7 @@ import numpy as np
 from . import _runs
 from ._flexible import nonlinear_strain_energy
 from ._model import NDOF, Model
-from ._linalg import embed_block, interleave, mm, mtv, mv
+from ._linalg import contract, embed_block, interleave, mm, mtv, mv
 from ._rotation import expm2, quat_multiply, skew
 
 
@@ -58,20 +58,20 @@ def flexible_kinetic_energy(mass, com, inertia, S1, A, B, pad, D, T, delta, Ddot
     coordinates are inert).
     """
     s, J = deformed_moments(mass, com, inertia, S1, A, B, delta)
-    X = A @ deltadot + jnp.einsum("klij,k,l->ij", B, delta, deltadot)
+    X = contract("ijl,l->ij", A, deltadot) + contract("klij,k,l->ij", B, delta, deltadot)
     Mdd = jnp.trace(B, axis1=-2, axis2=-1)
-    return (0.5 * mass * Ddot @ Ddot + Ddot @ (Tdot @ s + T @ (S1 @ deltadot))
-            + 0.5 * jnp.trace(Tdot @ J @ Tdot.T) + jnp.trace(Tdot @ X @ T.T)
-            + 0.5 * deltadot @ (Mdd @ deltadot) + 0.5 * jnp.sum(pad * deltadot ** 2))
+    return (0.5 * mass * jnp.sum(Ddot * Ddot) + jnp.sum(Ddot * (mv(Tdot, s) + mv(T, mv(S1, deltadot))))
+            + 0.5 * jnp.sum(mm(Tdot, J) * Tdot) + jnp.sum(mm(Tdot, X) * T)
+            + 0.5 * jnp.sum(deltadot * mv(Mdd, deltadot)) + 0.5 * jnp.sum(pad * deltadot ** 2))
 
 
 def deformed_moments(mass, com, inertia, S1, A, B, delta):
     """First and second moments of the deformed body about its frame origin, from the
     invariants: ``s = m c + S1 delta`` and ``J = J0 + sum_k delta_k (A_k + A_k^T) +
     sum_kl delta_k delta_l B_kl``."""
-    J = (second_moment(mass, com, inertia) + (A + jnp.swapaxes(A, 0, 1)) @ delta
-         + jnp.einsum("klij,k,l->ij", B, delta, delta))
-    return mass * com + S1 @ delta, J
+    J = (second_moment(mass, com, inertia) + contract("ijk,k->ij", A + jnp.swapaxes(A, 0, 1), delta)
+         + contract("klij,k,l->ij", B, delta, delta))
+    return mass * com + mv(S1, delta), J
 
 
 def deformed_mass_properties(mass, com, inertia, S1, A, B, delta):
@@ -80,14 +80,14 @@ def deformed_mass_properties(mass, com, inertia, S1, A, B, delta):
     c = s / mass
     eye = jnp.eye(3, dtype=J.dtype)
     I_origin = jnp.trace(J) * eye - J
-    return c, I_origin - mass * (c @ c * eye - jnp.outer(c, c))
+    return c, I_origin - mass * (jnp.sum(c * c) * eye - c[:, None] * c[None, :])
 
 
 def strain_energy(model: Model, s, delta):
     """Strain energy of Eq. 18 for slot ``s`` (FORMULATION §3): ``1/2 delta^T K delta`` plus the
     nonlinear-strain part (:func:`flexmb._flexible.nonlinear_strain_energy`: for beams
     ``integral EA (u' s/2 + s^2/8) dx``, ``s = v'^2 + w'^2``; for plates the von Karman terms)."""
-    U = 0.5 * delta @ (model.modal_stiffness[s] @ delta)
+    U = 0.5 * jnp.sum(delta * mv(model.modal_stiffness[s], delta))
     if model.strain_weight.shape[1] == 0:
         return U
     U_nl = nonlinear_strain_energy(model.strain_weight[s], model.strain_axial[s], model.strain_slope[s],
@@ -100,11 +100,11 @@ def gravity_potential(gravity, mass, com, inertia, D, T):
     if gravity.kind == "uniform":
         return -mass * jnp.sum(gravity.g * (D + mv(T, com)))
     if gravity.kind == "central":
-        rho_v = D + T @ com - gravity.center
-        rho = jnp.sqrt(rho_v @ rho_v)
+        rho_v = D + mv(T, com) - gravity.center
+        rho = jnp.sqrt(jnp.sum(rho_v * rho_v))
         e = rho_v / rho
-        Ic = T @ inertia @ T.T
-        return -gravity.mu * mass / rho - gravity.mu / (2 * rho**3) * (jnp.trace(Ic) - 3 * e @ Ic @ e)
+        Ic = mm(mm(T, inertia), T.T)
+        return -gravity.mu * mass / rho - gravity.mu / (2 * rho**3) * (jnp.trace(Ic) - 3 * jnp.sum(e * mv(Ic, e)))
     return jnp.zeros((), D.dtype)
 
 
@@ -277,9 +277,9 @@ def chart_mass_matrix(model: Model, s, T0, delta=None):
     mid = jnp.concatenate([TS.T, Io], 1)
     if not flexible:
         return jnp.concatenate([top, mid], 0)
-    Y = A + jnp.einsum("k,klij->ijl", delta, B)  # integral rho Phi_l^T dm  [3, 3, n]
+    Y = A + contract("k,klij->ijl", delta, B)  # integral rho Phi_l^T dm  [3, 3, n]
     Ycross = jnp.stack([Y[1, 2] - Y[2, 1], Y[2, 0] - Y[0, 2], Y[0, 1] - Y[1, 0]], 0)  # [3, n]
-    TS1 = T0 @ S1
+    TS1 = mm(T0, S1)
     Mdd = jnp.trace(B, axis1=-2, axis2=-1) + jnp.diag(jnp.asarray(model.topo.modal_pad)[s])
     top = jnp.concatenate([top, TS1], 1)
     mid = jnp.concatenate([mid, Ycross], 1)
@@ -296,7 +296,7 @@ def joint_generalized_forces(model: Model, coords, effort_slots):
     Q = -dP - model.damping * coords.qd[:, :NDOF]
     if topo.n_modes:  # Rayleigh dissipation 1/2 deltadot^T C deltadot (flexible bodies only)
         fs, rs = np.nonzero(topo.flex_slot)[0], np.nonzero(~topo.flex_slot)[0]
-        Qd = -jnp.einsum("sij,sj->si", model.modal_damping[fs], coords.qd[fs, NDOF:])
+        Qd = -mv(model.modal_damping[fs], coords.qd[fs, NDOF:])
         Qd = interleave([jnp.zeros((len(rs), topo.n_modes), Q.dtype), Qd], [rs, fs])
         Q = jnp.concatenate([Q, Qd], -1)
     Q = Q + effort_slots
@@ -310,7 +310,7 @@ def rayleigh_power(model: Model, coords):
     p = jnp.sum(jnp.where(jnp.asarray(topo.free[:, :NDOF]), model.damping * qd[:, :NDOF] ** 2, 0.0))
     if topo.n_modes:
         dd = jnp.where(jnp.asarray(topo.free[:, NDOF:]), qd[:, NDOF:], 0.0)
-        p = p + jnp.einsum("si,sij,sj->", dd, model.modal_damping, dd)
+        p = p + jnp.sum(dd * mv(model.modal_damping, dd))
     return p
 
 

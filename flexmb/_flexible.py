@@ -130,10 +130,14 @@ def nonlinear_strain_energy(weight, linear, slope, quad, delta, xp=np):
     ``eps = (u_x + w_x^2/2, v_y + w_y^2/2, u_y + v_x + w_x w_y)`` and ``D`` the membrane
     stiffness ``E h / (1 - nu^2) [[1, nu, 0], [nu, 1, 0], [0, 0, (1 - nu)/2]]``.
     """
-    e = xp.einsum("qcn,n->qc", linear, delta)
-    g = xp.einsum("qin,n->qi", slope, delta)
-    N = xp.einsum("cij,qi,qj->qc", quad, g, g)
-    DN = xp.einsum("qcd,qd->qc", weight, N)
+    if xp is np:
+        einsum = np.einsum
+    else:  # traced: as multiply-reduce (no ``dot``: :func:`flexmb._linalg.contract`)
+        from ._linalg import contract as einsum
+    e = einsum("qcn,n->qc", linear, delta)
+    g = einsum("qin,n->qi", slope, delta)
+    N = einsum("cij,qi,qj->qc", quad, g, g)
+    DN = einsum("qcd,qd->qc", weight, N)
     return xp.sum(0.5 * e * DN + 0.125 * N * DN)
 
 

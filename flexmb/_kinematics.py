@@ -343,17 +343,17 @@ def point_kinematics(model: Model, kin: Kinematics):
     r = model.points
     rdot = jnp.zeros_like(r)
     if topo.n_modes:  # deformed position r + Phi delta and deformation rate Phi deltadot
-        r = r + jnp.einsum("pin,pn->pi", model.point_modes, kin.coords.q[s, 6:])
-        rdot = jnp.einsum("pin,pn->pi", model.point_modes, v[:, 6:])
-    pos = D + jnp.einsum("pij,pj->pi", T, r)
-    vel = v[:, :3] + jnp.einsum("pij,pj->pi", T, jnp.cross(v[:, 3:6], r) + rdot)
+        r = r + mv(model.point_modes, kin.coords.q[s, 6:])
+        rdot = mv(model.point_modes, v[:, 6:])
+    pos = D + mv(T, r)
+    vel = v[:, :3] + mv(T, jnp.cross(v[:, 3:6], r) + rdot)
     return pos, vel
 
 
 def body_velocities(model: Model, kin: Kinematics):
     """Per body (scene order): origin velocity and angular velocity, both in the inertial frame."""
     s = model.topo.slot_of_body
-    return kin.v[s, :3], jnp.einsum("bij,bj->bi", kin.T[s], kin.v[s, 3:6])
+    return kin.v[s, :3], mv(kin.T[s], kin.v[s, 3:6])
 
 
 def position_derivative(model: Model, state: State):

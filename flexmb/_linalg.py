@@ -34,6 +34,32 @@ def mtv(a, x):
     return mv(transpose(a), x)
 
 
+def contract(spec, *operands):
+    """``jnp.einsum(spec, *operands)`` as one broadcast product and a sum, for small operands
+    (explicit ``->`` output, no ellipsis). XLA:CPU hands matrix-matrix ``dot``\\ s to YNNPACK,
+    whose kernels a loop compiled whole cannot hold (:func:`flexmb._xla.single_kernel`), and
+    runs each ``dot`` as a kernel of its own; a multiply-reduce fuses with its neighbours."""
+    inputs, out = spec.replace(" ", "").split("->")
+    inputs = inputs.split(",")
+    if len(inputs) != len(operands):
+        raise ValueError(f"contract: {spec!r} names {len(inputs)} operands, got {len(operands)}")
+    letters = sorted(set("".join(inputs)), key=lambda c: (c not in out, out.find(c), c))
+    prod = None
+    for sub, x in zip(inputs, operands):
+        x = jnp.asarray(x)
+        if len(set(sub)) != len(sub):  # a repeated index (a diagonal): leave it to einsum
+            x, sub = jnp.einsum(f"{sub}->{''.join(dict.fromkeys(sub))}", x), "".join(dict.fromkeys(sub))
+        order = sorted(range(len(sub)), key=lambda i: letters.index(sub[i]))
+        x = jnp.transpose(x, order) if order != list(range(len(sub))) else x
+        shape = [1] * len(letters)
+        for c, n in zip(sorted(sub, key=letters.index), x.shape):
+            shape[letters.index(c)] = n
+        x = x.reshape(shape)
+        prod = x if prod is None else prod * x
+    summed = tuple(range(len(out), len(letters)))
+    return jnp.sum(prod, axis=summed) if summed else prod
+
+
 def embed_block(x, n, diag=0.0):
     """Blocks ``x`` [k, m, m] (or vectors [k, m]) placed in the leading part of [k, n, n]
     ([k, n]), ``diag`` on the rest of the diagonal (the padded coordinates of a rigid body:

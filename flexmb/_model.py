@@ -291,7 +291,8 @@ def chunk_width(widths, level_width=None) -> int:
     return best if cost(best) < 0.75 * cost(wmax) else wmax
 
 
-def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", level_width=None) -> Model:
+def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", level_width=None,
+                  one_kernel="auto") -> Model:
     """Validate ``scene`` and lay it out in level-ordered padded arrays (FORMULATION §1).
 
     ``rigid_terms``: how a rigid scene's ``y_j = Mdot^t qtdot + M^t a - d(K - P)/dq^t`` is
@@ -303,13 +304,22 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     ``level_width``: the width of a sweep step (:func:`chunk_width`; default automatic). Tree
     levels wider than it are cut into several steps, so a wide tree (a balanced binary tree, a
     star) is not padded to its widest level at every depth; the sweeps then carry every slot
-    (:mod:`flexmb._sweeps`)."""
+    (:mod:`flexmb._sweeps`).
+
+    ``one_kernel``: whether a single call of :func:`flexmb.forward_dynamics` on the CPU runs as
+    one XLA kernel (:func:`flexmb._xla.single_kernel`): ``True``, ``False``, or ``"auto"``
+    (default: rigid scenes only). A flexible scene runs ~1.4x faster per call as one kernel but
+    compiles ~3x longer (a 16-link chain holding one 8-mode beam: 4.4 -> 14.7 s); inside
+    :func:`flexmb.simulate` the solver's own loop is compiled whole either way, so only
+    calls made one by one from Python gain."""
     from ._flexible import FLEXIBLE_TYPES, invariants
     from ._loops import compile_cuts
 
     scene = scene.validated()
     if rigid_terms not in ("closed-form", "autodiff"):
         raise SceneError(f"compile_scene: field 'rigid_terms' must be 'closed-form' or 'autodiff', got {rigid_terms!r}")
+    if one_kernel not in (True, False, "auto"):
+        raise SceneError(f"compile_scene: field 'one_kernel' must be True, False or 'auto', got {one_kernel!r}")
     dtype = dtype or jnp.result_type(float)
     bodies = {b.name: b for b in scene.bodies}
     flex = {b.name: b.discretize() for b in scene.bodies if isinstance(b, FLEXIBLE_TYPES)}
@@ -514,7 +524,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
         point_slot=np.array(point_slot, int), joint_slot=np.array(slot_of_joint, int),
         rotation_kind=("quat" if is_quat[mask].all() else "seq" if not is_quat[mask].any() else "mixed"),
         euler_joints=tuple((s, joint_names[body_of_slot[s]]) for s in np.nonzero(is_euler3)[0]),
-        rigid_terms=rigid_terms, flex_slot=flex_slot, parent_flexible=parent_flexible,
+        rigid_terms=rigid_terms, one_kernel=(n_modes == 0) if one_kernel == "auto" else bool(one_kernel),
+        flex_slot=flex_slot, parent_flexible=parent_flexible,
         modal_path=modal_path, chunked=chunked,
         **cut_static,
     )

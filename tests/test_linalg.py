@@ -25,6 +25,18 @@ def test_products_match_numpy():
     np.testing.assert_allclose(_linalg.mtv(a, y), np.einsum("...ji,...j->...i", a, y), rtol=1e-13, atol=1e-13)
 
 
+@pytest.mark.parametrize("spec, shapes", [
+    ("ij,jk->ik", [(3, 4), (4, 5)]), ("klij,k,l->ij", [(4, 4, 3, 3), (4,), (4,)]),
+    ("k,klij->ijl", [(4,), (4, 5, 3, 3)]), ("cij,qi,qj->qc", [(3, 2, 2), (7, 2), (7, 2)]),
+    ("qcn,n->qc", [(7, 3, 5), (5,)]), ("ii,i->i", [(3, 3), (3,)])])
+def test_contract_equals_einsum_and_holds_no_dot(spec, shapes):
+    rng = np.random.default_rng(3)
+    ops = [rng.normal(size=s) for s in shapes]
+    np.testing.assert_allclose(_linalg.contract(spec, *ops), np.einsum(spec, *ops), rtol=1e-13, atol=1e-13)
+    jaxpr = jax.make_jaxpr(lambda *o: _linalg.contract(spec, *o))(*ops)
+    assert "dot_general" not in str(jaxpr)
+
+
 @pytest.mark.parametrize("n", [6, 14])  # unrolled elimination, Cholesky
 def test_spd_inverse_value_and_derivative_rule(n):
     rng = np.random.default_rng(1)

@@ -67,8 +67,23 @@ def _prescribed_chain():
     return fm.Scene(sc.bodies, joints, sc.gravity)
 
 
+def _flexible_chain(before=4, after=4):
+    """Hinges carrying a beam (bending in both planes, axial, torsion) with a rigid child on
+    it, so that the joint frame moves with the beam, between rigid links (with four or more
+    on each side, runs of both block widths: flexmb/_runs.py)."""
+    link = lambda n: fm.Body(n, 1.0, com=(0.5, 0, 0), inertia=np.diag([1e-3, 0.1, 0.1]))  # noqa: E731
+    beam = fm.Beam("beam", 1.0, E=7e10, rho=2700, A=1e-4, Iy=1e-9, Iz=2e-9, J=1e-9, bending_y=2,
+                   bending_z=1, axial=1, torsion=1, damping_ratio=0.01, points={"tip": 1.0})
+    names = [f"r{i}" for i in range(before)] + ["beam"] + [f"s{i}" for i in range(after)]
+    bodies = [beam if n == "beam" else link(n) for n in names]
+    joints = [fm.Revolute(f"j_{n}", None if i == 0 else names[i - 1], n, axis=(0, 0, 1),
+                          position=None if i == 0 else (1.0, 0, 0)) for i, n in enumerate(names)]
+    return fm.Scene(bodies, joints, fm.UniformGravity((0.0, -9.81, 0.0)))
+
+
 ONE_KERNEL_SCENES = {
     "chain": lambda: scenes.chain(6),
+    "flexible beam among rigid links": _flexible_chain,
     "binary tree (chunked layout)": lambda: scenes.binary_tree(15),
     "star, free hub": lambda: scenes.star(5),
     "random tree, every joint type": lambda: scenes.random_tree(7, seed=3),
@@ -80,7 +95,7 @@ ONE_KERNEL_SCENES = {
 def test_forward_dynamics_call_is_one_kernel(name):
     """With loads of every kind the call compiles to one kernel: no scatter, runtime call or
     stray loop is left in the entry computation."""
-    model = fm.compile_scene(ONE_KERNEL_SCENES[name]())
+    model = fm.compile_scene(ONE_KERNEL_SCENES[name](), one_kernel=True)
     state = scenes.random_state(model, 0)
     rng = np.random.default_rng(2)
     loads = fm.Loads(effort=jnp.asarray(rng.normal(size=model.nv)),
@@ -93,6 +108,9 @@ def test_forward_dynamics_call_is_one_kernel(name):
                    .compile().as_text())
     assert entry.count("xla_cpu_small_call") == 1, entry
     assert not re.search(r"\bwhile\(", entry.split("xla_cpu_small_call")[1]), entry
+    if model.topo.n_modes:  # flexible scenes are one kernel only when asked (compile time)
+        default = fm.compile_scene(ONE_KERNEL_SCENES[name]())
+        assert "declined" in _xla.single_kernel_blocker(_dynamics._forward_dynamics, default, state, 0.3, loads, 1e-6)
 
 
 def test_cut_joints_are_not_one_kernel_and_say_why():
@@ -110,10 +128,15 @@ def _off(monkeypatch):
     monkeypatch.setattr(_xla, "_ONE_KERNEL", False)
 
 
-def test_single_kernel_values_derivatives_and_batches_equal_plain(monkeypatch):
+@pytest.mark.parametrize("scene", ["mixed tree", "flexible"])
+def test_single_kernel_values_derivatives_and_batches_equal_plain(monkeypatch, scene):
     """Forward dynamics of a mixed tree: values, forward- and reverse-mode derivatives (w.r.t.
-    coordinates and masses) and a vmapped batch equal those with the wrapper off."""
-    model = fm.compile_scene(scenes.random_tree(6, seed=4))
+    coordinates and masses) and a vmapped batch equal those with the wrapper off. Hinges
+    carrying a beam: values and the reverse-mode mass gradient (the derivative rules do not
+    depend on the scene; flexible compiles are the slow ones)."""
+    flexible = scene == "flexible"
+    model = fm.compile_scene(scenes.random_tree(6, seed=4) if scene == "mixed tree" else _flexible_chain(1, 1),
+                             one_kernel=True)
     state = scenes.random_state(model, 1)
 
     mass = model.mass
@@ -124,11 +147,13 @@ def test_single_kernel_values_derivatives_and_batches_equal_plain(monkeypatch):
         f = jax.jit(lambda q, u: fm.forward_dynamics(model, fm.State(q, u)))
         d = f(state.q, state.u)
         out = jnp.concatenate([d.udot, d.multipliers.ravel(), d.reaction_force.ravel()])
-        jf = jax.jit(jax.jacfwd(lambda q: fm.forward_dynamics(model, fm.State(q, state.u)).udot))(state.q)
         gm = jax.jit(jax.grad(lambda m: jnp.sum(fm.forward_dynamics(
             _set_mass(model, m), state).udot ** 2)))(mass)
+        if flexible:
+            return out, gm
+        jf = jax.jit(jax.jacfwd(lambda q: fm.forward_dynamics(model, fm.State(q, state.u)).udot))(state.q)
         vb = jax.jit(jax.vmap(lambda q, u: fm.forward_dynamics(model, fm.State(q, u)).udot))(qs, us)
-        return out, jf, gm, vb
+        return out, gm, jf, vb
 
     on = evaluate()
     entry = _entry(jax.jit(lambda q, u: fm.forward_dynamics(model, fm.State(q, u)).udot)
