@@ -37,10 +37,12 @@ from . import _linalg
 #: most runs per sweep (each run is one scan in every sweep of the dynamics)
 MAX_RUNS = 8
 #: stretches of fewer all-rigid steps than this stay wide: a run boundary costs kernels a
-#: short stretch does not save (forward dynamics, one CPU, 8-mode beam in a rigid chain, 1 -> 4:
-#: 8-chain 257 -> 235 us, 64-chain 343 -> 313 us, 16-chains equal within the noise; all wide:
-#: 234 us and 556 us)
-MIN_NARROW = 4
+#: short stretch does not save. Forward dynamics of hinge chains holding 8-mode beams (2-core
+#: CPU, least of 15 interleaved rounds, ``4 / 8 / all wide``): 16 links with one beam
+#: 307 / 297 / 298 us, with two 363 / 316 / 318 us, 32 links with one 313 / 315 / 343 us,
+#: 64 links with one 335 / 335 / 446 us. A boundary costs ~10-20 us and a narrow step saves
+#: ~2 us, so stretches of 8 or more are made narrow.
+MIN_NARROW = 8
 
 
 class Run(NamedTuple):

@@ -81,6 +81,7 @@ def test_runs_match_dense(flexible, n_bodies, max_runs, monkeypatch):
     change width at flexible bodies, the second one (a beam at the root) with more runs than
     allowed (widened); the narrow runs' blocks really are 6 wide."""
     monkeypatch.setattr(_runs, "MAX_RUNS", max_runs)
+    monkeypatch.setattr(_runs, "MIN_NARROW", 4)  # short chains, runs of every kind
     model = _chain(flexible, n_bodies)
     topo = model.topo
     runs = topo.runs
