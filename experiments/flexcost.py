@@ -10,7 +10,8 @@ Times are medians of repeated jitted calls (float64, CPU) measured in one run; t
 cost of a rigid body takes the least of interleaved rounds (the six chains visited in turn),
 which this VM's load swings disturb least. The ratios are what to read, the absolute values
 depend on the machine's load. Run it pinned to one CPU (``taskset -c 0``) for single-call
-latency (README, "Performance").
+latency (README, "Performance"). Every scene is compiled with ``one_kernel=False`` (the
+default for flexible scenes), rigid ones too, unless ``--one-kernel`` (then ``True`` for all).
 """
 
 from __future__ import annotations
@@ -28,6 +29,13 @@ jax.config.update("jax_enable_x64", True)
 
 import flexmb as fm  # noqa: E402
 from flexmb import scenes  # noqa: E402
+
+
+ONE_KERNEL = False  # every scene alike (``--one-kernel``): like is compared with like
+
+
+def compiled(scene):
+    return fm.compile_scene(scene, one_kernel=ONE_KERNEL)
 
 
 def timed(model, repeats):
@@ -82,7 +90,7 @@ def chain(n_bodies, flexible, n_modes=2):
             bodies.append(fm.Body(name, 1.0, com=(0.5, 0, 0), inertia=np.diag([1e-3, 0.1, 0.1])))
         joints.append(fm.Revolute(f"j{i}", None if i == 0 else f"b{i - 1}", name, axis=(0, 0, 1),
                                   position=None if i == 0 else (1.0, 0, 0)))
-    return fm.compile_scene(fm.Scene(bodies, joints))
+    return compiled(fm.Scene(bodies, joints))
 
 
 def fit(xs, ts):
@@ -94,17 +102,22 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--one-kernel", action="store_true",
+                    help="compile every scene with one_kernel=True (default: False for all, rigid "
+                         "ones included, so that rigid and flexible scenes run the same way)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args()
     reps = 2 if args.quick else args.repeats
+    global ONE_KERNEL
+    ONE_KERNEL = args.one_kernel
     res = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                       "jax": jax.__version__, "load": os.getloadavg()}}
+                       "jax": jax.__version__, "load": os.getloadavg()}, "one_kernel": ONE_KERNEL}
 
     # A: one clamped beam with n bending modes
     ns = [2, 4] if args.quick else [2, 4, 8, 16, 32]
     modes = []
     for n in ns:
-        m = fm.compile_scene(fm.Scene([beam("beam", n)], [fm.Fixed("c", None, "beam")]))
+        m = compiled(fm.Scene([beam("beam", n)], [fm.Fixed("c", None, "beam")]))
         t, c = timed(m, reps)
         modes.append({"modes": n, "call_s": t, "compile_s": c})
         print(f"modes {n}: {t * 1e6:.0f} us/call (compile {c:.1f} s)", flush=True)

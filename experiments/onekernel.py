@@ -3,9 +3,10 @@ function as it is, and synchronous vs asynchronous CPU dispatch.
 
 For each scene, two jitted forward-dynamics functions are built in one process, one with the
 wrapper on and one with it off (``flexmb._xla._ONE_KERNEL`` at trace time; flexible scenes
-have the wrapper forced on, to show why it is off for them), and timed in interleaved rounds
-(least per-call time of ``--rounds`` rounds): warm single calls and the per-state time of a
-vmapped batch. The whole measurement runs twice, in this process (synchronous dispatch, as
+are compiled with ``one_kernel=True``, which ``"auto"`` leaves off for them), and timed in
+interleaved rounds (least per-call time of ``--rounds`` rounds): warm single calls and the
+per-state time of a vmapped batch, with the time of the first single call (trace and
+compile). The whole measurement runs twice, in this process (synchronous dispatch, as
 flexmb sets it) and in a child process with ``JAX_CPU_ENABLE_ASYNC_DISPATCH=1``.
 
     python experiments/onekernel.py [--quick]
@@ -31,7 +32,7 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from flexmb import _dynamics, _xla, scenes  # noqa: E402
+from flexmb import _xla, scenes  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -55,11 +56,14 @@ def cases(quick):
         rigid = {"chain 32": scenes.chain(32), "chain 128": scenes.chain(128),
                  "binary tree 31": scenes.binary_tree(31), "star 16 (free hub)": scenes.star(16),
                  "random tree 20 (every joint type)": scenes.random_tree(20, seed=0)}
-    flexible = {"one clamped 2-mode beam": fm.Scene([fm.Beam("beam", 1.0, E=7e10, rho=2700, A=1e-4, Iy=1e-9,
-                                                              Iz=1e-9, bending_y=2)],
-                                                     [fm.Fixed("c", None, "beam")])}
+    clamped = lambda n: fm.Scene([fm.Beam("beam", 1.0, E=7e10, rho=2700, A=1e-4, Iy=1e-9, Iz=1e-9,  # noqa: E731
+                                          bending_y=n)], [fm.Fixed("c", None, "beam")])
+    flexible = {"one clamped 2-mode beam": clamped(2)}
     if not quick:
-        flexible["chain 16 with one 2-mode beam"] = beam_chain(16, {8}, 2)
+        flexible.update({"one clamped 8-mode beam": clamped(8),
+                         "chain 16 with one 2-mode beam": beam_chain(16, {8}, 2),
+                         "chain 16 with one 8-mode beam": beam_chain(16, {8}, 8),
+                         "chain 8 of 2-mode beams": beam_chain(8, set(range(8)), 2)})
     return rigid, flexible
 
 
@@ -76,21 +80,20 @@ def timed(fs, args, rounds, calls):
 
 def measure(quick, rounds, batch):
     rigid, flexible = cases(quick)
-    forced = _xla.single_kernel(_dynamics._forward_dynamics.__wrapped__)  # no rigid-only condition
     out = {}
     for name, scene in {**rigid, **flexible}.items():
-        model = fm.compile_scene(scene)
-        st = scenes.random_state(model, 0)
+        model = fm.compile_scene(scene, one_kernel=True)
+        st = scenes.random_state(model, 0, scale=0.05 if name in flexible else 1.0)
         sts = [scenes.random_state(model, i) for i in range(batch)]
         qb, ub = jnp.stack([s.q for s in sts]), jnp.stack([s.u for s in sts])
-        fd = forced if name in flexible else (lambda m, s: fm.forward_dynamics(m, s))
-        single, batched = [], []
+        single, batched, compile_s = [], [], []
         for on in (False, True):
             _xla._ONE_KERNEL = on
-            g = lambda q, u: (fd(model, fm.State(q, u), 0.0, None, 1e-6) if name in flexible  # noqa: E731
-                              else fd(model, fm.State(q, u))).udot
+            g = lambda q, u: fm.forward_dynamics(model, fm.State(q, u)).udot  # noqa: E731
             f, v = jax.jit(g), jax.jit(jax.vmap(g))
+            t0 = time.perf_counter()
             f(st.q, st.u).block_until_ready()
+            compile_s.append(time.perf_counter() - t0)
             v(qb, ub).block_until_ready()
             single.append(f)
             batched.append(v)
@@ -98,9 +101,11 @@ def measure(quick, rounds, batch):
         ts = timed(single, (st.q, st.u), rounds, 20)
         tb = [t / batch for t in timed(batched, (qb, ub), rounds, 2)]
         out[name] = {"flexible": name in flexible, "single_s": {"as_is": ts[0], "one_kernel": ts[1]},
-                     "batched_per_state_s": {"as_is": tb[0], "one_kernel": tb[1]}}
+                     "batched_per_state_s": {"as_is": tb[0], "one_kernel": tb[1]},
+                     "first_call_s": {"as_is": compile_s[0], "one_kernel": compile_s[1]}}
         print(f"{name:36s} single {ts[0] * 1e6:7.1f} -> {ts[1] * 1e6:7.1f} us   batched/state "
-              f"{tb[0] * 1e6:6.2f} -> {tb[1] * 1e6:6.2f} us", flush=True)
+              f"{tb[0] * 1e6:6.2f} -> {tb[1] * 1e6:6.2f} us   first call {compile_s[0]:5.1f} -> "
+              f"{compile_s[1]:5.1f} s", flush=True)
     return out
 
 
