@@ -309,3 +309,36 @@ def test_hanging_tether_tension_from_the_nonlinear_strain():
     Kt = np.asarray(jax.jacfwd(acc)(q))[np.ix_(tr, tr)]
     w1 = np.sort(np.sqrt(-np.linalg.eigvals(Kt).real))[0] / np.sqrt(g / Lt)
     assert 0.0 <= w1 / (2.404826 / 2) - 1 < 1e-2, w1
+
+
+def test_spin_up_bounded_with_the_nonlinear_strain_unbounded_with_the_linear():
+    """The spin-up manoeuvre of the issue (Kane, Ryan & Banerjee's beam: L = 10 m, E = 7e10,
+    rho = 3000, A = 4e-4, I = 2e-7; hub angle (W/T)[t^2/2 + (T/2 pi)^2 (cos(2 pi t/T) - 1)],
+    then W (t - T/2), W = 6 rad/s, T = 15 s; first bending frequency 3.8 rad/s, passed at
+    t ~ 8.5 s). With the nonlinear strain (one bending, one axial shape) the in-plane tip
+    deflection stays bounded, well under 1 m, and settles after T; with the linear strain it
+    grows without bound once the spin passes the first frequency. (Converged histories with
+    more shapes: experiments/spinup.py.)"""
+    Lb, W, Ts = 10.0, 6.0, 15.0
+
+    def angle(t):
+        ramp = (W / Ts) * (t**2 / 2 + (Ts / (2 * np.pi)) ** 2 * (jnp.cos(2 * np.pi * t / Ts) - 1))
+        return jnp.where(t <= Ts, ramp, W * (t - Ts / 2))
+
+    def tip_history(strain, axial):
+        beam = fm.Beam("beam", Lb, E=7e10, rho=3000, A=4e-4, Iy=2e-7, Iz=2e-7, bending_y=1, axial=axial,
+                       strain=strain, points={"tip": Lb})
+        model = fm.compile_scene(fm.Scene([beam], [fm.Revolute("hub", None, "beam", axis=(0, 0, 1),
+                                                               prescribed={"angle": angle})]))
+        tr = fm.simulate(model, model.state(), 18.0, n_save=37, rtol=1e-7, atol=1e-9, max_steps=200_000, throw=False)
+        tip = model.point_index("tip")
+        d = jax.vmap(lambda q, u, t: fm.deflections(model, fm.State(q, u), t)[0][tip, 1])(tr.q, tr.u, tr.ts)
+        return np.asarray(tr.ts), np.asarray(d)
+
+    ts, d = tip_history("nonlinear", 1)
+    peak = np.abs(d).max()
+    assert np.all(np.isfinite(d)) and 0.05 < peak < 1.0, peak
+    assert np.abs(d[ts >= 16.0]).max() < 0.1 * peak  # settled after T
+    ts, d = tip_history("linear", 0)
+    assert np.abs(d[ts <= 6.0]).max() < 1.0  # below the first frequency: small
+    assert not np.all(np.isfinite(d)) or np.abs(d[ts >= 12.0]).max() > 1e3  # then without bound
