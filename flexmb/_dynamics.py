@@ -468,9 +468,10 @@ def _traced(*args) -> bool:
 
 def _one_kernel(model, *args) -> bool:
     """The model's choice (``compile_scene(one_kernel=...)``; by default rigid scenes only).
-    Warm single calls, 2-core CPU, least of 15 interleaved rounds, as it is vs one kernel: a
-    rigid 16-link chain 109 vs 52 us; one clamped beam with 8 modes 187 vs 113-178 us, a 16-link
-    chain holding one such beam 294-436 vs 196-276 us, and the compile 4.4 vs 14.7 s."""
+    ``experiments/onekernel.py`` (2-core CPU, warm single calls as they are -> one kernel, and
+    the first call): 32-link chain 123 -> 65 us (1.2 -> 2.3 s); one clamped 2-mode beam
+    174 -> 121 us (3.7 -> 4.8 s); a 16-link chain holding one 8-mode beam 378 -> 267 us
+    (6.2 -> 15.9 s)."""
     return model.topo.one_kernel
 
 

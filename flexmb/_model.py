@@ -309,7 +309,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     ``one_kernel``: whether a single call of :func:`flexmb.forward_dynamics` on the CPU runs as
     one XLA kernel (:func:`flexmb._xla.single_kernel`): ``True``, ``False``, or ``"auto"``
     (default: rigid scenes only). A flexible scene runs ~1.4x faster per call as one kernel but
-    compiles ~3x longer (a 16-link chain holding one 8-mode beam: 4.4 -> 14.7 s); inside
+    compiles 1.3-3x longer (a 16-link chain holding one 8-mode beam: 378 -> 267 us per call,
+    first call 6.2 -> 15.9 s; ``experiments/onekernel.py``); inside
     :func:`flexmb.simulate` the solver's own loop is compiled whole either way, so only
     calls made one by one from Python gain."""
     from ._flexible import FLEXIBLE_TYPES, invariants

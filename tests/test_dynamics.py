@@ -452,3 +452,5 @@ def test_rigid_terms_options_agree():
     assert rel_err(a.multipliers, b.multipliers) < 1e-12
     with pytest.raises(fm.SceneError, match="rigid_terms"):
         fm.compile_scene(scene, rigid_terms="numeric")
+    with pytest.raises(fm.SceneError, match="field 'one_kernel' must be True, False or 'auto'"):
+        fm.compile_scene(scene, one_kernel="yes")
