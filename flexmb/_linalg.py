@@ -19,8 +19,18 @@ def transpose(a):
     return jnp.swapaxes(a, -1, -2)
 
 
+#: above this many multiply-adds per product :func:`mm` is a ``dot``: a multiply-reduce of
+#: 33x33 blocks (a body with 27 modes on a free joint) measured 54 us per product against
+#: 1.9 us for ``jnp.matmul`` (batch of 64, 2-core CPU), while at 17x17 both took 1 us. The same
+#: bound as :data:`flexmb._xla.ONE_KERNEL_MAX_DOT` (such blocks take LAPACK's Cholesky anyway).
+MM_DOT_FROM = 4096
+
+
 def mm(a, b):
-    """``a @ b`` for (batches of) small matrices, ``[..., i, j] x [..., j, k]``."""
+    """``a @ b`` for (batches of) small matrices, ``[..., i, j] x [..., j, k]``: broadcast-
+    multiply-reduce, which fuses, up to :data:`MM_DOT_FROM` multiply-adds, a ``dot`` above."""
+    if a.shape[-2] * a.shape[-1] * b.shape[-1] > MM_DOT_FROM:
+        return jnp.matmul(a, b)
     return jnp.sum(a[..., :, None, :] * transpose(b)[..., None, :, :], axis=-1)
 
 
