@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._xla import ONE_KERNEL_MAX_DOT
+
 
 def transpose(a):
     """Swap the last two axes (a batch of matrix transposes)."""
@@ -21,9 +23,10 @@ def transpose(a):
 
 #: above this many multiply-adds per product :func:`mm` is a ``dot``: a multiply-reduce of
 #: 33x33 blocks (a body with 27 modes on a free joint) measured 54 us per product against
-#: 1.9 us for ``jnp.matmul`` (batch of 64, 2-core CPU), while at 17x17 both took 1 us. The same
-#: bound as :data:`flexmb._xla.ONE_KERNEL_MAX_DOT` (such blocks take LAPACK's Cholesky anyway).
-MM_DOT_FROM = 4096
+#: 1.9 us for ``jnp.matmul`` (batch of 64, 2-core CPU), while at 17x17 both took 1 us. The
+#: bound above which a ``dot`` keeps a call from being one kernel (such blocks take LAPACK's
+#: Cholesky anyway).
+MM_DOT_FROM = ONE_KERNEL_MAX_DOT
 
 
 def mm(a, b):

@@ -140,5 +140,4 @@ def rotvec_to_matrix(theta):
     s1 = jnp.where(small, 1.0 - a2 / 6.0 + a2 * a2 / 120.0, jnp.sin(a) / a)
     s2 = jnp.where(small, 0.5 - a2 / 24.0 + a2 * a2 / 720.0, (1.0 - jnp.cos(a)) / a2s)
     K = skew(theta)
-    KK = jnp.sum(K[..., :, None, :] * jnp.swapaxes(K, -1, -2)[..., None, :, :], -1)  # K @ K
-    return jnp.eye(3, dtype=theta.dtype) + s1[..., None, None] * K + s2[..., None, None] * KK
+    return jnp.eye(3, dtype=theta.dtype) + s1[..., None, None] * K + s2[..., None, None] * mm(K, K)
