@@ -27,6 +27,7 @@ def main(argv=None):
     import flexmb as fm
     from flexmb import scenes
 
+    fm.cpu_defaults()  # XLA:CPU settings, before the first computation
     model = fm.compile_scene(scenes.chain(args.links))
     state = model.state(q={f"hinge{i}": {"angle": 0.4} for i in range(args.links)})
     L, W = model.levels

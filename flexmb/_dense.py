@@ -19,21 +19,24 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from ._dynamics import Dynamics, Loads, _effort_slots
-from ._energy import body_kinetic_energy, body_potential_energy, spring_potential
-from ._kinematics import joint_coordinates, poses
-from ._model import NDOF, Model, SceneError, State
-from ._rotation import vee
+from ._dynamics import Dynamics
+from .core import (
+    body_kinetic_energy, body_potential_energy, cut_wrench, effort_slots, joint_coordinates,
+    loop_residual_from_poses, poses, row_gains, spring_potential,
+)
+from .core._rotation import vee
+from .model import NDOF, Loads, Model, State
+from .scene import SceneError
 
 
 def _system(model: Model, state: State, t, loads):
     topo = model.topo
     c = joint_coordinates(model, state, t)
-    sb = topo.slot_of_body
-    N = topo.n_bodies
+    sb = topo.names.slot_of_body
+    N = topo.names.n_bodies
     x0 = c.q[sb].reshape(-1)
     xd0 = c.qd[sb].reshape(-1)
-    nd = topo.ndof
+    nd = topo.state.ndof
     sbj = jnp.asarray(sb)
 
     def pose_fn(x):
@@ -56,9 +59,9 @@ def _system(model: Model, state: State, t, loads):
 
     def point_positions(x):
         T, D, dl = pose_fn(x)
-        b = np.array([list(sb).index(s) for s in topo.point_slot], int)
+        b = np.array([list(sb).index(s) for s in topo.names.point_slot], int)
         r = model.points
-        if topo.n_modes:
+        if topo.flex.n_modes:
             r = r + jnp.einsum("pin,pn->pi", model.point_modes, dl[b])
         return D[b] + jnp.einsum("pij,pj->pi", T[b], r)
 
@@ -67,11 +70,11 @@ def _system(model: Model, state: State, t, loads):
     F = jax.jvp(lambda x: dL_dxd(x, xd0), (x0,), (xd0,))[1] - jax.grad(lagrangian)(x0, xd0)
 
     # generalized forces: dampers, efforts, external loads (by virtual power)
-    free = topo.free[sb].reshape(-1)
-    eslots, eff = _effort_slots(model, loads, x0.dtype)
+    free = topo.state.free[sb].reshape(-1)
+    eslots, eff = effort_slots(model, loads, x0.dtype)
     damp = jnp.concatenate([model.damping[sb], jnp.zeros((N, nd - NDOF), x0.dtype)], -1).reshape(-1)
     Q = -damp * xd0
-    if topo.n_modes:  # Rayleigh dissipation
+    if topo.flex.n_modes:  # Rayleigh dissipation
         xd_modes = xd0.reshape(N, nd)[:, NDOF:]
         Qm = -jnp.einsum("bij,bj->bi", model.modal_damping[sb], xd_modes)
         Q = Q + jnp.concatenate([jnp.zeros((N, NDOF), x0.dtype), Qm], -1).reshape(-1)
@@ -85,12 +88,10 @@ def _system(model: Model, state: State, t, loads):
     if loads is not None and loads.body_torque is not None:
         w = jnp.zeros((N, 6), x0.dtype).at[:, 3:].add(jnp.asarray(loads.body_torque, x0.dtype))
         Q = Q + V.T @ w.reshape(-1)
-    cons = topo.constrained[sb].reshape(-1)
+    cons = topo.state.constrained[sb].reshape(-1)
     a_c = c.qdd_prescribed[sb].reshape(-1)
     cut = None
-    if topo.n_cut_rows:  # loop constraints g(x) = 0 through the same coordinate map
-        from ._loops import loop_residual_from_poses
-
+    if topo.cuts.n_rows:  # loop constraints g(x) = 0 through the same coordinate map
         def g_of(x):
             return loop_residual_from_poses(model, *_slot_order(topo, *pose_fn(x)))
 
@@ -131,8 +132,6 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
         # KKT with the tree selectors C and the cut rows Gx:
         #   M xdd - C lam - Gx^T lam_c = Q - F,  C^T xdd = a_c,
         #   Gx xdd = -quad - 2 alpha gdot - beta^2 g
-        from ._loops import cut_wrench, row_gains
-
         g, gdot, Gx, quad = cut
         gains = row_gains(model)
         gamma = -quad - 2.0 * gains[:, 0] * gdot - gains[:, 1] ** 2 * g
@@ -173,22 +172,22 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
         lam = jnp.zeros(n, M.dtype).at[ci].set(sol[n:])
     else:
         raise SceneError(f"dense_forward_dynamics: unknown method '{method}' (cholesky or kkt)")
-    N = topo.n_bodies
+    N = topo.names.n_bodies
     # wrench on each body from its joint: Lambda_j = V_jj^T w_j (virtual power, parent held)
-    nd = topo.ndof
+    nd = topo.state.ndof
     Vjj = jnp.stack([V[6 * j:6 * j + 6, nd * j:nd * j + 6] for j in range(N)])
     lam_b = lam.reshape(N, nd)
     # Lambda_j = V_jj^T w_j (virtual power with the parent held): the constraint wrench
     w = jnp.linalg.solve(jnp.swapaxes(Vjj, -1, -2), lam_b[:, :NDOF, None])[..., 0]
-    src = topo.v_source
-    sb_index = {int(s): i for i, s in enumerate(topo.slot_of_body)}
+    src = topo.state.v_source
+    sb_index = {int(s): i for i, s in enumerate(topo.names.slot_of_body)}
     rows = np.array([sb_index[int(s)] * nd + int(k) for s, k in src], int)
-    udot = xdd[rows] if topo.nv else jnp.zeros(0, M.dtype)
+    udot = xdd[rows] if topo.state.nv else jnp.zeros(0, M.dtype)
     return Dynamics(udot, xdd.reshape(N, nd), lam_b, w[:, :3], w[:, 3:], eff, cut_f, cut_t)
 
 
 def _slot_order(topo, T, D, modes):
     """Scene-order poses and modal coordinates ``[N, ...]`` scattered into slots ``[S, ...]``."""
-    sb = topo.slot_of_body
-    put = lambda a: jnp.zeros((topo.S,) + a.shape[1:], a.dtype).at[sb].set(a)  # noqa: E731
+    sb = topo.names.slot_of_body
+    put = lambda a: jnp.zeros((topo.tree.S,) + a.shape[1:], a.dtype).at[sb].set(a)  # noqa: E731
     return put(T), put(D), put(modes)

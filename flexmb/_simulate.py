@@ -33,10 +33,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._dynamics import Loads, energy, forward_dynamics
-from ._kinematics import kinematics, point_kinematics, position_derivative
-from ._loops import loop_residual_from_poses, project
-from ._model import Model, SceneError, State
+from ._constraints import project
+from ._dynamics import forward_dynamics
+from ._outputs import energy
+from .core import (
+    joint_coordinates, kinematics, loop_residual_from_poses, point_kinematics, position_derivative,
+    rayleigh_power,
+)
+from .model import Loads, Model, Names, State, StateIndex
+from .scene import SceneError
 
 
 class SimulationError(RuntimeError):
@@ -65,6 +70,8 @@ class Trajectory(eqx.Module):
         cut_force, cut_torque: cut-joint wrenches on each cut's child at its frame B ``[T, C, 3]``;
         loop_residual: the cut-constraint rows ``g`` ``[T, r]`` (position drift of closed loops).
         status: 0 on success, else a Diffrax result code; failed_at: time reached.
+        names: the model's body, joint and point names (:class:`flexmb.model.Names`);
+        index: its state layout (:class:`flexmb.model.StateIndex`); cut_names: its cut joints.
     """
 
     ts: jax.Array
@@ -87,7 +94,9 @@ class Trajectory(eqx.Module):
     cut_force: jax.Array
     cut_torque: jax.Array
     loop_residual: jax.Array
-    names: tuple = eqx.field(static=True)
+    names: Names = eqx.field(static=True)
+    index: StateIndex = eqx.field(static=True)
+    cut_names: tuple = eqx.field(static=True)
 
     @property
     def total(self):
@@ -102,7 +111,7 @@ class Trajectory(eqx.Module):
 
     def coordinate(self, joint: str, coordinate: str, rate: bool = False):
         """History of one joint coordinate (or its rate) ``[T]`` (``[T, 4]`` for a quaternion)."""
-        q_index, v_index = self.names[3], self.names[4]
+        q_index, v_index = self.index.q_index, self.index.v_index
         index = v_index if rate else q_index
         if (joint, coordinate) not in index:
             raise SceneError(f"trajectory: joint '{joint}' has no free coordinate '{coordinate}'")
@@ -112,7 +121,7 @@ class Trajectory(eqx.Module):
 
     def point(self, name: str, velocity: bool = False):
         """History of a named point's inertial position (or velocity) ``[T, 3]``."""
-        names = self.names[2]
+        names = self.names.point_names
         if name not in names:
             raise SceneError(f"trajectory: unknown point '{name}' (points: {list(names)})")
         arr = self.point_velocity if velocity else self.point_position
@@ -120,7 +129,7 @@ class Trajectory(eqx.Module):
 
     def body(self, name: str):
         """``(position [T, 3], attitude [T, 3, 3])`` of a body's frame."""
-        names = self.names[0]
+        names = self.names.body_names
         if name not in names:
             raise SceneError(f"trajectory: unknown body '{name}' (bodies: {list(names)})")
         i = names.index(name)
@@ -129,7 +138,7 @@ class Trajectory(eqx.Module):
     def reaction(self, joint: str):
         """``(force [T, 3], torque [T, 3])`` the joint exerts on its child body (for a cut
         joint: at the child's frame B)."""
-        names, cuts = self.names[1], self.names[5]
+        names, cuts = self.names.joint_names, self.cut_names
         if joint in cuts:
             i = cuts.index(joint)
             return self.cut_force[..., i, :], self.cut_torque[..., i, :]
@@ -157,14 +166,11 @@ def vector_field(model: Model, controls: Controls | None = None):
 
 
 def _damping_power(model: Model, s: State, t):
-    from ._energy import rayleigh_power
-    from ._kinematics import joint_coordinates
-
     return rayleigh_power(model, joint_coordinates(model, s, t))
 
 
 def _normalise_quaternions(model: Model, q):
-    quats = [i for (_, (i, n)) in model.topo.q_index.items() if n == 4]
+    quats = [i for (_, (i, n)) in model.topo.state.q_index.items() if n == 4]
     if not quats:
         return q
     idx = np.array(quats)[:, None] + np.arange(4)
@@ -182,8 +188,8 @@ def _outputs(model: Model, ts, q, u, controls, args):
         e = energy(model, s, t)
         kin = kinematics(model, s, t)
         pp, pv = point_kinematics(model, kin)
-        sb = topo.slot_of_body
-        g = loop_residual_from_poses(model, kin.T, kin.D, kin.coords.q[:, 6:]) if topo.n_cut_rows \
+        sb = topo.names.slot_of_body
+        g = loop_residual_from_poses(model, kin.T, kin.D, kin.coords.q[:, 6:]) if topo.cuts.n_rows \
             else jnp.zeros(0, q.dtype)
         return e.kinetic, e.potential, kin.D[sb], kin.T[sb], pp, pv, d.udot, d.reaction_force, \
             d.reaction_torque, d.effort, d.cut_force, d.cut_torque, g
@@ -250,7 +256,7 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
                                            force_dtmin=False if dtmin is not None else True)
     else:
         controller = diffrax.ConstantStepSize()
-    if projection and not model.topo.n_cut_rows:
+    if projection and not model.topo.cuts.n_rows:
         raise SceneError("simulate: projection=True needs cut joints (the scene has no closed loop)")
     if projection and not _is_traced(ts, t0) and float(ts[0]) != float(t0):
         raise SceneError("simulate: projection=True needs ts[0] == t0 (the segments start at saved times)")
@@ -307,10 +313,9 @@ def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, control
         K = P = jnp.zeros(ts.shape, dtype)
         Dpos = T = pp = pv = udot = rf = rt = eff = cf = ct = g = e0
     topo = model.topo
-    names = (topo.body_names, topo.joint_names, topo.point_names, topo.q_index, topo.v_index,
-             topo.cut_names)
+    names = (topo.names, topo.state, topo.cuts.names)
     return Trajectory(ts, q, u, w, K, P, Dpos, T, pp, pv, udot, rf, rt, eff, status, failed_at,
-                      num_steps, cf, ct, g, names)
+                      num_steps, cf, ct, g, *names)
 
 
 def _solve_projected(model, term, solver, y0, ts, dt0, controller, max_steps, adjoint, args):

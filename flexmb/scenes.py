@@ -10,7 +10,8 @@ import dataclasses
 
 import numpy as np
 
-from ._scene import (
+from .model import State
+from .scene import (
     Body, Cut, Fixed, Free, General, NoGravity, Prismatic, Revolute, Scene, SceneError, Spherical,
     UniformGravity, Universal,
 )
@@ -173,12 +174,11 @@ def four_bar(a=1.0, b=3.0, c=2.5, d=3.0, crank_speed=None, gravity=9.81, mass=1.
 
 def random_state(model, seed=0, scale=1.0):
     """Random coordinates and rates (quaternions random unit) for a compiled model."""
-    from ._model import State
     import jax.numpy as jnp
 
     rng = np.random.default_rng(seed)
     q = rng.normal(size=model.nq) * scale
-    for (j, c), (i0, n) in model.topo.q_index.items():
+    for (j, c), (i0, n) in model.topo.state.q_index.items():
         if n == 4:
             v = rng.normal(size=4)
             q[i0:i0 + 4] = v / np.linalg.norm(v)

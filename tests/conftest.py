@@ -11,6 +11,10 @@ import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
+import flexmb  # noqa: E402
+
+flexmb.cpu_defaults()  # the XLA:CPU settings, before the first computation (as users are told to)
+
 # XLA's compiler recurses deeply on the larger differentiated scans; give the main thread's
 # stack room to grow (a segfault inside backend_compile was seen with the 8 MiB default).
 _soft, _hard = resource.getrlimit(resource.RLIMIT_STACK)

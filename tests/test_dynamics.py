@@ -63,7 +63,7 @@ def test_order_n_matches_dense():
     # chunked levels: steps of width 2, so a parent can be several steps back
     chunked = fm.compile_scene(scenes.forest({t: scenes.random_tree(7, seed=i, topology=t)
                                               for i, t in enumerate(TOPOLOGIES)}), level_width=2)
-    assert chunked.topo.chunked and chunked.levels[1] == 2
+    assert chunked.topo.tree.chunked and chunked.levels[1] == 2
     d2 = jax.vmap(lambda s, l: fm.forward_dynamics(chunked, s, loads=l))(S, Ld)
     _check_parts(idx, d2, ref, ("udot", "reaction_force", "reaction_torque", "multipliers"), 1e-10)
     with pytest.raises(fm.SceneError, match="field 'level_width' must be a positive integer"):
@@ -86,7 +86,7 @@ def test_locked_coordinates_stay_locked():
     model = fm.compile_scene(scenes.random_tree(8, seed=5))
     state = scenes.random_state(model, 5)
     d = fm.forward_dynamics(model, state)
-    locked = model.topo.constrained[model.topo.slot_of_body]
+    locked = model.topo.state.constrained[model.topo.names.slot_of_body]
     assert np.abs(np.asarray(d.qddot)[locked]).max() < 1e-9 * np.abs(d.udot).max()
 
 
@@ -112,7 +112,7 @@ def test_prescribed_motion_and_actuator_effort():
     # the same instant in the free model: insert the prescribed coordinate's value and rate
     val, rate = jax.jvp(law, (jnp.asarray(t),), (jnp.asarray(1.0),))
     acc = jax.jvp(lambda s: jax.jvp(law, (s,), (1.0,))[1], (jnp.asarray(t),), (jnp.asarray(1.0),))[1]
-    i = mf.topo.v_index[("j2", "angle")][0]
+    i = mf.topo.state.v_index[("j2", "angle")][0]
     q = jnp.insert(sp.q, i, val)
     u = jnp.insert(sp.u, i, rate)
     udot = jnp.insert(dp.udot, i, acc)
@@ -227,7 +227,7 @@ def test_free_floating_tree_conserves_momentum():
     def momentum(q, u):
         s = fm.State(q, u)
         kin = fm.kinematics(model, s)
-        sb = model.topo.slot_of_body
+        sb = model.topo.names.slot_of_body
         T, D = np.asarray(kin.T[sb]), np.asarray(kin.D[sb])
         v, w = (np.asarray(x) for x in fm.body_velocities(model, kin))
         rc = D + np.einsum("bij,bj->bi", T, c)
@@ -261,7 +261,7 @@ def test_static_reactions_of_supported_arm():
     d = fm.forward_dynamics(model, state)
     assert np.abs(d.udot).max() < 1e-12
     kin = fm.kinematics(model, state)
-    sb = model.topo.slot_of_body
+    sb = model.topo.names.slot_of_body
     T, D = np.asarray(kin.T[sb]), np.asarray(kin.D[sb])
     coms = np.array([D[i] + T[i] @ np.asarray(bodies[i].com) for i in range(n)])
     masses = np.array([b.mass for b in bodies])
@@ -346,7 +346,7 @@ def test_gradient_with_respect_to_parameters():
     """jax.grad through forward dynamics w.r.t. masses matches central differences (a random
     tree laid out in steps of one body: the chunked sweeps and their transposes)."""
     model = fm.compile_scene(scenes.random_tree(5, seed=10, topology="random", root="revolute"), level_width=1)
-    assert model.topo.chunked
+    assert model.topo.tree.chunked
     state = scenes.random_state(model, 9)
 
     def f(mass):
@@ -354,7 +354,7 @@ def test_gradient_with_respect_to_parameters():
         return jnp.sum(fm.forward_dynamics(eqx.tree_at(lambda m: m.mass, model, mass), state).udot ** 2)
 
     g = jax.grad(f)(model.mass)
-    s = int(model.topo.slot_of_body[2])
+    s = int(model.topo.names.slot_of_body[2])
     h = 1e-6
     e = jnp.zeros_like(model.mass).at[s].set(h)
     fd = (f(model.mass + e) - f(model.mass - e)) / (2 * h)
@@ -366,8 +366,8 @@ def test_rigid_terms_closed_form_match_autodiff(gravity):
     """The Newton-Euler closed form of ``y_j`` (and ``M^t_j``, ``K_j``, ``P_j``) equals the
     derivatives of Eq. 16 by autodiff (jvp of dK/dqtdot, grad of K - P), at random charts,
     rates and accelerations of bodies with off-diagonal inertia and offset centres of mass."""
-    from flexmb._energy import autodiff_energy_terms, rigid_energy_terms
-    from flexmb._rotation import quat_to_matrix
+    from flexmb.core import autodiff_energy_terms, rigid_energy_terms
+    from flexmb.core._rotation import quat_to_matrix
 
     rng = np.random.default_rng(["none", "uniform", "central"].index(gravity))
     field = {"none": fm.NoGravity(), "uniform": fm.UniformGravity([0.3, -1.0, -9.81]),
@@ -377,7 +377,7 @@ def test_rigid_terms_closed_form_match_autodiff(gravity):
               fm.Body("b1", 0.7, com=rng.normal(size=3), inertia=np.diag([0.3, 0.4, 0.5]))]
     joints = [fm.Free("j0", "b0"), fm.Spherical("j1", "b0", "b1", position=[0.1, 0.2, 0.3])]
     model = fm.compile_scene(fm.Scene(bodies, joints, field))
-    for s in model.topo.slot_of_body:
+    for s in model.topo.names.slot_of_body:
         T0 = quat_to_matrix(jnp.asarray(rng.normal(size=4)))
         D0 = jnp.asarray(rng.normal(size=3))
         qtd, a = jnp.asarray(rng.normal(size=6)), jnp.asarray(rng.normal(size=6))

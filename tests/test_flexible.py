@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 import flexmb as fm
-from flexmb._energy import flexible_kinetic_energy, gravity_potential, deformed_mass_properties
-from flexmb._flexible import invariants
-from flexmb._rotation import quat_to_matrix
+from flexmb.core import deformed_mass_properties, flexible_kinetic_energy, gravity_potential
+from flexmb.core._rotation import quat_to_matrix, skew
+from flexmb.model import Gravity
+from flexmb.scene._flexible import invariants
 
 L, E, G, RHO, A, I = 2.0, 7e10, 2.6e10, 2700.0, 1e-4, 1e-9
 CF_BETA_L = np.array([1.8751040687, 4.6940911330, 7.8547574382])
@@ -50,14 +51,14 @@ def test_invariants_equal_mass_point_quadrature():
     n = fd.n_modes
     D, Dd = rng.normal(size=3), rng.normal(size=3)
     T = np.asarray(quat_to_matrix(jnp.asarray(rng.normal(size=4))))
-    Td = T @ np.asarray(fm._rotation.skew(jnp.asarray(rng.normal(size=3)))) + 0.3 * rng.normal(size=(3, 3))
+    Td = T @ np.asarray(skew(jnp.asarray(rng.normal(size=3)))) + 0.3 * rng.normal(size=(3, 3))
     d, dd = 0.05 * rng.normal(size=n), rng.normal(size=n)
     K = flexible_kinetic_energy(mass, com, inertia, S1, Ainv, B, np.zeros(n), D, T, d, Dd, Td, dd)
     rho = fd.r + fd.Phi @ d
     vel = Dd + rho @ Td.T + (fd.Phi @ dd) @ T.T
     K_ref = 0.5 * np.sum(fd.m * np.sum(vel**2, -1))
     assert abs(float(K) - K_ref) <= 1e-13 * K_ref
-    grav = fm._model.Gravity("uniform", jnp.array([0.3, -1.0, -9.8]), jnp.zeros(()), jnp.zeros(3))
+    grav = Gravity("uniform", jnp.array([0.3, -1.0, -9.8]), jnp.zeros(()), jnp.zeros(3))
     c, Ic = deformed_mass_properties(mass, com, inertia, S1, Ainv, B, d)
     P = gravity_potential(grav, mass, c, Ic, D, T)
     P_ref = -np.sum(fd.m * ((D + rho @ T.T) @ np.array([0.3, -1.0, -9.8])))

@@ -75,7 +75,7 @@ def test_rigid_bodies_of_a_flexible_scene_and_derivatives_match_dense():
               fm.Prismatic("j4", "b3", "b4", axis=(1, 0, 0), position=(0.1, 0, 0))]
     model = fm.compile_scene(fm.Scene([rigid("b0"), rigid("b1"), beam, rigid("b3"), rigid("b4")], joints,
                                       fm.UniformGravity((0.0, 0.0, -9.81))))
-    assert model.topo.modal_path.sum() == 2  # the beam and its child
+    assert model.topo.flex.modal_path.sum() == 2  # the beam and its child
     s = scenes.random_state(model, 2, scale=0.3)
     on, de = fm.forward_dynamics(model, s), fm.dense_forward_dynamics(model, s)
     scale = np.abs(np.asarray(de.udot)).max()
@@ -126,8 +126,8 @@ def test_flexible_energy_conservation_and_rayleigh_power():
 
 def test_closed_form_mass_matrix_equals_autodiff_hessian(mixed):
     """M^t in closed form (chart_mass_matrix) vs d^2 K / dqtdot^2 by autodiff, every body."""
-    from flexmb._energy import body_kinetic_energy, chart_mass_matrix
-    from flexmb._rotation import expm2
+    from flexmb.core import body_kinetic_energy, chart_mass_matrix
+    from flexmb.core._rotation import expm2
 
     model = mixed
     s = scenes.random_state(model, 5, scale=0.3)
@@ -141,6 +141,6 @@ def test_closed_form_mass_matrix_equals_autodiff_hessian(mixed):
         qt0 = jnp.concatenate([D0, jnp.zeros(3), d0])
         return jax.jacfwd(jax.grad(K, argnums=1), argnums=1)(qt0, qtd), chart_mass_matrix(model, slot, T0, d0)
 
-    M_ad, M_cf = jax.jit(jax.vmap(both))(jnp.arange(model.topo.S), kin.T, kin.D, kin.v, kin.coords.q[:, 6:])
-    real = np.asarray(model.topo.mask)
+    M_ad, M_cf = jax.jit(jax.vmap(both))(jnp.arange(model.topo.tree.S), kin.T, kin.D, kin.v, kin.coords.q[:, 6:])
+    real = np.asarray(model.topo.tree.mask)
     np.testing.assert_allclose(np.asarray(M_cf)[real], np.asarray(M_ad)[real], atol=1e-13 * float(jnp.abs(M_ad).max()))

@@ -1,14 +1,11 @@
-"""The small-block linear algebra (flexmb/_linalg.py) and the XLA:CPU option (flexmb/_xla.py)."""
-
-import os
-import warnings
+"""The small-block linear algebra (flexmb/core/_linalg.py) against NumPy."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from flexmb import _linalg, _xla
+from flexmb.core import _linalg
 
 
 def _spd(rng, *batch, n=6):
@@ -53,43 +50,3 @@ def test_spd_inverse_value_and_derivative_rule(n):
     W = jnp.asarray(rng.normal(size=A.shape))
     g = jax.grad(lambda A: jnp.sum(W * _linalg.spd_inverse(A)))(A)
     np.testing.assert_allclose(jnp.sum(g * dA), jnp.sum(W * tangent), rtol=1e-12)
-
-
-@pytest.fixture
-def env(monkeypatch):
-    monkeypatch.delenv("FLEXMB_XLA_DEFAULTS", raising=False)
-    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
-    monkeypatch.setattr(_xla, "_ONE_KERNEL", _xla._ONE_KERNEL)  # restored after the test
-    return monkeypatch
-
-
-def test_xla_option_appended_before_backend_start(env):
-    env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: False)
-    assert _xla.apply_xla_defaults()
-    assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false " + " ".join(_xla.FLAGS)
-
-
-def test_xla_option_user_setting_and_opt_out_win(env):
-    env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: False)
-    env.setenv("XLA_FLAGS", "--xla_cpu_experimental_ynn_fusion_type=dot")
-    assert _xla.apply_xla_defaults()  # the user's ynn setting stays; the other one is added
-    assert os.environ["XLA_FLAGS"] == "--xla_cpu_experimental_ynn_fusion_type=dot " + _xla.FLAGS[1]
-    both = "--xla_cpu_experimental_ynn_fusion_type=dot --xla_backend_extra_options=a=1"
-    env.setenv("XLA_FLAGS", both)
-    assert _xla.apply_xla_defaults()
-    assert os.environ["XLA_FLAGS"] == both
-    env.setenv("XLA_FLAGS", "")
-    env.setenv("FLEXMB_XLA_DEFAULTS", "0")
-    assert not _xla.apply_xla_defaults()
-    assert os.environ["XLA_FLAGS"] == ""
-
-
-def test_xla_option_too_late_warns(env):
-    env.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: True)
-    with pytest.warns(UserWarning, match="imported after JAX created its backends"):
-        assert not _xla.apply_xla_defaults()
-    assert not any(flag in os.environ["XLA_FLAGS"] for flag in _xla.FLAGS)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        env.setenv("FLEXMB_XLA_DEFAULTS", "0")
-        assert not _xla.apply_xla_defaults()

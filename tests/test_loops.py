@@ -36,7 +36,7 @@ def wrap(x):
 def guess(model, theta2=0.0, err=0.1):
     th3, th4 = closed_form(theta2)
     q = {"j_coupler": {"angle": th3 - theta2 + err}, "j_rocker": {"angle": th4 - err}}
-    if ("j_crank", "angle") in model.topo.q_index:
+    if ("j_crank", "angle") in model.topo.state.q_index:
         q["j_crank"] = {"angle": theta2}
     return model.state(q=q)
 
@@ -52,7 +52,7 @@ def driven():
 def free():
     model = fm.compile_scene(scenes.four_bar(A, B, C, D))
     s = guess(model)
-    s = fm.State(s.q, s.u.at[model.topo.v_index[("j_crank", "angle")][0]].set(3.0))
+    s = fm.State(s.q, s.u.at[model.topo.state.v_index[("j_crank", "angle")][0]].set(3.0))
     return model, fm.assemble(model, s, hold=[("j_crank", "angle")])
 
 
@@ -90,8 +90,8 @@ def test_cut_reactions_close_the_rockers_free_body_diagram(free):
     model, s0 = free
     dyn = fm.forward_dynamics(model, s0)
     _assert_dynamics_agree(dyn, fm.dense_forward_dynamics(model, s0, method="cholesky"))
-    i = model.topo.v_index[("j_rocker", "angle")][0]
-    th4 = float(s0.q[model.topo.q_index[("j_rocker", "angle")][0]])
+    i = model.topo.state.v_index[("j_rocker", "angle")][0]
+    th4 = float(s0.q[model.topo.state.q_index[("j_rocker", "angle")][0]])
     w4, a4 = float(s0.u[i]), float(dyn.udot[i])
     assert abs(w4) > 0.1 and abs(a4) > 0.1
     e, ez = np.array([np.cos(th4), np.sin(th4), 0.0]), np.array([0.0, 0.0, 1.0])
@@ -128,7 +128,7 @@ def test_order_n_cut_multipliers_match_dense():
     state off the constraint manifold (the Baumgarte terms then matter), with a flexible beam
     inside a loop. (The dense Cholesky route is checked on the four-bar.)"""
     model = fm.compile_scene(_cut_tree())
-    assert model.topo.n_cut_rows == 8 and model.topo.n_modes == 3
+    assert model.topo.cuts.n_rows == 8 and model.topo.flex.n_modes == 3
     s = scenes.random_state(model, seed=0, scale=0.3)
     loads = fm.Loads(effort=jnp.asarray(np.random.default_rng(0).normal(size=model.nv)))
     on = fm.forward_dynamics(model, s, loads=loads)
@@ -190,7 +190,7 @@ def test_flexible_loop_conserves_energy(flexible_loop):
     model, s0 = flexible_loop
     tr = fm.simulate(model, s0, 1.0, n_save=21, rtol=1e-10, atol=1e-10, outputs=False)
     K, E = _energy(model, tr)
-    defl = np.asarray(tr.q[:, model.topo.q_index[("coupler", "bend_y1")][0]])
+    defl = np.asarray(tr.q[:, model.topo.state.q_index[("coupler", "bend_y1")][0]])
     assert np.abs(defl).max() > 1e-5  # the coupler bends under the loop's loads
     assert np.abs(E - E[0]).max() < 1e-7 * np.abs(K).max()
     assert _residual(model, tr).max() < 1e-8

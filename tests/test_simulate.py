@@ -143,7 +143,7 @@ def test_gradients_match_finite_differences(adaptive, adjoint):
     loss = _loss_fn(model, state, adaptive, adjoint)
     params = (model.mass, model.stiffness, model.damping, model.joint_position)
     if adjoint == "forward":
-        s1 = int(model.topo.slot_of_body[1])
+        s1 = int(model.topo.names.slot_of_body[1])
         direction = jax.tree_util.tree_map(jnp.zeros_like, params)
         direction = (direction[0].at[s1].set(1.0), direction[1].at[s1, 3].set(0.7),
                      direction[2].at[s1].set(0.2), direction[3].at[s1, 0].set(-0.5))
@@ -152,14 +152,14 @@ def test_gradients_match_finite_differences(adaptive, adjoint):
         tangents = [(direction, dq, float(deriv))]
     else:
         g_params, g_q = jax.grad(loss, argnums=(0, 1))(params, state.q)
-        s1 = int(model.topo.slot_of_body[1])
+        s1 = int(model.topo.names.slot_of_body[1])
         tangents = []
         for which in range(4):
             direction = jax.tree_util.tree_map(jnp.zeros_like, params)
             leaf = direction[which]
             idx = (s1,) + (0,) * (leaf.ndim - 1)
             if which in (1, 2):
-                free_k = int(np.nonzero(model.topo.free[s1])[0][0])
+                free_k = int(np.nonzero(model.topo.state.free[s1])[0][0])
                 idx = (s1, free_k)
             direction = tuple(d.at[idx].set(1.0) if k == which else d for k, d in enumerate(direction))
             tangents.append((direction, jnp.zeros_like(state.q), float(g_params[which][idx])))
@@ -193,8 +193,8 @@ def test_flexible_gradients_match_finite_differences():
 
     params = (model.modal_stiffness, model.modal_damping, model.joint_position)
     g_params, g_q = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, state.q)
-    sb = int(model.topo.slot_of_body[0])
-    sw = int(model.topo.slot_of_body[1])
+    sb = int(model.topo.names.slot_of_body[0])
+    sw = int(model.topo.names.slot_of_body[1])
     picks = [(0, (sb, 0, 0)), (1, (sb, 0, 0)), (2, (sw, 0))]
     f = jax.jit(loss)
     h = 1e-3  # relative step, Richardson-extrapolated central differences
@@ -208,7 +208,7 @@ def test_flexible_gradients_match_finite_differences():
         fd = (4 * central(h / 2) - central(h)) / 3  # Richardson: O(h^4)
         an = float(g_params[which][idx]) * scale
         assert abs(an - fd) <= 1e-6 * max(abs(fd), 1e-3), (which, an, fd)
-    k = model.topo.q_index[("beam", "bend_y1")][0]
+    k = model.topo.state.q_index[("beam", "bend_y1")][0]
     e = jnp.zeros_like(state.q).at[k].set(1.0)
     fd = float(f(params, state.q + 1e-5 * e) - f(params, state.q - 1e-5 * e)) / 2e-5
     assert abs(float(g_q[k]) - fd) <= 1e-6 * max(abs(fd), 1e-3), (float(g_q[k]), fd)

@@ -127,7 +127,7 @@ def test_valid_scene_with_every_joint_type_compiles(gravity):
 
 def test_every_joint_scene_quaternion_count():
     m = fm.compile_scene(every_joint_scene(fm.NoGravity()))
-    quats = [(j, c) for (j, c), (_, n) in m.topo.q_index.items() if n == 4]
+    quats = [(j, c) for (j, c), (_, n) in m.topo.state.q_index.items() if n == 4]
     assert sorted(quats) == [("ball", "rotation"), ("float", "rotation")]
     assert m.nq - m.nv == len(quats)
     # the state layout is consistent with the dynamics (traced abstractly: no compilation)

@@ -1,16 +1,13 @@
-"""Scene description: bodies, joints and gravity, referred to by name, and their validation.
-
-A scene is plain Python data. Nothing here is traced by JAX; :func:`flexmb.compile_scene`
-turns a validated scene into the padded level-ordered :class:`flexmb.Model`.
+"""Joints and cut joints: six rigid coordinates per joint (docs/formulation.md §2, §5, §6).
 
 Every joint connects a *child* body to a *parent* (another body, or ``None`` for the inertial
 frame) at a joint frame given on the parent (``position`` and ``orientation`` in the parent's
 body frame). The child's body frame coincides with the joint frame when all joint coordinates
-are zero. Each joint exposes the six rigid coordinates of FORMULATION §2: three translations of
-the child frame along ``trans_axes`` (columns, in the joint frame) and three rotations about
-``rot_axes``; the joint type says which are free (integrated), locked (held at zero; their
-Lagrange multipliers are the reactions) or prescribed (given as a function of time; the
-multiplier is the actuator effort).
+are zero. Each joint exposes the six rigid coordinates of docs/formulation.md §2: three
+translations of the child frame along ``trans_axes`` (columns, in the joint frame) and three
+rotations about ``rot_axes``; the joint type says which are free (integrated), locked (held at
+zero; their Lagrange multipliers are the reactions) or prescribed (given as a function of
+time; the multiplier is the actuator effort). A :class:`Cut` closes a loop.
 """
 
 from __future__ import annotations
@@ -20,81 +17,8 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
-from ._rotation import complete_triad
-
-
-class SceneError(ValueError):
-    """Raised for an invalid scene; the message names the body, joint or field."""
-
-
-def _finite_array(value, shape, what):
-    try:
-        a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise SceneError(f"{what}: expected numbers of shape {shape}, got {value!r}") from exc
-    if shape is not None and a.shape != shape:
-        raise SceneError(f"{what}: expected shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise SceneError(f"{what}: contains NaN or inf ({a.tolist()})")
-    return a
-
-
-# --------------------------------------------------------------------------------------------
-# Bodies
-# --------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class Body:
-    """A rigid body.
-
-    Args:
-        name: unique name.
-        mass: mass ``m > 0``.
-        com: centre of mass in the body frame (the body frame's origin is the joint).
-        inertia: 3x3 inertia tensor about the centre of mass, in body-frame axes; symmetric,
-            positive definite and satisfying the triangle inequality ``I_a + I_b >= I_c`` of its
-            principal moments.
-        points: named points (e.g. ``{"tip": [1, 0, 0]}``) in the body frame.
-    """
-
-    name: str
-    mass: float
-    com: Sequence[float] = (0.0, 0.0, 0.0)
-    inertia: Sequence[Sequence[float]] | float = ((1.0, 0, 0), (0, 1.0, 0), (0, 0, 1.0))
-    points: Mapping[str, Sequence[float]] = dataclasses.field(default_factory=dict)
-
-    def validated(self) -> "Body":
-        if not isinstance(self.name, str) or not self.name:
-            raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
-        where = f"body '{self.name}'"
-        m = float(_finite_array(self.mass, (), f"{where}: field 'mass'"))
-        if m <= 0:
-            raise SceneError(f"{where}: field 'mass' must be positive, got {m}")
-        com = _finite_array(self.com, (3,), f"{where}: field 'com'")
-        inertia = self.inertia
-        if np.ndim(inertia) == 0:
-            inertia = float(_finite_array(inertia, (), f"{where}: field 'inertia'")) * np.eye(3)
-        J = _finite_array(inertia, (3, 3), f"{where}: field 'inertia'")
-        if not np.allclose(J, J.T, rtol=1e-10, atol=1e-12 * max(1.0, np.abs(J).max())):
-            raise SceneError(f"{where}: field 'inertia' is not symmetric: {J.tolist()}")
-        ev = np.linalg.eigvalsh(0.5 * (J + J.T))
-        if ev[0] <= 0:
-            raise SceneError(
-                f"{where}: field 'inertia' is not positive definite (principal moments {ev.tolist()})"
-            )
-        tol = 1e-9 * ev[-1]
-        if ev[0] + ev[1] < ev[2] - tol:
-            raise SceneError(
-                f"{where}: field 'inertia' violates the triangle inequality: principal moments "
-                f"{ev.tolist()} have I1 + I2 < I3, which no mass distribution gives"
-            )
-        pts = {}
-        for pname, p in dict(self.points).items():
-            if not isinstance(pname, str) or not pname:
-                raise SceneError(f"{where}: point names must be non-empty strings, got {pname!r}")
-            pts[pname] = _finite_array(p, (3,), f"{where}: point '{pname}'")
-        return dataclasses.replace(self, mass=m, com=com, inertia=0.5 * (J + J.T), points=pts)
+from ._errors import SceneError, finite_array
+from ._frames import complete_triad
 
 
 # --------------------------------------------------------------------------------------------
@@ -183,12 +107,12 @@ class Joint:
         scalar_names = [n for n in named if n != "rotation"]
         if len(set(scalar_names)) != len(scalar_names):
             raise SceneError(f"{where}: field 'names' has duplicate coordinate names {self.names}")
-        pos = _finite_array(self.position, (3,), f"{where}: field 'position'")
-        R = _finite_array(self.orientation, (3, 3), f"{where}: field 'orientation'")
+        pos = finite_array(self.position, (3,), f"{where}: field 'position'")
+        R = finite_array(self.orientation, (3, 3), f"{where}: field 'orientation'")
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
             raise SceneError(f"{where}: field 'orientation' is not a rotation matrix")
         for field in ("trans_axes", "rot_axes"):
-            A = _finite_array(getattr(self, field), (3, 3), f"{where}: field '{field}'")
+            A = finite_array(getattr(self, field), (3, 3), f"{where}: field '{field}'")
             if not np.allclose(A.T @ A, np.eye(3), atol=1e-9):
                 raise SceneError(f"{where}: field '{field}' is not orthonormal")
         coords = set(self.coordinates())
@@ -208,7 +132,7 @@ class Joint:
                             "joint with Euler angles or one- and two-axis joints"
                         )
                 elif field == "rest" and key == "rotation":
-                    r = _finite_array(val, None, f"{where}: field 'rest' ['rotation']")
+                    r = finite_array(val, None, f"{where}: field 'rest' ['rotation']")
                     if r.shape == (4,):
                         if np.linalg.norm(r) < 1e-12:
                             raise SceneError(f"{where}: field 'rest' ['rotation'] is a zero quaternion")
@@ -220,7 +144,7 @@ class Joint:
                             f"{where}: field 'rest' ['rotation'] must be a quaternion (4,) or a 3x3 rotation, got shape {r.shape}"
                         )
                 else:
-                    v = float(_finite_array(val, (), f"{where}: field '{field}' ['{key}']"))
+                    v = float(finite_array(val, (), f"{where}: field '{field}' ['{key}']"))
                     if field in ("stiffness", "damping") and v < 0:
                         raise SceneError(f"{where}: field '{field}' ['{key}'] is negative ({v})")
                     if field in ("stiffness", "damping") and v > 0 and key in self.prescribed:
@@ -232,7 +156,7 @@ class Joint:
 
 
 def _axis(a, what):
-    a = _finite_array(a, (3,), what)
+    a = finite_array(a, (3,), what)
     n = np.linalg.norm(a)
     if n < 1e-12:
         raise SceneError(f"{what} has zero length")
@@ -438,11 +362,11 @@ class Cut:
         if tuple(bool(f) for f in j.free[3:]) not in _CUT_ROTATIONS:
             raise SceneError(f"{where}: field 'free': rotation pattern {j.free[3:]} is not one a cut "
                              "joint can lock (use Revolute, Universal, Spherical, Fixed or General)")
-        pos = _finite_array(self.position, (3,), f"{where}: field 'position'")
-        R = _finite_array(self.orientation, (3, 3), f"{where}: field 'orientation'")
+        pos = finite_array(self.position, (3,), f"{where}: field 'position'")
+        R = finite_array(self.orientation, (3, 3), f"{where}: field 'orientation'")
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
             raise SceneError(f"{where}: field 'orientation' is not a rotation matrix")
-        gains = _finite_array(self.baumgarte, (2,), f"{where}: field 'baumgarte'")
+        gains = finite_array(self.baumgarte, (2,), f"{where}: field 'baumgarte'")
         if np.any(gains < 0):
             raise SceneError(f"{where}: field 'baumgarte' must be non-negative, got {gains.tolist()}")
         c = dataclasses.replace(self, joint=j, position=pos, orientation=R, baumgarte=tuple(gains))
@@ -454,146 +378,3 @@ class Cut:
     def n_constraints(self) -> int:
         rot = {"all": 3, "axis": 2, "cross": 1, "none": 0}[self.rotation_lock]
         return 3 - sum(bool(f) for f in self.joint.free[:3]) + rot
-
-
-# --------------------------------------------------------------------------------------------
-# Gravity
-# --------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class NoGravity:
-    """No gravity (free space)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class UniformGravity:
-    """Uniform field ``g`` (acceleration vector, inertial frame): ``P = -g . integral R dm``."""
-
-    g: Sequence[float] = (0.0, 0.0, -9.81)
-
-
-@dataclasses.dataclass(frozen=True)
-class CentralGravity:
-    """Central field (Eq. 17) of gravitational parameter ``mu`` about ``center``:
-    ``P = -mu integral dm / |R_dm - center|``, evaluated for a rigid body by its exact
-    second-order (MacCullagh) expansion, which includes the gravity-gradient torque."""
-
-    mu: float = 3.986004418e14
-    center: Sequence[float] = (0.0, 0.0, 0.0)
-
-
-# --------------------------------------------------------------------------------------------
-# Scene
-# --------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class Scene:
-    """Bodies, the joints that make them a tree (or forest), gravity, and the cut joints
-    (:class:`Cut`) that close loops."""
-
-    bodies: Sequence[Body]
-    joints: Sequence[Joint]
-    gravity: NoGravity | UniformGravity | CentralGravity = dataclasses.field(default_factory=NoGravity)
-    cuts: Sequence[Cut] = ()
-
-    def validated(self) -> "Scene":
-        """Check everything and return a normalised copy; raise :class:`SceneError` otherwise."""
-        from ._flexible import FLEXIBLE_TYPES
-
-        for field, items, cls, what in (("joints", self.joints, Joint, "Joint"),
-                                        ("bodies", self.bodies, (Body,) + FLEXIBLE_TYPES,
-                                         "Body (or a flexible Beam, Tether or ModalBody)")):
-            for i, x in enumerate(items):
-                if not isinstance(x, cls):
-                    raise SceneError(
-                        f"scene: field '{field}' entry {i} ({getattr(x, 'name', x)!r}) is a "
-                        f"{type(x).__name__}, not a {what}"
-                    )
-        if not self.bodies:
-            raise SceneError("scene: field 'bodies' is empty; a scene needs at least one body")
-        bodies = [b.validated() for b in self.bodies]
-        joints = [j.validated() for j in self.joints]
-        seen = {}
-        for b in bodies:
-            if b.name in seen:
-                raise SceneError(f"duplicate body name '{b.name}'")
-            seen[b.name] = b
-        jseen = set()
-        for j in joints:
-            if j.name in jseen:
-                raise SceneError(f"duplicate joint name '{j.name}'")
-            jseen.add(j.name)
-        cuts = []
-        for i, c in enumerate(self.cuts):
-            if not isinstance(c, Cut):
-                raise SceneError(f"scene: field 'cuts' entry {i} ({getattr(c, 'name', c)!r}) is a "
-                                 f"{type(c).__name__}, not a Cut (wrap the joint: Cut(Revolute(...)))")
-            c = c.validated()
-            if c.name in jseen:
-                raise SceneError(f"duplicate joint name '{c.name}' (a cut joint and another joint)")
-            jseen.add(c.name)
-            for field in ("parent", "child"):
-                b = getattr(c.joint, field)
-                if b is not None and b not in seen:
-                    raise SceneError(f"cut joint '{c.name}': unknown {field} body '{b}'")
-            if c.joint.parent == c.joint.child:
-                raise SceneError(f"cut joint '{c.name}': parent and child are the same body '{c.joint.child}'")
-            cuts.append(c)
-        parent_of = {}
-        for j in joints:
-            if j.child not in seen:
-                raise SceneError(f"joint '{j.name}': unknown child body '{j.child}'")
-            if j.parent is not None and j.parent not in seen:
-                raise SceneError(f"joint '{j.name}': unknown parent body '{j.parent}'")
-            if j.parent == j.child:
-                raise SceneError(f"joint '{j.name}': body '{j.child}' cannot be its own parent")
-            if j.child in parent_of:
-                raise SceneError(
-                    f"body '{j.child}' is the child of two joints ('{parent_of[j.child].name}' and "
-                    f"'{j.name}'): a closed loop must be declared as a cut joint"
-                )
-            parent_of[j.child] = j
-        for b in bodies:
-            if b.name not in parent_of:
-                raise SceneError(
-                    f"body '{b.name}' has no joint: attach it to a parent or to the inertial frame "
-                    "(parent=None), e.g. with a Free joint"
-                )
-        for b in bodies:  # cycle check: walk to the inertial frame
-            path, cur = [b.name], b.name
-            while parent_of[cur].parent is not None:
-                cur = parent_of[cur].parent
-                if cur in path:
-                    cyc = path[path.index(cur):] + [cur]
-                    raise SceneError(
-                        "the joints form a cycle " + " -> ".join(cyc)
-                        + "; cut one joint and declare it as a cut joint (closed loops)"
-                    )
-                path.append(cur)
-        pnames = {}
-        for b in bodies:
-            for p in b.points:
-                if p in pnames:
-                    raise SceneError(
-                        f"duplicate point name '{p}' (bodies '{pnames[p]}' and '{b.name}')"
-                    )
-                pnames[p] = b.name
-        g = self.gravity
-        if isinstance(g, UniformGravity):
-            g = UniformGravity(_finite_array(g.g, (3,), "gravity: field 'g'"))
-        elif isinstance(g, CentralGravity):
-            mu = float(_finite_array(g.mu, (), "gravity: field 'mu'"))
-            if mu <= 0:
-                raise SceneError(f"gravity: field 'mu' must be positive, got {mu}")
-            g = CentralGravity(mu, _finite_array(g.center, (3,), "gravity: field 'center'"))
-        elif not isinstance(g, NoGravity):
-            raise SceneError(f"gravity: unknown model {g!r}")
-        return Scene(bodies, joints, g, tuple(cuts))
-
-
-__all__ = [
-    "Body", "Joint", "Fixed", "Revolute", "Prismatic", "Universal", "Spherical", "Free",
-    "General", "Cut", "NoGravity", "UniformGravity", "CentralGravity", "Scene", "SceneError",
-]

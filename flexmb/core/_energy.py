@@ -25,9 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _runs
-from ._flexible import nonlinear_strain_energy
-from ._model import NDOF, Model
+from ..model import NDOF, Model
+from . import _tree
 from ._linalg import contract, embed_block, interleave, mm, mtv, mv
 from ._rotation import expm2, quat_multiply, skew
 
@@ -46,7 +45,7 @@ def kinetic_energy(mass, com, inertia, D, T, Ddot, Tdot):
 
 
 def flexible_kinetic_energy(mass, com, inertia, S1, A, B, pad, D, T, delta, Ddot, Tdot, deltadot):
-    """Eq. 16 for a flexible body from the inertia invariants (FORMULATION §3). With
+    """Eq. 16 for a flexible body from the inertia invariants (docs/formulation.md §3). With
     ``rho = r + Phi delta`` the position of a mass element in the body frame,
 
         K = 1/2 m |Ddot|^2 + Ddot . (Tdot s + T S1 deltadot) + 1/2 tr(Tdot J Tdot^T)
@@ -83,15 +82,35 @@ def deformed_mass_properties(mass, com, inertia, S1, A, B, delta):
     return c, I_origin - mass * (jnp.sum(c * c) * eye - c[:, None] * c[None, :])
 
 
+def nonlinear_strain_energy(weight, linear, slope, quad, delta):
+    """The part of the strain energy beyond ``1/2 delta^T K delta`` (docs/formulation.md §3).
+
+With strain components ``eps = E delta + N/2``, ``N_c = g^T P_c g``, ``g = G delta`` the
+    slopes, and ``U = 1/2 integral eps^T D eps``, the quadratic part ``E^T D E`` is in ``K`` and
+
+        U_nl = sum_q [ 1/2 (E delta)^T (w D) N + 1/8 N^T (w D) N ]_q.
+
+    Beams: ``eps = u' + (v'^2 + w'^2)/2`` and ``D = EA``. Plates (von Karman):
+    ``eps = (u_x + w_x^2/2, v_y + w_y^2/2, u_y + v_x + w_x w_y)`` and ``D`` the membrane
+    stiffness ``E h / (1 - nu^2) [[1, nu, 0], [nu, 1, 0], [0, 0, (1 - nu)/2]]``. Written as
+    multiply-reduce products (:func:`contract`, no ``dot``).
+    """
+    e = contract("qcn,n->qc", linear, delta)
+    g = contract("qin,n->qi", slope, delta)
+    N = contract("cij,qi,qj->qc", quad, g, g)
+    DN = contract("qcd,qd->qc", weight, N)
+    return jnp.sum(0.5 * e * DN + 0.125 * N * DN)
+
+
 def strain_energy(model: Model, s, delta):
-    """Strain energy of Eq. 18 for slot ``s`` (FORMULATION §3): ``1/2 delta^T K delta`` plus the
-    nonlinear-strain part (:func:`flexmb._flexible.nonlinear_strain_energy`: for beams
+    """Strain energy of Eq. 18 for slot ``s`` (docs/formulation.md §3): ``1/2 delta^T K delta`` plus the
+    nonlinear-strain part (:func:`nonlinear_strain_energy`: for beams
     ``integral EA (u' s/2 + s^2/8) dx``, ``s = v'^2 + w'^2``; for plates the von Karman terms)."""
     U = 0.5 * jnp.sum(delta * mv(model.modal_stiffness[s], delta))
     if model.strain_weight.shape[1] == 0:
         return U
     U_nl = nonlinear_strain_energy(model.strain_weight[s], model.strain_axial[s], model.strain_slope[s],
-                                   model.strain_quad[s], delta, xp=jnp)
+                                   model.strain_quad[s], delta)
     return U + model.strain_nonlinear[s] * U_nl
 
 
@@ -111,32 +130,32 @@ def gravity_potential(gravity, mass, com, inertia, D, T):
 def spring_potential(model: Model, s, qj, quat):
     """Joint-spring energy of slot ``s`` as a function of its six joint coordinates."""
     k, rest = model.stiffness[s], model.rest[s]
-    scalar = jnp.where(jnp.asarray(model.topo.is_quat)[s] & (jnp.arange(6) >= 3), 0.0, k)
+    scalar = jnp.where(jnp.asarray(model.topo.state.is_quat)[s] & (jnp.arange(6) >= 3), 0.0, k)
     P = 0.5 * jnp.sum(scalar * (qj - rest) ** 2)
-    if model.topo.rotation_kind == "seq":
+    if model.topo.state.rotation_kind == "seq":
         return P
     # quaternion joint: q(eta) = quat * (1, eta/2) (first order in eta is all the force needs)
     h = jnp.concatenate([jnp.ones(1, qj.dtype), 0.5 * qj[3:6]])
     qcur = quat_multiply(quat, h / jnp.linalg.norm(h))
     conj = model.rest_quat[s] * jnp.array([1.0, -1.0, -1.0, -1.0], qj.dtype)
     rel = quat_multiply(conj, qcur)
-    kq = jnp.where(jnp.asarray(model.topo.is_quat)[s], k[3], 0.0)
+    kq = jnp.where(jnp.asarray(model.topo.state.is_quat)[s], k[3], 0.0)
     return P + 2.0 * kq * jnp.sum(rel[1:] ** 2)
 
 
 def body_kinetic_energy(model: Model, s, D, T, delta, Ddot, Tdot, deltadot):
     """Kinetic energy of the body in slot ``s`` (rigid, or flexible through the invariants)."""
     m, c, I = model.mass[s], model.com[s], model.inertia[s]
-    if not model.topo.n_modes:
+    if not model.topo.flex.n_modes:
         return kinetic_energy(m, c, I, D, T, Ddot, Tdot)
     return flexible_kinetic_energy(m, c, I, model.modal_S1[s], model.modal_A[s], model.modal_B[s],
-                                   jnp.asarray(model.topo.modal_pad)[s], D, T, delta, Ddot, Tdot, deltadot)
+                                   jnp.asarray(model.topo.flex.modal_pad)[s], D, T, delta, Ddot, Tdot, deltadot)
 
 
 def body_potential_energy(model: Model, s, D, T, delta):
     """Gravity on the (deformed) body plus its strain energy."""
     m, c, I = model.mass[s], model.com[s], model.inertia[s]
-    if not model.topo.n_modes:
+    if not model.topo.flex.n_modes:
         return gravity_potential(model.gravity, m, c, I, D, T)
     c, I = deformed_mass_properties(m, c, I, model.modal_S1[s], model.modal_A[s], model.modal_B[s], delta)
     return gravity_potential(model.gravity, m, c, I, D, T) + strain_energy(model, s, delta)
@@ -151,14 +170,14 @@ def body_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
     Rigid scenes take the closed form of :func:`rigid_energy_terms` unless compiled with
     ``rigid_terms="autodiff"``; flexible ones differentiate the energies of Eq. 16 and 18.
     """
-    if not model.topo.n_modes and model.topo.rigid_terms == "closed-form":
+    if not model.topo.flex.n_modes and model.topo.rigid_terms == "closed-form":
         return rigid_energy_terms(model, s, T0, D0, qtd, a)
     return autodiff_energy_terms(model, s, T0, D0, qtd, a, delta0)
 
 
 def slot_energy_terms(model: Model, T, D, v, a, delta):
     """:func:`body_energy_terms` of every slot: ``M^t`` per run of steps of one block width
-    (:mod:`flexmb._runs`, ``[S_r, w, w]``), ``y`` ``[S, n]``, ``K``, ``P`` ``[S]``, from the
+    (:class:`flexmb.core._tree.Blocks` ``[w, w]``), ``y`` ``[S, n]``, ``K``, ``P`` ``[S]``, from the
     poses ``T``, ``D``, rates ``v``, ``J-dot qdot`` ``a`` and modal coordinates ``delta``.
 
     In a flexible scene the rigid bodies take the closed form on their 6x6 block (their padded
@@ -166,19 +185,19 @@ def slot_energy_terms(model: Model, T, D, v, a, delta):
     the autodiff route: bodies are gathered by kind (static slot lists), so rigid bodies carry
     no modal work."""
     topo = model.topo
-    S = jnp.arange(topo.S)
+    S = jnp.arange(topo.tree.S)
     terms = jax.vmap(lambda s, T, D, v, a, d: body_energy_terms(model, s, T, D, v, a, d))
-    if not topo.n_modes or topo.rigid_terms != "closed-form":
+    if not topo.flex.n_modes or topo.rigid_terms != "closed-form":
         Mt, y, K, P = terms(S, T, D, v, a, delta)
-        return _runs.split(topo, Mt, "w", "w"), y, K, P
-    fs, rs = np.nonzero(topo.flex_slot)[0], np.nonzero(~topo.flex_slot)[0]
-    nd = topo.ndof
+        return _tree.split(topo.tree, Mt, "w", "w"), y, K, P
+    fs, rs = np.nonzero(topo.flex.flexible)[0], np.nonzero(~topo.flex.flexible)[0]
+    nd = topo.state.ndof
     Mt_f, y_f, K_f, P_f = terms(fs, T[fs], D[fs], v[fs], a[fs], delta[fs])
     Mt6, y6, K_r, P_r = jax.vmap(lambda s, T, D, v, a: rigid_energy_terms(model, s, T, D, v, a))(
         rs, T[rs], D[rs], v[rs], a[rs])
     join = lambda r, f: interleave([r, f], [rs, fs])  # noqa: E731
     # padded modal coordinates of a rigid body: unit mass, no force
-    Mt = _runs.assemble(topo, [(fs, Mt_f), (rs, Mt6)], "w", "w", fill=1.0)
+    Mt = _tree.assemble(topo.tree, [(fs, Mt_f), (rs, Mt6)], "w", "w", fill=1.0)
     return Mt, join(embed_block(y6, nd), y_f), join(K_r, K_f), join(P_r, P_f)
 
 
@@ -239,7 +258,7 @@ def autodiff_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
         return body_potential_energy(model, s, D, T, dl)
 
     qt0 = jnp.concatenate([D0, jnp.zeros(3, D0.dtype)]
-                          + ([delta0] if model.topo.n_modes else []))
+                          + ([delta0] if model.topo.flex.n_modes else []))
     dK_dqtd = jax.grad(K, argnums=1)
     # Mdot^t qtdot + M^t a = d/dt (dK/dqtdot) along (qtdot, a): one jvp of the gradient
     ddt = jax.jvp(dK_dqtd, (qt0, qtd), (qtd, a))[1]
@@ -249,7 +268,7 @@ def autodiff_energy_terms(model: Model, s, T0, D0, qtd, a, delta0=None):
 
 
 def chart_mass_matrix(model: Model, s, T0, delta=None):
-    """``M^t_j`` of Eq. 16 in closed form at the chart centre (FORMULATION §3). With the mass
+    """``M^t_j`` of Eq. 16 in closed form at the chart centre (docs/formulation.md §3). With the mass
     element's velocity ``Ddot + T0 (psidot x rho + Phi deltadot)``, ``rho = r + Phi delta``:
 
         M^t = [[m U,         -T0 [s]x,   T0 S1 ],
@@ -265,7 +284,7 @@ def chart_mass_matrix(model: Model, s, T0, delta=None):
     m, c, I = model.mass[s], model.com[s], model.inertia[s]
     dtype = I.dtype
     eye = jnp.eye(3, dtype=dtype)
-    flexible = delta is not None and model.topo.n_modes
+    flexible = delta is not None and model.topo.flex.n_modes
     if flexible:
         S1, A, B = model.modal_S1[s], model.modal_A[s], model.modal_B[s]
         sv, J = deformed_moments(m, c, I, S1, A, B, delta)
@@ -280,7 +299,7 @@ def chart_mass_matrix(model: Model, s, T0, delta=None):
     Y = A + contract("k,klij->ijl", delta, B)  # integral rho Phi_l^T dm  [3, 3, n]
     Ycross = jnp.stack([Y[1, 2] - Y[2, 1], Y[2, 0] - Y[0, 2], Y[0, 1] - Y[1, 0]], 0)  # [3, n]
     TS1 = mm(T0, S1)
-    Mdd = jnp.trace(B, axis1=-2, axis2=-1) + jnp.diag(jnp.asarray(model.topo.modal_pad)[s])
+    Mdd = jnp.trace(B, axis1=-2, axis2=-1) + jnp.diag(jnp.asarray(model.topo.flex.modal_pad)[s])
     top = jnp.concatenate([top, TS1], 1)
     mid = jnp.concatenate([mid, Ycross], 1)
     bot = jnp.concatenate([TS1.T, Ycross.T, Mdd], 1)
@@ -290,26 +309,26 @@ def chart_mass_matrix(model: Model, s, T0, delta=None):
 def joint_generalized_forces(model: Model, coords, effort_slots):
     """``Q_q`` per slot ``[S, ndof]``: springs, dampers (joint and Rayleigh) and efforts."""
     topo = model.topo
-    idx = jnp.arange(topo.S)
+    idx = jnp.arange(topo.tree.S)
     dP = jax.vmap(jax.grad(lambda s, q, qu: spring_potential(model, s, q, qu), argnums=1))(
         idx, coords.q[:, :NDOF], coords.quat)
     Q = -dP - model.damping * coords.qd[:, :NDOF]
-    if topo.n_modes:  # Rayleigh dissipation 1/2 deltadot^T C deltadot (flexible bodies only)
-        fs, rs = np.nonzero(topo.flex_slot)[0], np.nonzero(~topo.flex_slot)[0]
+    if topo.flex.n_modes:  # Rayleigh dissipation 1/2 deltadot^T C deltadot (flexible bodies only)
+        fs, rs = np.nonzero(topo.flex.flexible)[0], np.nonzero(~topo.flex.flexible)[0]
         Qd = -mv(model.modal_damping[fs], coords.qd[fs, NDOF:])
-        Qd = interleave([jnp.zeros((len(rs), topo.n_modes), Q.dtype), Qd], [rs, fs])
+        Qd = interleave([jnp.zeros((len(rs), topo.flex.n_modes), Q.dtype), Qd], [rs, fs])
         Q = jnp.concatenate([Q, Qd], -1)
     Q = Q + effort_slots
-    return jnp.where(jnp.asarray(topo.free), Q, 0.0)
+    return jnp.where(jnp.asarray(topo.state.free), Q, 0.0)
 
 
 def rayleigh_power(model: Model, coords):
     """Power dissipated by joint dampers and structural (Rayleigh) damping, ``>= 0``."""
     topo = model.topo
     qd = coords.qd
-    p = jnp.sum(jnp.where(jnp.asarray(topo.free[:, :NDOF]), model.damping * qd[:, :NDOF] ** 2, 0.0))
-    if topo.n_modes:
-        dd = jnp.where(jnp.asarray(topo.free[:, NDOF:]), qd[:, NDOF:], 0.0)
+    p = jnp.sum(jnp.where(jnp.asarray(topo.state.free[:, :NDOF]), model.damping * qd[:, :NDOF] ** 2, 0.0))
+    if topo.flex.n_modes:
+        dd = jnp.where(jnp.asarray(topo.state.free[:, NDOF:]), qd[:, NDOF:], 0.0)
         p = p + jnp.sum(dd * mv(model.modal_damping, dd))
     return p
 
@@ -317,5 +336,5 @@ def rayleigh_power(model: Model, coords):
 def spring_energy(model: Model, coords):
     topo = model.topo
     e = jax.vmap(lambda s, q, qu: spring_potential(model, s, q, qu))(
-        jnp.arange(topo.S), coords.q[:, :6], coords.quat)
-    return jnp.sum(jnp.where(jnp.asarray(topo.mask), e, 0.0))
+        jnp.arange(topo.tree.S), coords.q[:, :6], coords.quat)
+    return jnp.sum(jnp.where(jnp.asarray(topo.tree.mask), e, 0.0))

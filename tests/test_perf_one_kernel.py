@@ -1,5 +1,5 @@
-"""One XLA:CPU kernel per call (flexmb/_xla.py ``single_kernel``) and the scatter-free array
-updates it relies on (``_linalg.put``, ``_sweeps.sum_children``).
+"""One XLA:CPU kernel per call (flexmb/perf/_one_kernel.py ``single_kernel``) and the scatter-free
+array updates it relies on (``_linalg.put``, ``_tree.sum_children``).
 
 The structural checks read XLA's optimised HLO: the entry computation of a jitted forward
 dynamics call must hold one ``xla_cpu_small_call`` (XLA's marker for a loop compiled as one
@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 import flexmb as fm
-from flexmb import _dynamics, _linalg, _sweeps, _xla, scenes
+from flexmb import _dynamics, scenes
+from flexmb.core import _linalg, _tree
+from flexmb.perf import _cpu, single_kernel_blocker
 
 
 def rel_err(a, b):
@@ -34,10 +36,10 @@ def test_sum_children_equals_scatter_add():
         x = rng.normal(size=(len(parent), 2, 3))
         ref = np.zeros((n_par + 1, 2, 3))
         np.add.at(ref, np.minimum(parent, n_par), x)
-        got = _sweeps.sum_children(jnp.asarray(x), parent, n_par)
+        got = _tree.sum_children(jnp.asarray(x), parent, n_par)
         np.testing.assert_allclose(got, ref[:n_par], rtol=1e-14, atol=1e-14)
-    assert _sweeps.children_table(np.zeros(200, int), 100) is None  # 100 x 200 padded rows: scatter
-    assert _sweeps.children_table(rng.integers(0, 7, size=20), 6) is not None
+    assert _tree.children_table(np.zeros(200, int), 100) is None  # 100 x 200 padded rows: scatter
+    assert _tree.children_table(rng.integers(0, 7, size=20), 6) is not None
 
 
 def test_put_equals_at_set():
@@ -70,7 +72,7 @@ def _prescribed_chain():
 def _flexible_chain(before=4, after=4):
     """Hinges carrying a beam (bending in both planes, axial, torsion) with a rigid child on
     it, so that the joint frame moves with the beam, between rigid links (with four or more
-    on each side, runs of both block widths: flexmb/_runs.py)."""
+    on each side, runs of both block widths: flexmb/model/_layout.py)."""
     link = lambda n: fm.Body(n, 1.0, com=(0.5, 0, 0), inertia=np.diag([1e-3, 0.1, 0.1]))  # noqa: E731
     beam = fm.Beam("beam", 1.0, E=7e10, rho=2700, A=1e-4, Iy=1e-9, Iz=2e-9, J=1e-9, bending_y=2,
                    bending_z=1, axial=1, torsion=1, damping_ratio=0.01, points={"tip": 1.0})
@@ -101,16 +103,16 @@ def test_forward_dynamics_call_is_one_kernel(name):
     loads = fm.Loads(effort=jnp.asarray(rng.normal(size=model.nv)),
                      point_force=jnp.asarray(rng.normal(size=(len(model.point_names), 3))),
                      body_torque=jnp.asarray(rng.normal(size=(model.n_bodies, 3))))
-    assert _xla.single_kernel_blocker(_dynamics._forward_dynamics, model, state, 0.3, loads, 1e-6) is None
+    assert single_kernel_blocker(_dynamics._forward_dynamics, model, state, 0.3, loads, 1e-6) is None
     f = jax.jit(lambda q, u, e, pf, bt: fm.forward_dynamics(
         model, fm.State(q, u), 0.3, fm.Loads(e, pf, bt)).udot)
     entry = _entry(f.lower(state.q, state.u, loads.effort, loads.point_force, loads.body_torque)
                    .compile().as_text())
     assert entry.count("xla_cpu_small_call") == 1, entry
     assert not re.search(r"\bwhile\(", entry.split("xla_cpu_small_call")[1]), entry
-    if model.topo.n_modes:  # flexible scenes are one kernel only when asked (compile time)
+    if model.topo.flex.n_modes:  # flexible scenes are one kernel only when asked (compile time)
         default = fm.compile_scene(ONE_KERNEL_SCENES[name]())
-        assert "declined" in _xla.single_kernel_blocker(_dynamics._forward_dynamics, default, state, 0.3, loads, 1e-6)
+        assert "declined" in single_kernel_blocker(_dynamics._forward_dynamics, default, state, 0.3, loads, 1e-6)
 
 
 def test_cut_joints_are_not_one_kernel_and_say_why():
@@ -119,13 +121,13 @@ def test_cut_joints_are_not_one_kernel_and_say_why():
     where it comes from."""
     model = fm.compile_scene(scenes.four_bar())
     state = scenes.random_state(model, 0)
-    why = _xla.single_kernel_blocker(_dynamics._forward_dynamics, model, state, 0.0, None, 1e-6)
-    assert why is not None and re.match(r"\w[\w-]* \(.*flexmb/_\w+\.py:\d+", why), why
+    why = single_kernel_blocker(_dynamics._forward_dynamics, model, state, 0.0, None, 1e-6)
+    assert why is not None and re.match(r"\w[\w-]* \(.*flexmb/(\w+/)?_\w+\.py:\d+", why), why
     assert np.all(np.isfinite(fm.forward_dynamics(model, state).udot))
 
 
 def _off(monkeypatch):
-    monkeypatch.setattr(_xla, "_ONE_KERNEL", False)
+    monkeypatch.setattr(_cpu, "loop_threshold_in_effect", lambda: False)
 
 
 @pytest.mark.parametrize("scene", ["mixed tree", "flexible"])
@@ -168,24 +170,3 @@ def test_single_kernel_values_derivatives_and_batches_equal_plain(monkeypatch, s
 def _set_mass(model, mass):
     import equinox as eqx
     return eqx.tree_at(lambda m: m.mass, model, mass)
-
-
-def test_dispatch_option_applied_unless_the_environment_sets_it(monkeypatch):
-    monkeypatch.delenv("FLEXMB_XLA_DEFAULTS", raising=False)
-    monkeypatch.setenv("XLA_FLAGS", "")
-    monkeypatch.setattr(_xla, "_ONE_KERNEL", _xla._ONE_KERNEL)
-    monkeypatch.setattr("jax._src.xla_bridge.backends_are_initialized", lambda: False)
-    before = jax.config.values["jax_cpu_enable_async_dispatch"]
-    try:
-        jax.config.update("jax_cpu_enable_async_dispatch", True)
-        monkeypatch.setenv("JAX_CPU_ENABLE_ASYNC_DISPATCH", "1")
-        assert _xla.apply_xla_defaults()
-        assert jax.config.values["jax_cpu_enable_async_dispatch"] is True  # the user's setting
-        monkeypatch.delenv("JAX_CPU_ENABLE_ASYNC_DISPATCH")
-        assert _xla.apply_xla_defaults() and _xla._ONE_KERNEL
-        assert jax.config.values["jax_cpu_enable_async_dispatch"] is False
-        monkeypatch.setenv("XLA_FLAGS", "--xla_backend_extra_options=a=1")  # no loop threshold
-        _xla.apply_xla_defaults()
-        assert not _xla._ONE_KERNEL
-    finally:
-        jax.config.update("jax_cpu_enable_async_dispatch", before)

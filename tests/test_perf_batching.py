@@ -1,4 +1,4 @@
-"""Batches evaluated in chunks (flexmb/_batching.py): the same values as state-by-state calls."""
+"""Batches evaluated in chunks (flexmb/perf/_batching.py): the same values as state-by-state calls."""
 
 from types import SimpleNamespace
 
@@ -7,8 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 
 import flexmb as fm
-from flexmb._runs import Run
-from flexmb import _batching, scenes
+from flexmb import scenes
+from flexmb.model import Run
+from flexmb.perf import _batching
 
 
 def test_chunked_equals_vmap_with_padding_unbatched_and_nested():
@@ -33,14 +34,20 @@ def test_chunked_equals_vmap_with_padding_unbatched_and_nested():
     assert "length=5" in jaxpr
 
 
+def _fake(S, n, runs):
+    """A stand-in model with ``S`` one-lane slots in ``runs`` and ``n`` modes."""
+    tree = SimpleNamespace(S=S, W=1, runs=runs)
+    return SimpleNamespace(topo=SimpleNamespace(tree=tree, flex=SimpleNamespace(n_modes=n)))
+
+
 def test_chunk_size_follows_the_model():
     """The chunks measured best (module docstring): rigid scenes in small chunks (64 states of
     8 slots, 16 of 32, 4 of 128), flexible ones in large chunks, their flexible slots weighing
     by their width squared."""
     def topo(S, n=0):
-        return SimpleNamespace(S=S, W=1, n_modes=n, runs=(Run(0, S, 6 + n, 6 + n, 1),))
+        return _fake(S, n, (Run(0, S, 6 + n, 6 + n, 1),))
 
-    assert _batching.chunk_size(fm.compile_scene(scenes.chain(32)).topo) == 16
+    assert _batching.chunk_size(fm.compile_scene(scenes.chain(32))) == 16
     assert _batching.chunk_size(topo(8)) == 64
     assert _batching.chunk_size(topo(128)) == 4
     assert _batching.chunk_size(topo(144)) == _batching.MIN_CHUNK
@@ -48,8 +55,7 @@ def test_chunk_size_follows_the_model():
     assert _batching.chunk_size(topo(4096, 6)) == _batching.MIN_CHUNK
     assert _batching.chunk_size(topo(1, 1)) == _batching.MAX_CHUNK
     # only the runs of steps with flexible bodies are wide: a rigid chain with one beam
-    mixed = SimpleNamespace(S=32, W=1, n_modes=6,
-                            runs=(Run(0, 1, 12, 12, 1), Run(1, 2, 6, 12, 1), Run(2, 32, 6, 6, 1)))
+    mixed = _fake(32, 6, (Run(0, 1, 12, 12, 1), Run(1, 2, 6, 12, 1), Run(2, 32, 6, 6, 1)))
     assert _batching.chunk_size(mixed) == 128
 
 

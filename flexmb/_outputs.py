@@ -1,6 +1,7 @@
-"""Outputs of flexible bodies: deflections of named points, modal energies and beam strains.
+"""Outputs: energies, named points and, for flexible bodies, deflections of named points, modal
+energies and beam and plate strains.
 
-With ``delta`` a body's modal coordinates and ``Phi(r)`` its shapes (FORMULATION §3):
+With ``delta`` a body's modal coordinates and ``Phi(r)`` its shapes (docs/formulation.md §3):
 
 * deflection of a named point relative to the undeformed body frame: ``Phi(r) delta`` (body
   axes), and in inertial axes ``T Phi(r) delta``;
@@ -18,12 +19,43 @@ With ``delta`` a body's modal coordinates and ``Phi(r)`` its shapes (FORMULATION
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._energy import strain_energy
-from ._kinematics import joint_coordinates, kinematics
-from ._model import NDOF, Model, SceneError, State
+from .core import joint_coordinates, kinematics, point_kinematics, slot_energy_terms, spring_energy, strain_energy
+from .model import NDOF, Model, State
+from .scene import SceneError
+
+
+class Energy(eqx.Module):
+    """Kinetic and potential energy (gravity, joint springs and strain); ``total`` their sum."""
+
+    kinetic: jax.Array
+    potential: jax.Array
+
+    @property
+    def total(self):
+        return self.kinetic + self.potential
+
+
+@eqx.filter_jit
+def energy(model: Model, state: State, t=0.0) -> Energy:
+    """Kinetic and potential (gravity + joint springs) energy of the system."""
+    model.check_state(state)
+    topo = model.topo
+    kin = kinematics(model, state, t)
+    _, _, K, P = slot_energy_terms(model, kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
+    mask = jnp.asarray(topo.tree.mask)
+    return Energy(jnp.sum(jnp.where(mask, K, 0.0)),
+                  jnp.sum(jnp.where(mask, P, 0.0)) + spring_energy(model, kin.coords))
+
+
+@eqx.filter_jit
+def points(model: Model, state: State, t=0.0):
+    """Inertial positions and velocities of the named points, ``([P,3], [P,3])``."""
+    model.check_state(state)
+    return point_kinematics(model, kinematics(model, state, t))
 
 
 @eqx.filter_jit
@@ -32,11 +64,11 @@ def deflections(model: Model, state: State, t=0.0):
     same in inertial axes: ``([P, 3], [P, 3])``. Zero on rigid bodies."""
     model.check_state(state)
     topo = model.topo
-    if not topo.n_modes:
-        z = jnp.zeros((len(topo.point_names), 3), state.q.dtype)
+    if not topo.flex.n_modes:
+        z = jnp.zeros((len(topo.names.point_names), 3), state.q.dtype)
         return z, z
     kin = kinematics(model, state, t)
-    s = topo.point_slot
+    s = topo.names.point_slot
     local = jnp.einsum("pin,pn->pi", model.point_modes, kin.coords.q[s, NDOF:])
     return local, jnp.einsum("pij,pj->pi", kin.T[s], local)
 
@@ -49,8 +81,8 @@ def modal_energies(model: Model, state: State, t=0.0) -> dict:
     topo = model.topo
     c = joint_coordinates(model, state, t)
     out = {}
-    for b in topo.flex_names:
-        s = int(topo.slot_of_body[model.body_index(b)])
+    for b in topo.flex.names:
+        s = int(topo.names.slot_of_body[model.body_index(b)])
         M = jnp.trace(model.modal_B[s], axis1=-2, axis2=-1)
         dd = c.qd[s, NDOF:]
         out[b] = (0.5 * dd @ (M @ dd), strain_energy(model, s, c.q[s, NDOF:]))
@@ -62,9 +94,9 @@ def beam_strain(model: Model, state: State, body: str, x: float, fibre=(0.0, 0.0
     ``curvature_z`` (``w''``), ``twist`` (``theta'``) and ``surface`` = ``|axial| + |v''| c_y +
     |w''| c_z`` for fibre distances ``fibre = (c_y, c_z)``."""
     topo = model.topo
-    if body not in topo.flex:
-        raise SceneError(f"beam_strain: body '{body}' is not flexible (flexible: {list(topo.flex_names)})")
-    fd = topo.flex[body]
+    if body not in topo.flex.data:
+        raise SceneError(f"beam_strain: body '{body}' is not flexible (flexible: {list(topo.flex.names)})")
+    fd = topo.flex.data[body]
     if fd.kind != "beam":
         raise SceneError(f"beam_strain: body '{body}' is a {fd.kind} body, not a beam or tether"
                          + (" (use plate_strain)" if fd.kind == "plate" else ""))
@@ -72,7 +104,7 @@ def beam_strain(model: Model, state: State, body: str, x: float, fibre=(0.0, 0.0
         raise SceneError(f"beam_strain: station x = {x} is off body '{body}' [0, {fd.length}]")
     model.check_state(state)
     sh = {k: jnp.asarray(v, state.q.dtype) for k, v in fd.strain_shapes(float(x)).items()}
-    s = int(topo.slot_of_body[model.body_index(body)])
+    s = int(topo.names.slot_of_body[model.body_index(body)])
     n = fd.n_modes
     d = joint_coordinates(model, state, t).q[s, NDOF:NDOF + n]
     eps = sh["du"] @ d
@@ -90,9 +122,9 @@ def plate_strain(model: Model, state: State, body: str, point, z: float = 0.0, t
     ``curvature`` ``(w_xx, w_yy, 2 w_xy)`` and ``fibre`` = ``membrane - z curvature``, the
     strain at height ``z`` above the mid-plane (``z = +-h/2``: the surfaces)."""
     topo = model.topo
-    if body not in topo.flex or topo.flex[body].kind != "plate":
+    if body not in topo.flex.data or topo.flex.data[body].kind != "plate":
         raise SceneError(f"plate_strain: body '{body}' is not a plate")
-    fd = topo.flex[body]
+    fd = topo.flex.data[body]
     xy = np.asarray(point, float)
     if xy.shape != (2,) or not np.all(np.isfinite(xy)):
         raise SceneError(f"plate_strain: point must be (x, y), got {point!r}")
@@ -100,7 +132,7 @@ def plate_strain(model: Model, state: State, body: str, point, z: float = 0.0, t
         raise SceneError(f"plate_strain: point {xy.tolist()} is off plate '{body}'")
     model.check_state(state)
     sh = {k: jnp.asarray(v, state.q.dtype) for k, v in fd.strain_shapes(xy).items()}
-    s = int(topo.slot_of_body[model.body_index(body)])
+    s = int(topo.names.slot_of_body[model.body_index(body)])
     d = joint_coordinates(model, state, t).q[s, NDOF:NDOF + fd.n_modes]
     g = {k: v @ d for k, v in sh.items()}
     eps = jnp.stack([g["u_x"], g["v_y"], g["u_y"] + g["v_x"]])

@@ -1,4 +1,4 @@
-"""Kinematics by level sweeps (FORMULATION §2).
+"""Kinematics by level sweeps (docs/formulation.md §2).
 
 Transformed coordinates of body j are ``q^t_j = (D_j, psi_j)``: the position of its frame's
 origin and its attitude in the local chart ``T_j = T_j0 expm2([psi_j])`` centred at the current
@@ -9,8 +9,7 @@ of the parent's ``q^t_p`` and the joint coordinates ``q_j`` alone (Eqs. 1-2):
 
 so ``J = dq^t/dq = (U - R^n)^{-1} R`` (Eqs. 9, 12) with per-body blocks ``R^n_j = d phi_j /
 d q^t_p`` and ``R_j = d phi_j / d q_j`` obtained by ``jax.jacfwd`` of ``phi_j``. The recursive
-parts are linear sweeps over levels (:mod:`flexmb._sweeps`: ``lax.scan`` over steps, array
-ops within a step):
+parts are linear sweeps over levels (:mod:`flexmb.core._tree`):
 
     v_j = R^n_j v_p + R_j qdot_j                          (q^t-dot = J qdot)
     a_j = R^n_j a_p + d^2/ds^2 phi_j(q^t_p + s v_p, q_j + s qdot_j)   (J-dot qdot)
@@ -23,10 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _runs, _sweeps
+from ..model import NDOF, Model, State
+from . import _tree
 from ._linalg import embed_block, interleave, mm, mtv, mv, put
-from ._model import Model, State
-from ._rotation import axis_rotation, chart_of, expm2, inverse3, quat_to_matrix, rotvec_to_matrix, skew
+from ._rotation import (
+    axis_rotation, chart_of, expm2, inverse3, quat_rate, quat_to_matrix, rotvec_to_matrix, skew,
+)
 
 
 class JointCoordinates(eqx.Module):
@@ -45,26 +46,26 @@ def joint_coordinates(model: Model, state: State, t=0.0) -> JointCoordinates:
     dtype = state.u.dtype
     qx = jnp.concatenate([state.q, jnp.zeros(1, dtype)])
     ux = jnp.concatenate([state.u, jnp.zeros(1, dtype)])
-    qs = np.where(topo.q_slot >= 0, topo.q_slot, topo.nq)
-    vs = np.where(topo.v_slot >= 0, topo.v_slot, topo.nv)
+    qs = np.where(topo.state.q_slot >= 0, topo.state.q_slot, topo.state.nq)
+    vs = np.where(topo.state.v_slot >= 0, topo.state.v_slot, topo.state.nv)
     qj = qx[qs]
     qdj = ux[vs]
     # quaternion joints: translation from q, rotation chart at zero, base quaternion from q
-    qslot = np.where(topo.quat_slot >= 0, topo.quat_slot, 0)
-    quat = state.q[qslot[:, None] + np.arange(4)] if topo.nq >= 4 else jnp.zeros((topo.S, 4), dtype)
-    quat = jnp.where(topo.is_quat[:, None], quat, jnp.array([1.0, 0, 0, 0], dtype))
-    rot_cols = (np.arange(topo.ndof) >= 3) & (np.arange(topo.ndof) < 6)
-    qj = jnp.where(topo.is_quat[:, None] & rot_cols, 0.0, qj)
+    qslot = np.where(topo.state.quat_slot >= 0, topo.state.quat_slot, 0)
+    quat = state.q[qslot[:, None] + np.arange(4)] if topo.state.nq >= 4 else jnp.zeros((topo.tree.S, 4), dtype)
+    quat = jnp.where(topo.state.is_quat[:, None], quat, jnp.array([1.0, 0, 0, 0], dtype))
+    rot_cols = (np.arange(topo.state.ndof) >= 3) & (np.arange(topo.state.ndof) < 6)
+    qj = jnp.where(topo.state.is_quat[:, None] & rot_cols, 0.0, qj)
     qddp = jnp.zeros_like(qj)
     t = jnp.asarray(t, dtype)
-    if topo.prescribed:
+    if topo.state.prescribed:
         vals = []
-        for s, k, fn, _, _ in topo.prescribed:
+        for s, k, fn, _, _ in topo.state.prescribed:
             val = lambda tt, fn=fn: jnp.asarray(fn(tt), dtype)  # noqa: E731
             rate = lambda tt, val=val: jax.jvp(val, (tt,), (jnp.ones_like(tt),))[1]  # noqa: E731
             v, r = jax.jvp(val, (t,), (jnp.ones_like(t),))
             vals.append((v, r, jax.jvp(rate, (t,), (jnp.ones_like(t),))[1]))
-        idx = (np.array([p[0] for p in topo.prescribed]), np.array([p[1] for p in topo.prescribed]))
+        idx = (np.array([p[0] for p in topo.state.prescribed]), np.array([p[1] for p in topo.state.prescribed]))
         v, r, acc = (jnp.stack([jnp.reshape(x[i], ()) for x in vals]) for i in range(3))
         qj, qdj, qddp = put(qj, idx, v), put(qdj, idx, r), put(qddp, idx, acc)
     return JointCoordinates(qj, qdj, qddp, quat)
@@ -73,12 +74,12 @@ def joint_coordinates(model: Model, state: State, t=0.0) -> JointCoordinates:
 def select_rotation(model: Model, s, quat_value, seq_value):
     """``quat_value`` on quaternion joints, ``seq_value`` on the others. Static when the whole
     model uses one kind, so only the branch in use is traced."""
-    kind = model.topo.rotation_kind
+    kind = model.topo.state.rotation_kind
     if kind == "quat":
         return quat_value()
     if kind == "seq":
         return seq_value()
-    return jnp.where(jnp.asarray(model.topo.is_quat)[s], quat_value(), seq_value())
+    return jnp.where(jnp.asarray(model.topo.state.is_quat)[s], quat_value(), seq_value())
 
 
 def rotations_in_use(topo) -> tuple:
@@ -88,8 +89,8 @@ def rotations_in_use(topo) -> tuple:
     order (value, and the first and second derivatives the dense route and the flexible
     kinematics take with respect to locked coordinates): a chain of hinges evaluates one
     sine and cosine per joint, not three."""
-    moving = (np.asarray(topo.free) | np.asarray(topo.prescribed_mask))[:, 3:6]
-    seq = ~np.asarray(topo.is_quat, bool)
+    moving = (np.asarray(topo.state.free) | np.asarray(topo.state.prescribed_mask))[:, 3:6]
+    seq = ~np.asarray(topo.state.is_quat, bool)
     return tuple(bool(x) for x in moving[seq].any(0)) if seq.any() else (False, False, False)
 
 
@@ -109,13 +110,14 @@ def relative_transform(model: Model, s, qj, quat, delta_p=None):
     Rotations: quaternion joints use ``R(quat) expm2([eta])`` (local chart, eta = 0); the others
     ``Rot(b1, eta_1) Rot(b2, eta_2) Rot(b3, eta_3)`` about the columns of ``rot_axes``.
     On a flexible parent with modal coordinates ``delta_p`` the joint frame is carried by the
-    parent's deflection and turned by its slope and twist at the attachment (FORMULATION §7):
+    parent's deflection and turned by its slope and twist at the attachment
+    (docs/formulation.md §7):
     ``p_J -> p_J + Phi_a delta_p``, ``R_J -> exp([Psi_a delta_p]x) R_J``.
     """
     A_t, A_r = model.trans_axes[s], model.rot_axes[s]
     R_J = model.joint_orientation[s]
     p_J = model.joint_position[s]
-    if delta_p is not None and model.topo.n_modes:
+    if delta_p is not None and model.topo.flex.n_modes:
         p_J = p_J + mv(model.attach_disp[s], delta_p)
         R_J = mm(rotvec_to_matrix(mv(model.attach_rot[s], delta_p)), R_J)
     d = p_J + mv(R_J, mv(A_t, qj[:3]))
@@ -128,14 +130,8 @@ def relative_transform(model: Model, s, qj, quat, delta_p=None):
 
 def parent_modes(topo, qj):
     """Each slot's parent's modal coordinates ``[S, n]`` (zeros for roots)."""
-    m = qj[:, 6:]
-    return jnp.concatenate([m, jnp.zeros((1, m.shape[-1]), m.dtype)], 0)[topo.parent]
-
-
-def _gather_parent(topo, x, identity):
-    """Values of each slot's parent (``identity`` for roots); x is ``[S, ...]``."""
-    ext = jnp.concatenate([x, identity[None]], 0)
-    return ext[topo.parent]
+    m = qj[:, NDOF:]
+    return _tree.gather_parent(topo.tree, m, jnp.zeros(m.shape[-1], m.dtype))
 
 
 class Kinematics(eqx.Module):
@@ -144,8 +140,9 @@ class Kinematics(eqx.Module):
     Attributes:
         T, D: body attitude (F_j -> F_I) and origin position.
         T_parent, D_parent: the same of the parent (inertial frame for roots).
-        Rn, R, G: the blocks ``R^n_j``, ``R_j`` and ``G_j = R_j^{-1}``, per run of steps of
-            one block width (:mod:`flexmb._runs`; ``_runs.join`` gives ``[S, n, n]``).
+        Rn, R, G: the blocks ``R^n_j``, ``R_j`` and ``G_j = R_j^{-1}`` per run of steps of
+            one block width (:class:`flexmb.core._tree.Blocks`; ``.full(n, n)`` gives
+            ``[S, n, n]``).
         v: ``q^t``-dot (``[Ddot, omega_body]``); a: the ``J-dot qdot`` term.
         coords: the joint coordinates used.
     """
@@ -154,27 +151,27 @@ class Kinematics(eqx.Module):
     D: jax.Array
     T_parent: jax.Array
     D_parent: jax.Array
-    Rn: jax.Array
-    R: jax.Array
-    G: jax.Array
+    Rn: _tree.Blocks
+    R: _tree.Blocks
+    G: _tree.Blocks
     v: jax.Array
     a: jax.Array
     coords: JointCoordinates
 
 
 def poses(model: Model, qj, quat):
-    """Root-to-leaf sweep of body poses (:func:`flexmb._sweeps.down`)."""
+    """Root-to-leaf sweep of body poses ``T_j = T_p R_j``, ``D_j = D_p + T_p d_j`` from the
+    joints' relative transforms (:func:`relative_transform`)."""
     topo = model.topo
-    L, W = topo.L, topo.W
     dtype = qj.dtype
 
     rel = jax.vmap(lambda s, q, qu, dp: relative_transform(model, s, q, qu, dp))
-    if not topo.n_modes:
-        d, Rrel = rel(jnp.arange(topo.S), qj, quat, None)
+    if not topo.flex.n_modes:
+        d, Rrel = rel(jnp.arange(topo.tree.S), qj, quat, None)
     else:  # only a flexible parent moves and turns the joint frame (static slot lists)
-        fp = np.nonzero(topo.parent_flexible)[0]
-        rp = np.setdiff1d(np.arange(topo.S), fp)
-        d_f, R_f = rel(fp, qj[fp], quat[fp], qj[topo.parent[fp], 6:])  # every fp has a parent
+        fp = np.nonzero(topo.flex.parent_flexible)[0]
+        rp = np.setdiff1d(np.arange(topo.tree.S), fp)
+        d_f, R_f = rel(fp, qj[fp], quat[fp], qj[topo.tree.parent[fp], 6:])  # every fp has a parent
         d_r, R_r = jax.vmap(lambda s, q, qu: relative_transform(model, s, q, qu))(rp, qj[rp], quat[rp])
         d, Rrel = interleave([d_r, d_f], [rp, fp]), interleave([R_r, R_f], [rp, fp])
 
@@ -184,22 +181,19 @@ def poses(model: Model, qj, quat):
         return (T, D), (T, D)
 
     root = (jnp.eye(3, dtype=dtype), jnp.zeros(3, dtype))
-    T, D = _sweeps.down(topo, step, (d.reshape(L, W, 3), Rrel.reshape(L, W, 3, 3)), root)
-    return T.reshape(topo.S, 3, 3), D.reshape(topo.S, 3)
+    return _tree.down(topo.tree, step, (d, Rrel), root)
 
 
 def linear_sweep(topo, B, x):
-    """Root-to-leaf recursion ``y_j = B_j y_p + x_j``: ``B`` per run ``[S_r, w, wp]``
-    (:mod:`flexmb._runs`), ``x`` and ``y`` ``[S, n]``."""
-    n = x.shape[-1]
+    """Root-to-leaf recursion ``y_j = B_j y_p + x_j``: ``B`` blocks ``[w, wp]``, ``x`` and
+    ``y`` ``[S, n]``."""
 
     def step(yp, xs):
         y = mv(xs[0], yp) + xs[1]
         return y, y
 
-    xs = tuple(zip(_runs.levels(topo, B), _runs.split_levels(topo, x, "w")))
-    roots = tuple(jnp.zeros(r.wp, x.dtype) for r in topo.runs)
-    return _runs.join(topo, _runs.flat(_sweeps.down_runs(topo, step, xs, roots)), n)
+    y = _tree.down(topo.tree, step, (B, _tree.split(topo.tree, x, "w")), lambda r: jnp.zeros(r.wp, x.dtype))
+    return y.full(x.shape[-1])
 
 
 def _sequence_rates(A_r, eta, etad, used=(True, True, True)):
@@ -253,22 +247,23 @@ def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
     c = joint_coordinates(model, state, t)
     T, D = poses(model, c.q, c.quat)
     dtype = T.dtype
-    Tp = _gather_parent(topo, T, jnp.eye(3, dtype=dtype))
-    Dp = _gather_parent(topo, D, jnp.zeros(3, dtype))
-    if topo.n_modes:
+    Tp = _tree.gather_parent(topo.tree, T, jnp.eye(3, dtype=dtype))
+    Dp = _tree.gather_parent(topo.tree, D, jnp.zeros(3, dtype))
+    if topo.flex.n_modes:
         return _flexible_kinematics(model, c, T, D, Tp, Dp)
     zero6 = jnp.zeros(6, dtype)
-    S = jnp.arange(topo.S)
-    root = jnp.asarray(topo.parent >= topo.S)
+    S = jnp.arange(topo.tree.S)
+    root = jnp.asarray(topo.tree.parent >= topo.tree.S)
     blocks = jax.vmap(lambda s, Tp0, qj, qd, qu: _joint_blocks(model, s, Tp0, qj, qd, qu, zero6)[:2])
     Rn, R = blocks(S, Tp, c.q, c.qd, c.quat)
-    Rn = (jnp.where(root[:, None, None], 0.0, Rn),)  # one run: a rigid scene is 6 wide
+    Rn = _tree.split(topo.tree, jnp.where(root[:, None, None], 0.0, Rn), "w", "wp")
     v = linear_sweep(topo, Rn, mv(R, c.qd))
-    vp = _gather_parent(topo, v, zero6)
+    vp = _tree.gather_parent(topo.tree, v, zero6)
     _, _, G, b = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))(
         S, Tp, c.q, c.qd, c.quat, vp)
     a = linear_sweep(topo, Rn, b)
-    return Kinematics(T, D, Tp, Dp, Rn, (R,), (G,), v, a, c)
+    return Kinematics(T, D, Tp, Dp, Rn, _tree.split(topo.tree, R, "w", "w"), _tree.split(topo.tree, G, "w", "w"),
+                      v, a, c)
 
 
 def _phi(model, s, T0, Tp0, qtp, qj, quat):
@@ -284,12 +279,12 @@ def _phi(model, s, T0, Tp0, qtp, qj, quat):
 
 def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kinematics:
     """Kinematics of a model with flexible bodies: ``R^n``, ``R`` by ``jax.jacfwd`` of ``phi_j``
-    and ``J-dot qdot`` by its second directional derivative (FORMULATION §2), for the slots
+    and ``J-dot qdot`` by its second directional derivative (docs/formulation.md §2), for the slots
     whose map involves modal coordinates (a flexible body or a flexible parent); the others
     take the rigid closed form (:func:`_joint_blocks`) on their 6x6 part."""
     topo = model.topo
     dtype = T.dtype
-    nd = topo.ndof
+    nd = topo.state.ndof
     dp = parent_modes(topo, c.q)
 
     def qtp_of(Dp0, dp0):
@@ -301,10 +296,10 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
 
     # slots whose map involves no modal coordinates (rigid body, rigid parent) take the
     # closed-form joint blocks on their 6x6 part; the blocks are stored per run of steps of one
-    # width (:mod:`flexmb._runs`): 6 wide where a step's bodies are all rigid, n elsewhere
-    fs, rs = np.nonzero(topo.modal_path)[0], np.nonzero(~topo.modal_path)[0]
+    # width: 6 wide where a step's bodies are all rigid, n elsewhere
+    fs, rs = np.nonzero(topo.flex.modal_path)[0], np.nonzero(~topo.flex.modal_path)[0]
     rigid_blocks = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))
-    root = np.asarray(topo.parent >= topo.S)
+    root = np.asarray(topo.tree.parent >= topo.tree.S)
 
     Rn_f, R_f = jax.vmap(blocks)(fs, T[fs], Tp[fs], Dp[fs], dp[fs], c.q[fs], c.quat[fs])
     Rn6, R6, G6, _ = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], jnp.zeros((len(rs), 6), dtype))
@@ -316,11 +311,11 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
         jnp.concatenate([jnp.swapaxes(R_f[:, :3, :3], -1, -2), z3], -1),
         jnp.concatenate([z3, jax.vmap(inverse3)(R_f[:, 3:6, 3:6])], -1)], -2)
     G_f = embed_block(G_f, nd, 1.0)
-    Rn = _runs.assemble(topo, [(fs, Rn_f), (rs, Rn6)], "w", "wp")
-    R = _runs.assemble(topo, [(fs, R_f), (rs, R6)], "w", "w", fill=1.0)
-    G = _runs.assemble(topo, [(fs, G_f), (rs, G6)], "w", "w", fill=1.0)
-    v = linear_sweep(topo, Rn, _runs.mv(topo, R, c.qd))
-    vp = _gather_parent(topo, v, jnp.zeros(nd, dtype))
+    Rn = _tree.assemble(topo.tree, [(fs, Rn_f), (rs, Rn6)], "w", "wp")
+    R = _tree.assemble(topo.tree, [(fs, R_f), (rs, R6)], "w", "w", fill=1.0)
+    G = _tree.assemble(topo.tree, [(fs, G_f), (rs, G6)], "w", "w", fill=1.0)
+    v = linear_sweep(topo, Rn, R.mv(c.qd))
+    vp = _tree.gather_parent(topo.tree, v, jnp.zeros(nd, dtype))
 
     def second(s, T0, Tp0, Dp0, dp0, qj, quat, vp, qd):
         f = lambda qtp, q: _phi(model, s, T0, Tp0, qtp, q, quat)  # noqa: E731
@@ -338,11 +333,11 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
 def point_kinematics(model: Model, kin: Kinematics):
     """Inertial position and velocity of every named point, ``[P, 3]`` each."""
     topo = model.topo
-    s = topo.point_slot
+    s = topo.names.point_slot
     T, D, v = kin.T[s], kin.D[s], kin.v[s]
     r = model.points
     rdot = jnp.zeros_like(r)
-    if topo.n_modes:  # deformed position r + Phi delta and deformation rate Phi deltadot
+    if topo.flex.n_modes:  # deformed position r + Phi delta and deformation rate Phi deltadot
         r = r + mv(model.point_modes, kin.coords.q[s, 6:])
         rdot = mv(model.point_modes, v[:, 6:])
     pos = D + mv(T, r)
@@ -352,21 +347,19 @@ def point_kinematics(model: Model, kin: Kinematics):
 
 def body_velocities(model: Model, kin: Kinematics):
     """Per body (scene order): origin velocity and angular velocity, both in the inertial frame."""
-    s = model.topo.slot_of_body
+    s = model.topo.names.slot_of_body
     return kin.v[s, :3], mv(kin.T[s], kin.v[s, 3:6])
 
 
 def position_derivative(model: Model, state: State):
     """``dq/dt`` of the free coordinates: rates, and ``quat * (0, omega) / 2`` for quaternions."""
-    from ._rotation import quat_rate
-
     topo = model.topo
     qdot = jnp.zeros_like(state.q)
-    scalar_q = [i for (key, (i, n)) in topo.q_index.items() if n == 1]
-    scalar_v = [topo.v_index[key][0] for (key, (i, n)) in topo.q_index.items() if n == 1]
+    scalar_q = [i for (key, (i, n)) in topo.state.q_index.items() if n == 1]
+    scalar_v = [topo.state.v_index[key][0] for (key, (i, n)) in topo.state.q_index.items() if n == 1]
     if scalar_q:
         qdot = put(qdot, (np.array(scalar_q),), state.u[np.array(scalar_v)])
-    quats = [(i, topo.v_index[key][0]) for (key, (i, n)) in topo.q_index.items() if n == 4]
+    quats = [(i, topo.state.v_index[key][0]) for (key, (i, n)) in topo.state.q_index.items() if n == 4]
     if quats:
         qi = np.array([i for i, _ in quats])[:, None] + np.arange(4)
         vi = np.array([v for _, v in quats])[:, None] + np.arange(3)

@@ -1,17 +1,13 @@
-"""Batches processed a cache-sized chunk at a time.
+"""Batches processed a cache-sized chunk at a time (design note: flexmb/perf/README.md).
 
 Under ``jax.vmap`` every array of the order-N dynamics gains a batch axis, and a level sweep
 carries the whole batch through each step: a batch of 1024 states of the 32-link chain moves
-~9 MB per stacked ``[L, B, 6, 6]`` array, several times the per-core L2 cache. Past a batch
-of a few hundred the per-state time then doubles. :func:`chunked` gives a function a batching
-rule (``jax.custom_batching.custom_vmap``) that maps over the batch in chunks of
-:func:`chunk_size` states (``lax.map`` over chunks, ``vmap`` within one); the result is the
-same as plain ``vmap``'s, state by state. Measured on warm order-N forward dynamics (2-core
-CPU, float64, per state; plain vmap -> chunked): 32-link chain, batch 1024: 47.3 -> 26.4 us
-(chunks of 256); 128-link chain, batch 512: 225 -> 103 us (64); 127-body binary tree, batch
-512: 330 -> 126 us (32); 8-link chain, batch 2048: 8.2 -> 4.8 us (512). Since the rigid
-path has no scatters and closed-form inverses its best chunks are much smaller (32-link chain,
-batch 1024: 16.4 us per state in chunks of 16, 28.6 in chunks of 256: :data:`RIGID_SLOT_STATES`).
+~9 MB per stacked ``[L, B, 6, 6]`` array, several times the per-core L2 cache, and past a batch
+of a few hundred the per-state time grows. :func:`chunked` gives a function a batching rule
+(``jax.custom_batching.custom_vmap``) that maps over the batch in chunks of :func:`chunk_size`
+states (``lax.map`` over chunks, ``vmap`` within one); the result is the same as plain
+``vmap``'s, state by state. The rigid path (no scatters, closed-form inverses) runs best in
+small chunks, flexible scenes in large ones (:data:`RIGID_SLOT_STATES`, :data:`SLOT_STATES`).
 
 Only the primal is chunked: derivatives go through their own rules (forward-mode tangents of a
 batch are vmapped whole), and ``custom_vmap`` itself is never differentiated in reverse mode.
@@ -24,29 +20,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..model import width_weight
+
 #: slot-states per chunk (a 6-wide slot of one state counts 1, an n-wide one (n/6)^2,
-#: :func:`flexmb._runs.width_weight`) in scenes with flexible bodies: a 16-link chain with two
-#: 4-mode beams, batch 512, per state: chunks of 8 / 16 / 64 / 256 states took 48.2 / 41.2 /
-#: 39.0 / 32.9 us.
+#: :func:`flexmb.model.width_weight`) in scenes with flexible bodies
 SLOT_STATES = 8192
-#: the same for rigid scenes, whose forward dynamics (scatter-free, closed-form inverses) runs
-#: best in small chunks: per state in batches of 1024 (2-core CPU, least of 7 interleaved
-#: rounds), 32-link chain chunks of 8 / 16 / 64 / 256: 17.2 / 16.4 / 20.5 / 28.6 us; 128-link
-#: chain 4 / 16 / 64: 70.2 / 74.2 / 110 us; 127-body binary tree 4 / 16: 77.8 / 101 us; random
-#: 20-body tree 8 / 16 / 256: 33.0 / 33.2 / 46.4 us; 8-link chain 64 / 1024: 4.4 / 5.3 us.
+#: the same for rigid scenes
 RIGID_SLOT_STATES = 512
 MIN_CHUNK, MAX_CHUNK = 4, 1024
 
 
-def chunk_size(topo) -> int:
+def chunk_size(model) -> int:
     """States per chunk for a model whose slots have block widths ``w`` (6, or ``6 + n_modes``
-    in runs of steps with flexible bodies, :mod:`flexmb._runs`): the power of two nearest below
-    ``SLOT_STATES / sum_slots (w/6)^2`` (``RIGID_SLOT_STATES`` for rigid scenes), within
-    ``[MIN_CHUNK, MAX_CHUNK]``."""
-    from ._runs import width_weight
-
-    weight = width_weight(topo)
-    budget = SLOT_STATES if topo.n_modes else RIGID_SLOT_STATES
+    in runs of steps with flexible bodies, :mod:`flexmb.model._layout`): the power of two
+    nearest below ``SLOT_STATES / sum_slots (w/6)^2`` (``RIGID_SLOT_STATES`` for rigid scenes),
+    within ``[MIN_CHUNK, MAX_CHUNK]``."""
+    tree = model.topo.tree
+    weight = width_weight(tree.runs, tree.W)
+    budget = SLOT_STATES if model.topo.flex.n_modes else RIGID_SLOT_STATES
     c = 2 ** int(np.floor(np.log2(max(budget / weight, 1.0))))
     return int(min(max(c, MIN_CHUNK), MAX_CHUNK))
 

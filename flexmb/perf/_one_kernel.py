@@ -1,107 +1,16 @@
-"""Three XLA:CPU settings flexmb depends on for its speed, applied at import, and one kernel
-per call (:func:`single_kernel`).
-
-* ``--xla_cpu_experimental_ynn_fusion_type=-reduce``. The per-body products
-  (:mod:`flexmb._linalg`) are written as broadcast-multiply-reduce so that XLA fuses them with
-  the elementwise work around them. Recent XLA:CPU hands such reductions to YNNPACK ("ynn
-  fusions"), which is slow for blocks this small: warm order-N forward dynamics of the 32-link
-  chain (2-core CPU, float64, one process each) took 378 us per state in a vmapped batch of
-  1024 with them and 175 us without (single calls 397 vs 358 us). Only reductions are taken
-  from YNNPACK; its other fusions stay on.
-* ``--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000``. XLA:CPU
-  runs a program as a sequence of kernels ("thunks"), and a ``while`` loop (a level scan) step by
-  step, kernel by kernel, unless its body moves fewer bytes per iteration than this threshold:
-  then the whole loop is emitted as one kernel. A level step of the elimination moves more than
-  the default, so every step of it paid a few kernel launches. With every loop compiled whole,
-  back-to-back warm calls (2-core CPU, float64, one process each, ``default`` -> ``set``, time
-  per call) took 121 -> 109 us on the 32-link chain, 533 -> 265 us at 256 links and
-  1903 -> 977 us at 1024; compile times were unchanged (1.3-1.7 s). Rolled and unrolled level
-  scans then run equally fast, so flexmb no longer unrolls them.
-
-* ``jax_cpu_enable_async_dispatch = False`` (a JAX option). With asynchronous dispatch a jitted
-  call on the CPU is handed to a worker thread and the caller waits for it: on a 2-core
-  machine a warm single call of the 32-link chain's forward dynamics took 234 us, of which
-  most was that hand-off; run inline in the caller's thread it took 101-118 us, and 61-64 us
-  as one kernel (:func:`single_kernel`, used by :func:`flexmb.forward_dynamics`). Python
-  then waits for each computation instead of queueing the next one, which costs nothing in a
-  simulator whose calls each feed the next. Skipped if the environment sets
-  ``JAX_CPU_ENABLE_ASYNC_DISPATCH`` (yours wins; ``jax.config.update`` before the first
-  computation also overrides it).
-
-XLA reads ``XLA_FLAGS`` (and JAX the dispatch option) once, when JAX first creates its CPU
-backend, so the settings take effect only if flexmb is imported before the first JAX
-computation (``import jax`` and ``jax.config.update`` are fine; creating an array is not). If
-the backend already exists a warning says so. Each flag is skipped when ``XLA_FLAGS`` already
-mentions its option (yours wins; for the second, any ``xla_backend_extra_options`` of yours),
-and all three when the environment variable ``FLEXMB_XLA_DEFAULTS=0`` is set (which also
-turns :func:`single_kernel` off: without the loop threshold it would not be one kernel).
-"""
+"""One XLA:CPU kernel per call (:func:`single_kernel`), and what keeps a function from being one
+(:func:`single_kernel_blocker`). Design note: flexmb/perf/README.md."""
 
 from __future__ import annotations
 
-import os
-import warnings
-
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend import core as jcore
 
-#: (option that, when already in ``XLA_FLAGS``, leaves the user's setting alone; flag appended)
-DEFAULTS = (
-    ("xla_cpu_experimental_ynn_fusion_type", "--xla_cpu_experimental_ynn_fusion_type=-reduce"),
-    ("xla_backend_extra_options",
-     "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"),
-)
-FLAGS = tuple(flag for _, flag in DEFAULTS)
+from . import _cpu
 
-
-def apply_xla_defaults() -> bool:
-    """Append each flag of :data:`DEFAULTS` to ``XLA_FLAGS`` and turn asynchronous CPU dispatch
-    off, unless opted out or set by the user; True if all are (or will be) in effect in some
-    form. Also decides whether :func:`single_kernel` is on (the loop threshold is in effect)."""
-    global _ONE_KERNEL
-    if os.environ.get("FLEXMB_XLA_DEFAULTS", "1") == "0":
-        _ONE_KERNEL = False
-        return False
-    flags = os.environ.get("XLA_FLAGS", "")
-    missing = [flag for option, flag in DEFAULTS if option not in flags]
-    sync = "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in os.environ
-    _ONE_KERNEL = _THRESHOLD in flags or any(_THRESHOLD in flag for flag in missing)
-    if not missing and not sync:
-        return True
-    try:
-        from jax._src import xla_bridge
-
-        initialised = xla_bridge.backends_are_initialized()
-    except Exception:  # private API moved: assume not initialised
-        initialised = False
-    if initialised:
-        if not missing:  # only the dispatch mode, which JAX has fixed by now
-            return True
-        _ONE_KERNEL = _THRESHOLD in flags
-        warnings.warn(
-            "flexmb was imported after JAX created its backends, so the XLA:CPU options "
-            f"{' '.join(missing)} are not applied and CPU runs are up to ~2x slower; import "
-            "flexmb before the first JAX computation, or set XLA_FLAGS yourself "
-            "(FLEXMB_XLA_DEFAULTS=0 silences this)", stacklevel=3)
-        return False
-    if missing:
-        os.environ["XLA_FLAGS"] = " ".join([flags] + missing).strip()
-    if sync:
-        jax.config.update("jax_cpu_enable_async_dispatch", False)
-    return True
-
-
-_THRESHOLD = "xla_cpu_small_while_loop_byte_threshold"
-
-#: whether :func:`single_kernel` compiles functions as one kernel (set by
-#: :func:`apply_xla_defaults`: the while-loop threshold is in effect)
-_ONE_KERNEL = False
-
-
-# ---------------------------------------------------------------------------------------------
-# one kernel per call
-# ---------------------------------------------------------------------------------------------
 #: Primitives XLA:CPU runs through its runtime (LAPACK and other custom calls, callbacks, sort,
 #: FFT, random bits, collectives), and (by name prefix and suffix) scatters and callbacks: a
 #: loop holding one is never compiled as one kernel (XLA's ``SmallWhileLoopHoistingPass``
@@ -130,8 +39,6 @@ def _where(eqn) -> str:
 def _blocker(jaxpr) -> str | None:
     """The first primitive of ``jaxpr`` (sub-jaxprs included) that keeps it from being one
     XLA:CPU kernel, or None."""
-    from jax.extend import core as jcore
-
     for eqn in jaxpr.eqns:
         name = eqn.primitive.name
         if name in NOT_IN_ONE_KERNEL or name.startswith("scatter") or name.endswith("callback"):
@@ -156,8 +63,6 @@ def _blocker(jaxpr) -> str | None:
 def _trace(fun, args):
     """``fun(*args)`` as a closed jaxpr of the array leaves of ``args``, with the leaves, the
     output treedef and a function rebuilding the output from flat values."""
-    import equinox as eqx
-
     dyn, static = eqx.partition(args, eqx.is_array)
     leaves, treedef = jax.tree.flatten(dyn)
     out_tree = []
@@ -174,8 +79,8 @@ def _trace(fun, args):
 def single_kernel_blocker(fun, *args) -> str | None:
     """Why ``single_kernel(fun)(*args)`` would not be one kernel (a primitive's name, or that
     the XLA defaults are off), or None if it is."""
-    if not _ONE_KERNEL:
-        return "the flexmb XLA defaults are off (FLEXMB_XLA_DEFAULTS=0)"
+    if not _cpu.loop_threshold_in_effect():
+        return "the XLA:CPU loop threshold is not in effect (flexmb.cpu_defaults() was not called first)"
     when = getattr(fun, "when", None)
     if when is not None and not when(*args):
         return "declined by the function's own condition (single_kernel(when=...))"
@@ -211,7 +116,7 @@ def single_kernel(fun=None, *, when=None):
     a 32-link chain is ~90 of them, and on more than one core its executor hands ready kernels
     to pool threads, so a warm call costs thread hand-offs more than arithmetic. A ``while``
     loop whose body is small (``xla_cpu_small_while_loop_byte_threshold``, set by
-    :func:`apply_xla_defaults`) and holds no runtime call or scatter is instead compiled whole,
+    :func:`flexmb.cpu_defaults`) and holds no runtime call or scatter is instead compiled whole,
     as one kernel. So ``fun`` runs as the body of a one-trip ``while`` loop whose trip count
     XLA cannot see (the counter starts behind an optimisation barrier):
 
@@ -223,7 +128,7 @@ def single_kernel(fun=None, *, when=None):
     * the outputs come back in the carry, one flat buffer per dtype.
 
     The entry computation is then one packing fusion, one broadcast, the loop and the output
-    slices used. Where one kernel is not possible (the XLA defaults are off, or ``fun`` holds a
+    slices used. Where one kernel is not possible (the loop threshold is not set, or ``fun`` holds a
     primitive of :data:`NOT_IN_ONE_KERNEL`, checked on its jaxpr; :func:`single_kernel_blocker`
     says which), ``fun`` is evaluated as it is.
 
@@ -231,13 +136,11 @@ def single_kernel(fun=None, *, when=None):
     loop to the calls it accepts; the others evaluate ``fun`` as it is.
 
     The loop is for a single unbatched primal only. Under ``vmap`` (a ``custom_vmap`` rule)
-    ``fun`` itself is vmapped: one kernel for a whole batch runs on one thread and measured
-    twice as slow per state (32-link chain, batches of 1024) as XLA's kernels. ``jax.jvp``,
+    ``fun`` itself is vmapped: one kernel for a whole batch runs on one thread, slower per
+    state than XLA's threaded kernels (docs/performance.md). ``jax.jvp``,
     ``jax.grad`` and higher derivatives see ``fun`` itself (a ``custom_jvp`` whose rule is
     ``fun``'s jvp), so reverse mode works.
     """
-    import equinox as eqx
-
     if fun is None:
         return lambda f: single_kernel(f, when=when)
 
@@ -260,7 +163,7 @@ def single_kernel(fun=None, *, when=None):
         return rebuild(_unpack(jax.lax.while_loop(lambda c: c[0] < 1, body, carry)[2], out_avals))
 
     def wrapper(*args):
-        if not _ONE_KERNEL or (when is not None and not when(*args)):
+        if not _cpu.loop_threshold_in_effect() or (when is not None and not when(*args)):
             return fun(*args)
         flat, treedef = jax.tree.flatten(args)
         const = {i: x for i, x in enumerate(flat)

@@ -35,7 +35,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
-from ._scene import SceneError, _finite_array
+from ._errors import SceneError, finite_array
 from ._shapes import BOUNDARY, axial_family, bending_shapes, harmonic_shapes
 
 Property = float | Callable[[np.ndarray], np.ndarray]
@@ -51,7 +51,7 @@ class FlexData:
         stiffness: linear stiffness ``K`` ``[n, n]``.
         damping: Rayleigh dissipation matrix ``C`` ``[n, n]``.
         strain_weight, strain_axial, strain_slope, strain_quad: quadrature of the nonlinear
-            strain (see :func:`nonlinear_strain_energy`): weighted stiffness ``w_q D_q``
+            strain (see :func:`flexmb.core.nonlinear_strain_energy`): weighted stiffness ``w_q D_q``
             ``[nq, c, c]``, linear strain shapes ``[nq, c, n]`` (``c`` strain components: ``u'``
             of a beam; ``u_x, v_y, u_y + v_x`` of a plate), slope shapes ``[nq, 2, n]``
             (``v', w'`` of a beam; ``w_x, w_y`` of a plate) and the quadratic forms ``P_c``
@@ -118,29 +118,6 @@ PLATE_STRAIN_QUAD = np.array([[[1.0, 0.0], [0.0, 0.0]],   # eps_xx = u_x + w_x^2
                               [[0.0, 1.0], [1.0, 0.0]]])  # gamma_xy = u_y + v_x + w_x w_y
 
 
-def nonlinear_strain_energy(weight, linear, slope, quad, delta, xp=np):
-    """The part of the strain energy beyond ``1/2 delta^T K delta`` (FORMULATION §3):
-
-    with strain components ``eps = E delta + N/2``, ``N_c = g^T P_c g``, ``g = G delta`` the
-    slopes, and ``U = 1/2 integral eps^T D eps``, the quadratic part ``E^T D E`` is in ``K`` and
-
-        U_nl = sum_q [ 1/2 (E delta)^T (w D) N + 1/8 N^T (w D) N ]_q.
-
-    Beams: ``eps = u' + (v'^2 + w'^2)/2`` and ``D = EA``. Plates (von Karman):
-    ``eps = (u_x + w_x^2/2, v_y + w_y^2/2, u_y + v_x + w_x w_y)`` and ``D`` the membrane
-    stiffness ``E h / (1 - nu^2) [[1, nu, 0], [nu, 1, 0], [0, 0, (1 - nu)/2]]``.
-    """
-    if xp is np:
-        einsum = np.einsum
-    else:  # traced: as multiply-reduce (no ``dot``: :func:`flexmb._linalg.contract`)
-        from ._linalg import contract as einsum
-    e = einsum("qcn,n->qc", linear, delta)
-    g = einsum("qin,n->qi", slope, delta)
-    N = einsum("cij,qi,qj->qc", quad, g, g)
-    DN = einsum("qcd,qd->qc", weight, N)
-    return xp.sum(0.5 * e * DN + 0.125 * N * DN)
-
-
 def _prop(value, x, where, field, positive=True, allow_zero=False):
     if callable(value):
         try:
@@ -149,7 +126,7 @@ def _prop(value, x, where, field, positive=True, allow_zero=False):
             raise SceneError(f"{where}: field '{field}': the function raised {exc!r}") from exc
         v = np.broadcast_to(v, np.shape(x)).astype(float)
     else:
-        v = np.full(np.shape(x), float(_finite_array(value, (), f"{where}: field '{field}'")))
+        v = np.full(np.shape(x), float(finite_array(value, (), f"{where}: field '{field}'")))
     if not np.all(np.isfinite(v)):
         raise SceneError(f"{where}: field '{field}' is not finite along the body")
     if positive and (np.any(v < 0) or (not allow_zero and np.any(v <= 0))):
@@ -166,7 +143,7 @@ def _count(value, where, field):
 def _damping_matrix(M, K, ratio, rayleigh, names, where):
     n = M.shape[0]
     if rayleigh is not None:
-        alpha, beta = (float(v) for v in _finite_array(rayleigh, (2,), f"{where}: field 'rayleigh'"))
+        alpha, beta = (float(v) for v in finite_array(rayleigh, (2,), f"{where}: field 'rayleigh'"))
         if alpha < 0 or beta < 0:
             raise SceneError(f"{where}: field 'rayleigh' (alpha, beta) must be non-negative")
         return alpha * M + beta * K
@@ -240,7 +217,7 @@ class Beam:
         if not isinstance(self.name, str) or not self.name:
             raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
         where = f"body '{self.name}'"
-        L = float(_finite_array(self.length, (), f"{where}: field 'length'"))
+        L = float(finite_array(self.length, (), f"{where}: field 'length'"))
         if L <= 0:
             raise SceneError(f"{where}: field 'length' must be positive, got {L}")
         if self.boundary not in self._boundaries:
@@ -256,7 +233,7 @@ class Beam:
             if not isinstance(pname, str) or not pname:
                 raise SceneError(f"{where}: point names must be non-empty strings, got {pname!r}")
             p = np.asarray(p, float)
-            p = np.array([float(p), 0.0, 0.0]) if p.ndim == 0 else _finite_array(p, (3,), f"{where}: point '{pname}'")
+            p = np.array([float(p), 0.0, 0.0]) if p.ndim == 0 else finite_array(p, (3,), f"{where}: point '{pname}'")
             if not (-1e-12 <= p[0] <= L * (1 + 1e-12)):
                 raise SceneError(f"{where}: point '{pname}' at x = {p[0]} is off the beam [0, {L}]")
             pts[pname] = p
@@ -482,11 +459,11 @@ class Plate:
         where = f"body '{self.name}'"
         vals = {}
         for f in ("a", "b", "h", "E", "rho"):
-            v = float(_finite_array(getattr(self, f), (), f"{where}: field '{f}'"))
+            v = float(finite_array(getattr(self, f), (), f"{where}: field '{f}'"))
             if v <= 0:
                 raise SceneError(f"{where}: field '{f}' must be positive, got {v}")
             vals[f] = v
-        nu = float(_finite_array(self.nu, (), f"{where}: field 'nu'"))
+        nu = float(finite_array(self.nu, (), f"{where}: field 'nu'"))
         if not (-1.0 < nu < 0.5):
             raise SceneError(f"{where}: field 'nu' must lie in (-1, 0.5), got {nu}")
         for f in ("modes_x", "modes_y", "membrane_x", "membrane_y"):
@@ -500,7 +477,7 @@ class Plate:
             p = np.asarray(p, float)
             if p.shape == (2,):
                 p = np.array([p[0], p[1], 0.0])
-            p = _finite_array(p, (3,), f"{where}: point '{pname}'")
+            p = finite_array(p, (3,), f"{where}: point '{pname}'")
             if not (0 <= p[0] <= vals["a"] and abs(p[1]) <= vals["b"] / 2 + 1e-12):
                 raise SceneError(f"{where}: point '{pname}' at {p.tolist()} is off the plate")
             pts[pname] = p
@@ -625,30 +602,30 @@ class ModalBody:
         if not isinstance(self.name, str) or not self.name:
             raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
         where = f"body '{self.name}'"
-        r = _finite_array(self.positions, None, f"{where}: field 'positions'")
+        r = finite_array(self.positions, None, f"{where}: field 'positions'")
         if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] == 0:
             raise SceneError(f"{where}: field 'positions' must have shape [Q, 3], got {r.shape}")
         Q = r.shape[0]
-        m = _finite_array(self.masses, (Q,), f"{where}: field 'masses'")
+        m = finite_array(self.masses, (Q,), f"{where}: field 'masses'")
         if np.any(m <= 0):
             raise SceneError(f"{where}: field 'masses' must be positive")
-        Phi = _finite_array(self.shapes, None, f"{where}: field 'shapes'")
+        Phi = finite_array(self.shapes, None, f"{where}: field 'shapes'")
         if Phi.ndim != 3 or Phi.shape[:2] != (Q, 3):
             raise SceneError(f"{where}: field 'shapes' must have shape [{Q}, 3, n], got {Phi.shape}")
         n = Phi.shape[2]
-        K = _finite_array(self.stiffness, (n, n), f"{where}: field 'stiffness'")
+        K = finite_array(self.stiffness, (n, n), f"{where}: field 'stiffness'")
         if not np.allclose(K, K.T, atol=1e-10 * max(1.0, np.abs(K).max())):
             raise SceneError(f"{where}: field 'stiffness' is not symmetric")
         if n and np.linalg.eigvalsh(0.5 * (K + K.T))[0] < -1e-9 * max(1.0, np.abs(K).max()):
             raise SceneError(f"{where}: field 'stiffness' is not positive semi-definite")
         Psi = (np.zeros_like(Phi) if self.rotation_shapes is None else
-               _finite_array(self.rotation_shapes, Phi.shape, f"{where}: field 'rotation_shapes'"))
+               finite_array(self.rotation_shapes, Phi.shape, f"{where}: field 'rotation_shapes'"))
         names = tuple(self.mode_names) if self.mode_names is not None else tuple(f"mode{k + 1}" for k in range(n))
         if len(names) != n or len(set(names)) != n or not all(isinstance(s, str) and s for s in names):
             raise SceneError(f"{where}: field 'mode_names' must be {n} distinct non-empty strings")
         pts = {}
         for pname, p in dict(self.points).items():
-            p = _finite_array(p, (3,), f"{where}: point '{pname}'")
+            p = finite_array(p, (3,), f"{where}: point '{pname}'")
             pts[pname] = p
         out = dataclasses.replace(self, positions=r, masses=m, shapes=Phi, stiffness=0.5 * (K + K.T),
                                   rotation_shapes=Psi, mode_names=names, points=pts)

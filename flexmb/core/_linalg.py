@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._xla import ONE_KERNEL_MAX_DOT
+from ..perf import ONE_KERNEL_MAX_DOT
 
 
 def transpose(a):

@@ -1,16 +1,14 @@
-"""Runs of sweep steps of one block width (flexmb._runs): rigid steps of a flexible scene are
+"""Runs of sweep steps of one block width (flexmb/model/_layout.py): rigid steps of a flexible scene are
 solved on 6-wide blocks, exactly. Layout invariants, and order-N vs the dense Lagrangian on
 scenes whose runs change width in every way (and on one with more runs than allowed)."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import flexmb as fm
 from flexmb import scenes
-from flexmb import _runs
-from flexmb._runs import MAX_RUNS, level_runs
+from flexmb.model import MAX_RUNS, _layout, level_runs
 
 jax.config.update("jax_enable_x64", True)
 
@@ -80,16 +78,16 @@ def test_runs_match_dense(flexible, n_bodies, max_runs, monkeypatch):
     """Order-N vs dense accelerations and multipliers on chains whose runs start, end and
     change width at flexible bodies, the second one (a beam at the root) with more runs than
     allowed (widened); the narrow runs' blocks really are 6 wide."""
-    monkeypatch.setattr(_runs, "MAX_RUNS", max_runs)
-    monkeypatch.setattr(_runs, "MIN_NARROW", 4)  # short chains, runs of every kind
+    monkeypatch.setattr(_layout, "MAX_RUNS", max_runs)
+    monkeypatch.setattr(_layout, "MIN_NARROW", 4)  # short chains, runs of every kind
     model = _chain(flexible, n_bodies)
     topo = model.topo
-    runs = topo.runs
-    _check_layout(runs, topo.L, topo.flex_slot.reshape(topo.L, topo.W).any(1), topo.ndof)
+    runs = topo.tree.runs
+    _check_layout(runs, topo.tree.L, topo.flex.flexible.reshape(topo.tree.L, topo.tree.W).any(1), topo.state.ndof)
     assert len(runs) <= max_runs and any(r.w == 6 for r in runs)
     s = scenes.random_state(model, 1, scale=0.3)
     kin = fm.kinematics(model, s)
-    for r, Rn, R in zip(runs, kin.Rn, kin.R):
+    for r, Rn, R in zip(runs, kin.Rn.parts, kin.R.parts):
         assert Rn.shape[1:] == (r.w, r.wp) and R.shape[1:] == (r.w, r.w)
     on, de = fm.forward_dynamics(model, s), fm.dense_forward_dynamics(model, s)
     scale = np.abs(np.asarray(de.udot)).max()
@@ -103,7 +101,7 @@ def test_runs_match_dense(flexible, n_bodies, max_runs, monkeypatch):
     # the full-width views (J, M^t) give the dense mass matrix
     J = np.asarray(fm.transformation_matrix(model, s))
     Mt = np.asarray(fm.mass_matrix_t(model, s))
-    n = topo.ndof
+    n = topo.state.ndof
     Mt_big = np.zeros_like(J)
     for i in range(model.n_bodies):
         Mt_big[n * i:n * i + n, n * i:n * i + n] = Mt[i]
@@ -114,5 +112,5 @@ def test_runs_match_dense(flexible, n_bodies, max_runs, monkeypatch):
 def _free_rows(model):
     """Rows of the full ``[nN]`` coordinates that are free, in ``u`` order."""
     topo = model.topo
-    body_of = {int(s): i for i, s in enumerate(topo.slot_of_body)}
-    return [body_of[int(s)] * topo.ndof + int(k) for s, k in topo.v_source]
+    body_of = {int(s): i for i, s in enumerate(topo.names.slot_of_body)}
+    return [body_of[int(s)] * topo.state.ndof + int(k) for s, k in topo.state.v_source]

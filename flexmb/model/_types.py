@@ -1,0 +1,438 @@
+"""Declared types of a compiled model: the static :class:`Topology` records, the array
+leaves of :class:`Model`, and the inputs :class:`State` and :class:`Loads`.
+
+Topology (indices, masks, names) is static; physical parameters (masses, centres of mass,
+inertias, joint frames, spring and damper constants, point positions, gravity) are array leaves,
+so ``jax.grad`` with respect to them works and changing their values does not recompile.
+
+Per-slot coordinates are the six rigid joint coordinates of docs/formulation.md §2, ``q_j =
+(t_1, t_2, t_3, eta_1, eta_2, eta_3)``: translations along ``trans_axes`` and rotations about
+``rot_axes`` (or the local quaternion chart). Modal coordinates extend this vector (flexible
+bodies) without changing the sweeps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..scene import SceneError
+from ..scene._frames import matrix_to_quat
+
+
+NDOF = 6  # rigid joint coordinates per body; a body's modal coordinates follow them
+
+
+def _record(cls):
+    """A frozen record compared and hashed by identity: one per compiled scene, so that a
+    model's static structure is a cheap, exact cache key for ``jit``."""
+    return dataclasses.dataclass(frozen=True, eq=False)(cls)
+
+
+@_record
+class TreeLayout:
+    """Where the bodies sit in the padded slot arrays (:mod:`flexmb.model._layout`); the one
+    record the sweeps (:mod:`flexmb.core._tree`) read.
+
+    Attributes:
+        L, W, S: steps, lanes per step, slots ``S = L * W`` (slot ``s = l * W + w``).
+        parent: ``[S]`` each slot's parent slot (``S``: the inertial frame).
+        mask: ``[S]`` the slot holds a body (False: padding).
+        chunked: wide levels are cut into several steps, so a parent may lie several steps
+            back (the sweeps then carry every slot).
+        runs: the runs of steps of one block width (:class:`flexmb.model.Run`).
+    """
+
+    L: int
+    W: int
+    S: int
+    parent: np.ndarray
+    mask: np.ndarray
+    chunked: bool
+    runs: tuple
+
+
+@_record
+class Names:
+    """Names and slots of the scene's bodies, joints and points (scene order).
+
+    Attributes:
+        body_names, joint_names, point_names: in scene order (joint ``i`` is body ``i``'s).
+        slot_of_body: ``[N]`` each body's slot; point_slot: ``[P]`` each point's body's slot.
+    """
+
+    body_names: tuple
+    joint_names: tuple
+    point_names: tuple
+    slot_of_body: np.ndarray
+    point_slot: np.ndarray
+
+    @property
+    def n_bodies(self) -> int:
+        return len(self.body_names)
+
+
+@_record
+class StateIndex:
+    """How the free state ``(q, u)`` maps onto the per-slot coordinates (docs/formulation.md
+    §2, §5): ``ndof = 6 + n_modes`` coordinates per slot, each free, locked or prescribed.
+
+    Attributes:
+        nq, nv, ndof: entries of ``q`` and ``u``; coordinates per slot.
+        q_index, v_index: ``{(joint, coordinate): (offset, size)}`` into ``q`` and ``u`` (a
+            quaternion takes 4 entries of ``q`` and 3 of ``u``; modal coordinates are named
+            ``(body, mode)``).
+        v_names: ``(joint, coordinate)`` of each entry of ``u``; q_default: ``q`` at rest.
+        q_slot, v_slot: ``[S, ndof]`` the ``q`` / ``u`` entry of each slot coordinate (-1: none);
+            quat_slot: ``[S]`` offset of the slot's quaternion in ``q`` (-1: none).
+        v_source: ``[nv, 2]`` the (slot, coordinate) of each ``u`` entry.
+        is_quat: ``[S]`` the joint's rotation is a quaternion; rotation_kind: ``"quat"``,
+            ``"seq"`` (every joint a sequence of axis rotations) or ``"mixed"``.
+        free, prescribed_mask, constrained: ``[S, ndof]`` masks (constrained = locked or
+            prescribed, the coordinates that carry multipliers).
+        free_columns: ``([S, f], [S, f])`` each slot's free coordinates as columns, padded, and
+            which are real (the elimination's free basis).
+        prescribed: ``(slot, k, fn, joint, coordinate)`` of each prescribed coordinate.
+        euler_joints: ``(slot, joint)`` of each 3-angle (Euler) rotation, checked for gimbal lock.
+    """
+
+    nq: int
+    nv: int
+    ndof: int
+    q_index: dict
+    v_index: dict
+    v_names: tuple
+    q_default: np.ndarray
+    q_slot: np.ndarray
+    v_slot: np.ndarray
+    quat_slot: np.ndarray
+    v_source: np.ndarray
+    is_quat: np.ndarray
+    rotation_kind: str
+    free: np.ndarray
+    prescribed_mask: np.ndarray
+    constrained: np.ndarray
+    free_columns: tuple
+    prescribed: tuple
+    euler_joints: tuple
+
+
+@_record
+class FlexLayout:
+    """The flexible bodies (docs/formulation.md §3, §7).
+
+    Attributes:
+        n_modes: the most modal coordinates of any body (0: a rigid scene).
+        data: ``{body: FlexData}`` their discretisations; names: their names.
+        flexible: ``[S]`` the slot's body is flexible; parent_flexible: its parent is;
+            modal_path: either (the slot's coordinate map involves modal coordinates).
+        modal_pad: ``[S, n_modes]`` 1 on padded (inert) modal coordinates.
+    """
+
+    n_modes: int
+    data: dict
+    names: tuple
+    flexible: np.ndarray
+    parent_flexible: np.ndarray
+    modal_path: np.ndarray
+    modal_pad: np.ndarray
+
+
+@_record
+class CutLayout:
+    """The cut joints that close loops (docs/formulation.md §6).
+
+    Attributes:
+        names: cut joints; slot_a, slot_b: ``[C]`` slots of each cut's parent / child
+            (``S``: the inertial frame).
+        rows: ``[C, 9]`` which constraint rows (``flexmb.model._cuts.ROW_NAMES``) each cut
+            locks; row_cut, row_k: ``[r]`` the cut and row of each active row; row_names:
+            ``(cut, row)`` of each; n_rows: ``r``.
+    """
+
+    names: tuple
+    slot_a: np.ndarray
+    slot_b: np.ndarray
+    rows: np.ndarray
+    row_cut: np.ndarray
+    row_k: np.ndarray
+    row_names: tuple
+    n_rows: int
+
+
+class CutData(eqx.Module):
+    """Cut-joint parameters (array leaves, ``C`` cuts, ``n`` modes): frame A on the parent
+    (``pos_a``, ``rot_a``; ``Phi_a``, ``Psi_a`` its mode shapes at the frame point), frame B on
+    the child (likewise), the joint's ``trans_axes`` / ``rot_axes`` and the Baumgarte gains
+    ``[C, 2]``."""
+
+    pos_a: jax.Array
+    rot_a: jax.Array
+    Phi_a: jax.Array
+    Psi_a: jax.Array
+    pos_b: jax.Array
+    rot_b: jax.Array
+    Phi_b: jax.Array
+    Psi_b: jax.Array
+    trans_axes: jax.Array
+    rot_axes: jax.Array
+    baumgarte: jax.Array
+
+
+@_record
+class Topology:
+    """Static structure of a compiled model, as declared records (one per compiled scene).
+
+    Attributes:
+        tree: :class:`TreeLayout`; names: :class:`Names`; state: :class:`StateIndex`;
+        flex: :class:`FlexLayout`; cuts: :class:`CutLayout`.
+        rigid_terms: ``"closed-form"`` or ``"autodiff"`` (``compile_scene``).
+        one_kernel: a single forward-dynamics call runs as one XLA:CPU kernel
+            (``compile_scene(one_kernel=...)``; :func:`flexmb.perf.single_kernel`).
+    """
+
+    tree: TreeLayout
+    names: Names
+    state: StateIndex
+    flex: FlexLayout
+    cuts: CutLayout
+    rigid_terms: str
+    one_kernel: bool
+
+
+class Gravity(eqx.Module):
+    """Gravity model as data: ``kind`` is ``"none"``, ``"uniform"`` or ``"central"``."""
+
+    kind: str = eqx.field(static=True)
+    g: jax.Array
+    mu: jax.Array
+    center: jax.Array
+
+
+class State(eqx.Module):
+    """The free coordinates ``q`` (quaternions take four entries) and their rates ``u``
+    (a quaternion rotation's rate is the body-frame angular velocity, three entries)."""
+
+    q: jax.Array
+    u: jax.Array
+
+
+class Loads(eqx.Module):
+    """Applied loads: joint efforts on the free coordinates (``u``-shaped), forces on named
+    points ``[P, 3]`` and torques on bodies ``[N, 3]``, both in the inertial frame."""
+
+    effort: jax.Array | None = None
+    point_force: jax.Array | None = None
+    body_torque: jax.Array | None = None
+
+
+class Model(eqx.Module):
+    """A compiled scene. Build one with :func:`compile_scene`.
+
+    Array leaves (slot axis ``S = L * W`` first; padding slots hold harmless values):
+        mass [S], com [S,3], inertia [S,3,3] (about the centre of mass), joint_position [S,3],
+        joint_orientation [S,3,3], trans_axes [S,3,3], rot_axes [S,3,3], stiffness [S,6],
+        damping [S,6], rest [S,6], rest_quat [S,4], points [P,3], gravity.
+
+    Flexible bodies (``n = topo.flex.n_modes``, the most modes of any body; 0 for a rigid scene):
+        modal_S1 [S,3,n], modal_A [S,3,3,n], modal_B [S,n,n,3,3] (inertia invariants of
+        :func:`flexmb._flexible.invariants`), modal_stiffness, modal_damping [S,n,n],
+        strain_weight [S,nq,c,c], strain_axial [S,nq,c,n], strain_slope [S,nq,2,n],
+        strain_quad [S,c,2,2] (nonlinear strain quadrature, ``c`` strain components:
+        :func:`flexmb._flexible.nonlinear_strain_energy`), strain_nonlinear [S] (1 or 0),
+        attach_disp / attach_rot [S,3,n] (the parent's translation / rotation shapes at this
+        slot's joint), point_modes [P,3,n].
+        Padded modes (rigid bodies, or bodies with fewer modes) carry zeros.
+
+    Cut joints (closed loops): ``cut`` (:class:`flexmb._loops.CutData`, one entry per cut).
+    """
+
+    mass: jax.Array
+    com: jax.Array
+    inertia: jax.Array
+    joint_position: jax.Array
+    joint_orientation: jax.Array
+    trans_axes: jax.Array
+    rot_axes: jax.Array
+    stiffness: jax.Array
+    damping: jax.Array
+    rest: jax.Array
+    rest_quat: jax.Array
+    points: jax.Array
+    gravity: Gravity
+    modal_S1: jax.Array
+    modal_A: jax.Array
+    modal_B: jax.Array
+    modal_stiffness: jax.Array
+    modal_damping: jax.Array
+    strain_weight: jax.Array
+    strain_axial: jax.Array
+    strain_slope: jax.Array
+    strain_quad: jax.Array
+    strain_nonlinear: jax.Array
+    attach_disp: jax.Array
+    attach_rot: jax.Array
+    point_modes: jax.Array
+    cut: CutData
+    topo: Topology = eqx.field(static=True)
+
+    # ---- sizes and names -------------------------------------------------------------------
+    @property
+    def n_bodies(self) -> int:
+        return self.topo.names.n_bodies
+
+    @property
+    def body_names(self) -> tuple[str, ...]:
+        return self.topo.names.body_names
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return self.topo.names.joint_names
+
+    @property
+    def point_names(self) -> tuple[str, ...]:
+        return self.topo.names.point_names
+
+    @property
+    def nq(self) -> int:
+        return self.topo.state.nq
+
+    @property
+    def nv(self) -> int:
+        return self.topo.state.nv
+
+    @property
+    def levels(self) -> tuple[int, int]:
+        """``(L, W)``: number of sweep steps (tree levels, or chunks of wide levels) and lanes."""
+        return self.topo.tree.L, self.topo.tree.W
+
+    # ---- states ----------------------------------------------------------------------------
+    def coordinate_names(self) -> tuple[tuple[str, str], ...]:
+        """``(joint, coordinate)`` of each entry of ``state.u``."""
+        return self.topo.state.v_names
+
+    def state(self, q=None, u=None, dtype=None) -> State:
+        """Build a :class:`State` from ``{joint: {coordinate: value}}`` mappings (or flat arrays).
+
+        Unnamed coordinates are zero (quaternions: identity). A quaternion coordinate takes
+        ``(w, x, y, z)`` or a 3x3 rotation matrix; its rate is the body-frame angular velocity.
+        """
+        dtype = dtype or jnp.result_type(float)
+        topo = self.topo
+        qv = np.array(topo.state.q_default, dtype=float)
+        uv = np.zeros(topo.state.nv)
+        for vals, target, index, size in ((q, qv, topo.state.q_index, "q"), (u, uv, topo.state.v_index, "u")):
+            if vals is None:
+                continue
+            if not isinstance(vals, dict):
+                arr = np.asarray(vals, float)
+                if arr.shape != target.shape:
+                    raise SceneError(f"state: field '{size}' must have shape {target.shape}, got {arr.shape}")
+                if not np.all(np.isfinite(arr)):
+                    raise SceneError(f"state: field '{size}' contains NaN or inf")
+                target[:] = arr
+                if size == "q":
+                    for (jn, cn), (i0, n) in index.items():
+                        if n == 4:
+                            nq = np.linalg.norm(target[i0:i0 + 4])
+                            if nq < 1e-12:
+                                raise SceneError(f"state: joint '{jn}' coordinate '{cn}' is a zero quaternion")
+                            target[i0:i0 + 4] /= nq
+                continue
+            for jname, coords in vals.items():
+                if jname not in topo.names.joint_names and jname not in topo.flex.names:
+                    raise SceneError(f"state: unknown joint '{jname}' (and no flexible body has that name)")
+                if not isinstance(coords, dict):
+                    raise SceneError(f"state: joint '{jname}': give {{coordinate: value}}")
+                for cname, val in coords.items():
+                    key = (jname, cname)
+                    if key not in index:
+                        avail = [c for (j, c) in index if j == jname]
+                        raise SceneError(
+                            f"state: joint '{jname}' has no free coordinate '{cname}' (has {avail})"
+                        )
+                    i0, n = index[key]
+                    try:
+                        val = np.asarray(val, float)
+                    except (TypeError, ValueError):
+                        raise SceneError(
+                            f"state: joint '{jname}' coordinate '{cname}' ({size}) must be numeric, got {val!r}"
+                        ) from None
+                    if size == "q" and n == 4 and val.shape == (3, 3):
+                        if (not np.all(np.isfinite(val)) or not np.allclose(val.T @ val, np.eye(3), atol=1e-9)
+                                or np.linalg.det(val) < 0):
+                            raise SceneError(
+                                f"state: joint '{jname}' coordinate '{cname}': the 3x3 matrix is not a rotation"
+                            )
+                        val = matrix_to_quat(val)
+                    val = val.reshape(-1)
+                    if val.shape != (n,):
+                        raise SceneError(
+                            f"state: joint '{jname}' coordinate '{cname}' ({size}) needs {n} values, got {val.shape[0]}"
+                        )
+                    if not np.all(np.isfinite(val)):
+                        raise SceneError(f"state: joint '{jname}' coordinate '{cname}' is not finite")
+                    if size == "q" and n == 4:
+                        if np.linalg.norm(val) < 1e-12:
+                            raise SceneError(f"state: joint '{jname}' coordinate '{cname}' is a zero quaternion")
+                        val = val / np.linalg.norm(val)
+                    target[i0:i0 + n] = val
+        return State(jnp.asarray(qv, dtype), jnp.asarray(uv, dtype))
+
+    def check_state(self, state: State) -> None:
+        """Raise a :class:`SceneError` naming the field if ``state`` has the wrong shape."""
+        if not isinstance(state, State):
+            raise SceneError(f"expected a flexmb.State, got {type(state).__name__}")
+        for field, n in (("q", self.nq), ("u", self.nv)):
+            shape = jnp.shape(getattr(state, field))
+            if shape[-1:] != (n,):
+                raise SceneError(f"state: field '{field}' must have trailing shape ({n},), got {shape}")
+        if jnp.shape(state.q)[:-1] != jnp.shape(state.u)[:-1]:
+            raise SceneError(
+                f"state: fields 'q' and 'u' have different batch shapes {jnp.shape(state.q)} / {jnp.shape(state.u)}"
+            )
+
+    def named(self, u_like) -> dict:
+        """Split a ``u``-shaped vector (rates, efforts, accelerations) by joint and coordinate."""
+        out = {}
+        for (j, c), (i0, n) in self.topo.state.v_index.items():
+            out.setdefault(j, {})[c] = u_like[..., i0] if n == 1 else u_like[..., i0:i0 + n]
+        return out
+
+    def effort(self, values: dict, dtype=None):
+        """A ``u``-shaped joint effort vector from ``{joint: {coordinate: value}}``."""
+        e = np.zeros(self.nv)
+        for jname, coords in values.items():
+            for cname, val in coords.items():
+                key = (jname, cname)
+                if key not in self.topo.state.v_index:
+                    raise SceneError(f"effort: joint '{jname}' has no free coordinate '{cname}'")
+                i0, n = self.topo.state.v_index[key]
+                try:
+                    v = np.asarray(val, float).reshape(-1)
+                except (TypeError, ValueError):
+                    raise SceneError(f"effort: joint '{jname}' coordinate '{cname}' must be numeric") from None
+                if v.shape != (n,):
+                    raise SceneError(
+                        f"effort: joint '{jname}' coordinate '{cname}' needs {n} values, got {v.shape[0]}"
+                    )
+                if not np.all(np.isfinite(v)):
+                    raise SceneError(f"effort: joint '{jname}' coordinate '{cname}' is not finite")
+                e[i0:i0 + n] = v
+        return jnp.asarray(e, dtype or jnp.result_type(float))
+
+    def point_index(self, name: str) -> int:
+        try:
+            return self.topo.names.point_names.index(name)
+        except ValueError:
+            raise SceneError(f"unknown point '{name}' (points: {list(self.topo.names.point_names)})") from None
+
+    def body_index(self, name: str) -> int:
+        try:
+            return self.topo.names.body_names.index(name)
+        except ValueError:
+            raise SceneError(f"unknown body '{name}' (bodies: {list(self.topo.names.body_names)})") from None
