@@ -16,20 +16,21 @@ default for flexible scenes), rigid ones too, unless ``--one-kernel`` (then ``Tr
 
 from __future__ import annotations
 
-import argparse
 import json
-import os
-import platform
-import time
+import sys
+from pathlib import Path
 
 import jax
 import numpy as np
 
-jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as common  # noqa: E402
 
+common.float64()
 import flexmb as fm  # noqa: E402
 from flexmb import scenes  # noqa: E402
 
+fm.cpu_defaults()  # flexmb's XLA:CPU settings, before the first JAX computation
 
 ONE_KERNEL = False  # every scene alike (``--one-kernel``): like is compared with like
 
@@ -38,42 +39,16 @@ def compiled(scene):
     return fm.compile_scene(scene, one_kernel=ONE_KERNEL)
 
 
-def timed(model, repeats):
-    s = scenes.random_state(model, 0, scale=0.05)
-    f = jax.jit(lambda s: fm.forward_dynamics(model, s).udot)
-    t0 = time.perf_counter()
-    f(s).block_until_ready()
-    compile_s = time.perf_counter() - t0
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(10):
-            out = f(s)
-        out.block_until_ready()
-        ts.append((time.perf_counter() - t0) / 10)
-    return float(np.median(ts)), compile_s
-
-
 def timed_call(model):
-    """A compiled, warmed call of the model's forward dynamics (no arguments)."""
+    """The model's forward dynamics as a zero-argument call (jitted, not yet compiled)."""
     s = scenes.random_state(model, 0, scale=0.05)
-    f = jax.jit(lambda s: fm.forward_dynamics(model, s).udot)
-    f(s).block_until_ready()
-    return lambda: f(s)
+    return common.blocking(jax.jit(lambda s: fm.forward_dynamics(model, s).udot), s)
 
 
-def interleaved(calls, rounds):
-    """Per call, the least 10-call mean over ``rounds`` rounds that visit every call in turn
-    (load drift hits all of them alike; the least is the call's own cost)."""
-    best = [float("inf")] * len(calls)
-    for _ in range(rounds):
-        for i, c in enumerate(calls):
-            t0 = time.perf_counter()
-            for _ in range(10):
-                out = c()
-            out.block_until_ready()
-            best[i] = min(best[i], (time.perf_counter() - t0) / 10)
-    return best
+def timed(model, repeats):
+    """Median seconds per call of 10-call rounds, and the first call's (compile) time."""
+    t = common.time_calls(timed_call(model), repeats, number=10)
+    return t["median_s"], t["first_call_s"]
 
 
 def beam(name, n, L=1.0):
@@ -94,24 +69,20 @@ def chain(n_bodies, flexible, n_modes=2):
 
 
 def fit(xs, ts):
-    p, _ = np.polyfit(np.log(xs), np.log(ts), 1)
-    return float(p)
+    return common.loglog_fit(xs, ts)[0]
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true")
+    ap = common.parser(__doc__)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--one-kernel", action="store_true",
                     help="compile every scene with one_kernel=True (default: False for all, rigid "
                          "ones included, so that rigid and flexible scenes run the same way)")
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args()
     reps = 2 if args.quick else args.repeats
     global ONE_KERNEL
     ONE_KERNEL = args.one_kernel
-    res = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                       "jax": jax.__version__, "load": os.getloadavg()}, "one_kernel": ONE_KERNEL}
+    res = {"machine": common.machine_info(), "one_kernel": ONE_KERNEL}
 
     # A: one clamped beam with n bending modes
     ns = [2, 4] if args.quick else [2, 4, 8, 16, 32]
@@ -144,7 +115,9 @@ def main():
     models = [(kind, n, chain(n, ()) if kind == "rigid_s" else chain(n, (1,), nm))
               for n in msizes for kind in ("rigid_s", "one_flexible_s")]
     calls = [timed_call(m) for _, _, m in models]
-    best = interleaved(calls, reps * 3)
+    for c in calls:  # compile and warm
+        c()
+    best = common.interleaved(calls, reps * 3, 10)
     for (kind, n, _), t in zip(models, best):
         marg[kind].append(t)
     for i, n in enumerate(msizes):
@@ -172,15 +145,8 @@ def main():
                              "fit_N": [r["N"] for r in sel]}
     print(json.dumps({k: res[k]["exponent"] for k in ("modes", "flexible_chain")}), flush=True)
 
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "flexcost.json"), "w") as fh:
-        json.dump(res, fh, indent=1)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 4, figsize=(17, 3.8))
+    common.write_json(args.out / "flexcost.json", res)
+    fig, ax = common.figure(1, 4, (17, 3.8))
     x = [r["modes"] for r in modes]
     y = [r["call_s"] * 1e6 for r in modes]
     ax[0].loglog(x, y, "o-", label=f"measured (slope {res['modes']['exponent']:.2f})")
@@ -204,8 +170,7 @@ def main():
     ax[3].set_xlabel("bodies N")
     ax[3].set_ylabel("ms / call")
     ax[3].legend()
-    fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "flexcost.png"), dpi=110)
+    common.save_figure(fig, args.out / "flexcost.png")
 
 
 if __name__ == "__main__":

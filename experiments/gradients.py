@@ -51,29 +51,27 @@ runs n_steps 50 and 200 in about 4 minutes (compile-bound).
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import os
-import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
 
+import diffrax
+import equinox as eqx
 import jax
+import jax.numpy as jnp
+import numpy as np
 
-jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as common  # noqa: E402
 
-import diffrax  # noqa: E402
-import equinox as eqx  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
+common.float64()
 import flexmb as fm  # noqa: E402
 from flexmb import scenes  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
+fm.cpu_defaults()  # flexmb's XLA:CPU settings, before the first JAX computation
+
 REVERSE = ("checkpoint", "direct", "backsolve")
 KINDS = ("forward",) + tuple(f"grad/{a}" for a in REVERSE) + ("jvp/forward",)
 MEM_FIELDS = ("generated_code_size_in_bytes", "argument_size_in_bytes", "output_size_in_bytes",
@@ -124,20 +122,6 @@ def build(kind: str, model, state, t1: float, max_steps: int):
 # ---------------------------------------------------------------------------------------------
 # compile / time / memory helpers
 # ---------------------------------------------------------------------------------------------
-def compile_timed(f, *args) -> tuple:
-    """Trace, lower and compile ``jax.jit(f)`` for ``args``; the executable and stage times."""
-    jf = jax.jit(f)
-    t0 = time.perf_counter()
-    traced = jf.trace(*args)
-    t1 = time.perf_counter()
-    lowered = traced.lower()
-    t2 = time.perf_counter()
-    compiled = lowered.compile()
-    t3 = time.perf_counter()
-    return compiled, {"trace_s": t1 - t0, "lower_s": t2 - t1, "xla_compile_s": t3 - t2,
-                      "compile_s": t3 - t0}
-
-
 def memory(compiled) -> dict:
     """All fields of ``compiled.memory_analysis()`` and the derived peak (bytes)."""
     try:
@@ -154,25 +138,6 @@ def memory(compiled) -> dict:
     return out
 
 
-def time_calls(fn, repeats: int, min_time: float, budget: float) -> dict:
-    """Time a zero-argument callable: one warm-up call, then up to ``repeats`` rounds of
-    back-to-back calls (a round lasts about ``min_time`` s), fewer when that would exceed
-    ``budget`` s (at least one round). Best and median seconds per call."""
-    t0 = time.perf_counter()
-    fn()
-    first = max(time.perf_counter() - t0, 1e-9)
-    number = max(1, int(math.ceil(min_time / first)))
-    rounds = max(1, min(repeats, int(budget // (number * first))))
-    per_call = []
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        per_call.append((time.perf_counter() - t0) / number)
-    return {"best_s": float(min(per_call)), "median_s": float(np.median(per_call)),
-            "first_call_s": float(first), "number": number, "repeats": rounds}
-
-
 def n_checkpoints(max_steps: int) -> int:
     """The default of ``equinox.internal.checkpointed_while_loop`` (what diffrax's
     ``RecursiveCheckpointAdjoint(checkpoints=None)`` uses)."""
@@ -182,15 +147,12 @@ def n_checkpoints(max_steps: int) -> int:
 
 
 def power_fit(ns, ys) -> dict | None:
-    """Least-squares fit of log y = log c + p log n."""
+    """Least-squares fit of log y = log c + p log n (positive pairs only)."""
     ns, ys = np.asarray(ns, float), np.asarray(ys, float)
     ok = (ns > 0) & (ys > 0)
-    ns, ys = ns[ok], ys[ok]
-    if len(ns) < 2:
-        return None
-    p, logc = np.polyfit(np.log(ns), np.log(ys), 1)
-    return {"exponent": float(p), "coef": float(np.exp(logc)), "points": len(ns),
-            "range": [float(ns.min()), float(ns.max())]}
+    f = common.loglog_fit(ns[ok], ys[ok])
+    return None if f is None else {"exponent": f[0], "coef": f[1], "points": int(ok.sum()),
+                                   "range": [float(ns[ok].min()), float(ns[ok].max())]}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -199,8 +161,8 @@ def power_fit(ns, ys) -> dict | None:
 def run_one(kind, compiled, call_args, args) -> dict:
     out = compiled(*call_args)
     jax.block_until_ready(out)
-    t = time_calls(lambda: jax.block_until_ready(compiled(*call_args)), args.repeats,
-                   args.min_time, args.budget)
+    t = common.time_calls(common.blocking(compiled, *call_args), args.repeats, args.min_time,
+                          args.budget)
     return {"time": t, "value": out}
 
 
@@ -224,7 +186,7 @@ def sweep(args, save) -> dict:
             return shared_exec[kind][0], fargs, {"shared": True}
         ms = shared_max if shareable else max_steps
         load = os.getloadavg()[0]
-        compiled, ct = compile_timed(build(kind, model, state, args.t1, ms), *fargs)
+        compiled, ct = common.compile_timed(build(kind, model, state, args.t1, ms), *fargs)
         info = {**ct, "max_steps": ms, "loadavg_1min": load, "memory": memory(compiled)}
         if shareable:
             shared_exec[kind] = (compiled, info)
@@ -311,21 +273,13 @@ def sweep(args, save) -> dict:
 # analysis, plot, summary
 # ---------------------------------------------------------------------------------------------
 def series(rows: dict, kind: str, key: str) -> tuple[np.ndarray, np.ndarray]:
-    ns, ys = [], []
-    for r in rows.values():
-        m = r.get(kind, {})
-        if key == "time" and "time" in m:
-            y = m["time"]["best_s"]
-        elif key == "peak" and "memory" in m and "peak_bytes" in m["memory"]:
-            y = m["memory"]["peak_bytes"]
-        elif key == "temp" and "memory" in m and "temp_size_in_bytes" in m["memory"]:
-            y = m["memory"]["temp_size_in_bytes"]
-        else:
-            continue
-        ns.append(r["n_steps"])
-        ys.append(y)
-    o = np.argsort(ns)
-    return np.asarray(ns, float)[o], np.asarray(ys, float)[o]
+    """(n_steps, value) of one kind, by n_steps: key "time" (best s per call), "peak" or "temp"
+    (bytes, memory_analysis)."""
+    field = {"time": ("time", "best_s"), "peak": ("memory", "peak_bytes"),
+             "temp": ("memory", "temp_size_in_bytes")}[key]
+    pts = [(r["n_steps"], r.get(kind, {}).get(field[0], {}).get(field[1])) for r in rows.values()]
+    pts = sorted((p for p in pts if p[1] is not None), key=lambda p: p[0])
+    return np.asarray([p[0] for p in pts], float), np.asarray([p[1] for p in pts], float)
 
 
 def excess_fit(ns, ys) -> dict | None:
@@ -385,14 +339,10 @@ def analyse(results: dict, args) -> dict:
 
 
 def plot(results: dict, ana: dict, path: Path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     rows = results["rows"]
     colors = {"forward": "k", "grad/checkpoint": "C0", "grad/direct": "C1",
               "grad/backsolve": "C2", "jvp/forward": "C3"}
-    fig, ax = plt.subplots(1, 3, figsize=(17, 5))
+    fig, ax = common.figure(1, 3, (17, 5))
     for kind in KINDS:
         ns, ts = series(rows, kind, "time")
         if len(ns):
@@ -422,65 +372,57 @@ def plot(results: dict, ana: dict, path: Path):
         fig.text(0.01, 0.01, "failed: " + "; ".join(
             f"{k}: {m.splitlines()[0][:90]}" for k, m in errs.items()), fontsize=7)
     fig.suptitle("flexmb chain(4) fixed-step Tsit5: gradient cost and memory vs n_steps")
-    fig.tight_layout(rect=(0, 0.03, 1, 1))
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    common.save_figure(fig, path, rect=(0, 0.03, 1, 1))
+
+
+def _time_cell(m, rat) -> str:
+    if "time" not in m:
+        return "error" if "error" in m else "skipped"
+    return f"{m['time']['best_s']:.3e}" + (f" ({rat:5.2f}x)" if rat is not None else "         ")
+
+
+def _peak_cell(m) -> str:
+    p = m.get("memory", {}).get("peak_bytes")
+    return f"{p / 1e6:.4f}" if p is not None else "-"
+
+
+def _compile_cell(m) -> str:
+    if m.get("shared"):
+        return f"{m['compile_s']:.1f} (shared)" if m.get("compiled_here") else "shared"
+    if "compile_s" in m:
+        return f"{m['compile_s']:.1f}"
+    return "error" if "error" in m else "-"
+
+
+def _exponent_cell(f) -> str:
+    e = f["peak"]["exponent"] if f.get("peak") else None
+    le = f.get("local_exponent_largest_two")
+    return f"{e:.2f} (local {le:.2f})" if e is not None else "-"
+
+
+def _excess_cell(f) -> str:
+    f = f.get("excess_fit")
+    return f"{f['exponent']:.2f} (+{f['a_bytes'] / 1e6:.3f} MB)" if f else "-"
 
 
 def summary(doc: dict) -> str:
     res, ana = doc["results"], doc["analysis"]
     rows = res["rows"]
     ns = sorted(int(k) for k in rows)
-    lines = ["", "warm time per call [s] (ratio to forward)"]
     hdr = f"{'n_steps':>8s}" + "".join(f"{k:>24s}" for k in KINDS)
-    lines.append(hdr)
-    for n in ns:
-        r = rows[str(n)]
-        cells = []
-        for k in KINDS:
-            m = r.get(k, {})
-            if "time" in m:
-                t = m["time"]["best_s"]
-                rat = ana["ratio_to_forward"].get(k, {}).get(str(n))
-                cells.append(f"{t:.3e}" + (f" ({rat:5.2f}x)" if rat is not None else "         "))
-            else:
-                cells.append("error" if "error" in m else "skipped")
-        lines.append(f"{n:8d}" + "".join(f"{c:>24s}" for c in cells))
-    lines += ["", "peak memory [MB] (memory_analysis: argument + output + temp - alias)"]
-    lines.append(hdr + f"{'':4s}")
-    for n in ns:
-        r = rows[str(n)]
-        cells = []
-        for k in KINDS:
-            p = r.get(k, {}).get("memory", {}).get("peak_bytes")
-            cells.append(f"{p / 1e6:.4f}" if p is not None else "-")
-        lines.append(f"{n:8d}" + "".join(f"{c:>24s}" for c in cells))
-    cells = []
-    for k in KINDS:
-        f = ana["memory_fit"][k]
-        e = f["peak"]["exponent"] if f.get("peak") else None
-        le = f.get("local_exponent_largest_two")
-        cells.append(f"{e:.2f} (local {le:.2f})" if e is not None else "-")
-    lines.append(f"{'exponent':>8s}" + "".join(f"{c:>24s}" for c in cells))
-    cells = []
-    for k in KINDS:
-        f = ana["memory_fit"][k].get("excess_fit")
-        cells.append(f"{f['exponent']:.2f} (+{f['a_bytes'] / 1e6:.3f} MB)" if f else "-")
-    lines.append(f"{'a+b*n^p':>8s}" + "".join(f"{c:>24s}" for c in cells))
-    lines += ["", "compile time [s] (trace + lower + XLA compile)"]
-    lines.append(hdr)
-    for n in ns:
-        r = rows[str(n)]
-        cells = []
-        for k in KINDS:
-            m = r.get(k, {})
-            if m.get("shared"):
-                cells.append(f"{m['compile_s']:.1f} (shared)" if m.get("compiled_here") else "shared")
-            elif "compile_s" in m:
-                cells.append(f"{m['compile_s']:.1f}")
-            else:
-                cells.append("error" if "error" in m else "-")
-        lines.append(f"{n:8d}" + "".join(f"{c:>24s}" for c in cells))
+    line = lambda label, cells: label + "".join(f"{c:>24s}" for c in cells)  # noqa: E731
+    rat = lambda k, n: ana["ratio_to_forward"].get(k, {}).get(str(n))  # noqa: E731
+    lines = ["", "warm time per call [s] (ratio to forward)", hdr]
+    lines += [line(f"{n:8d}", [_time_cell(rows[str(n)].get(k, {}), rat(k, n)) for k in KINDS])
+              for n in ns]
+    lines += ["", "peak memory [MB] (memory_analysis: argument + output + temp - alias)",
+              hdr + f"{'':4s}"]
+    lines += [line(f"{n:8d}", [_peak_cell(rows[str(n)].get(k, {})) for k in KINDS]) for n in ns]
+    lines.append(line(f"{'exponent':>8s}", [_exponent_cell(ana["memory_fit"][k]) for k in KINDS]))
+    lines.append(line(f"{'a+b*n^p':>8s}", [_excess_cell(ana["memory_fit"][k]) for k in KINDS]))
+    lines += ["", "compile time [s] (trace + lower + XLA compile)", hdr]
+    lines += [line(f"{n:8d}", [_compile_cell(rows[str(n)].get(k, {})) for k in KINDS])
+              for n in ns]
     lines += ["", "directional derivative check (rel. diff vs jvp/forward, or FD)"]
     for n in ns:
         rd = rows[str(n)].get("check", {}).get("rel_diff_vs_jvp_or_fd", {})
@@ -497,33 +439,9 @@ def summary(doc: dict) -> str:
     return "\n".join(lines)
 
 
-def machine_info() -> dict:
-    info = {"platform": platform.platform(), "processor": platform.processor(),
-            "machine": platform.machine(), "python": sys.version.split()[0],
-            "cpu_count": os.cpu_count(), "jax": jax.__version__, "numpy": np.__version__,
-            "diffrax": diffrax.__version__, "equinox": eqx.__version__,
-            "jax_backend": jax.default_backend(), "jax_devices": [str(d) for d in jax.devices()],
-            "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
-            "flexmb": getattr(fm, "__version__", None),
-            "loadavg_start": list(os.getloadavg())}  # other jobs on the machine skew timings
-    if hasattr(os, "sched_getaffinity"):
-        info["cpu_affinity"] = len(os.sched_getaffinity(0))
-    try:
-        root = HERE.parent
-        info["git_commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root,
-                                            capture_output=True, text=True).stdout.strip()
-        info["flexmb_dirty"] = bool(subprocess.run(
-            ["git", "status", "--porcelain", "flexmb"], cwd=root, capture_output=True,
-            text=True).stdout.strip())
-    except OSError:
-        pass
-    return info
-
-
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="n_steps 50 and 200 only (~4 min)")
-    p.add_argument("--out", type=Path, default=HERE / "results", help="output directory")
+    p = common.parser(__doc__, description=__doc__.split("\n\n")[0], raw=False,
+                      quick_help="n_steps 50 and 200 only (~4 min)")
     p.add_argument("--steps", type=int, nargs="+", default=None,
                    help="n_steps values (default 100 1000 10000; quick 50 200)")
     p.add_argument("--t1", type=float, default=2.0, help="simulated horizon [s]")
@@ -548,10 +466,10 @@ def parse_args(argv=None):
 
 def main(argv=None):
     args = parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
     jpath, ppath = args.out / "gradients.json", args.out / "gradients.png"
-    cfg = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    doc = {"config": cfg, "machine": machine_info(), "results": {}}
+    doc = {"config": common.config(args),
+           "machine": common.machine_info(diffrax=diffrax.__version__, equinox=eqx.__version__),
+           "results": {}}
     print(f"flexmb gradient benchmark ({'quick' if args.quick else 'full'}), "
           f"{doc['machine']['jax_backend']}, {doc['machine']['cpu_count']} CPUs, "
           f"jax {jax.__version__}, diffrax {diffrax.__version__}; n_steps {args.steps}",
@@ -559,19 +477,13 @@ def main(argv=None):
 
     def save(results):
         doc["results"] = results
-        jpath.write_text(json.dumps(doc, indent=1))
+        common.write_json(jpath, doc)
 
     t0 = time.perf_counter()
     results = sweep(args, save)
     doc["analysis"] = analyse(results, args)
-    doc["wall_s"] = time.perf_counter() - t0
-    doc["machine"]["loadavg_end"] = list(os.getloadavg())
-    save(results)
-    plot(results, doc["analysis"], ppath)
-    print(summary(doc))
-    print(f"load average start/end: {doc['machine']['loadavg_start'][0]:.1f} / "
-          f"{doc['machine']['loadavg_end'][0]:.1f} on {doc['machine']['cpu_count']} CPUs")
-    print(f"\nwrote {jpath} and {ppath} ({doc['wall_s']:.0f} s)")
+    common.finish(doc, t0, lambda: save(results), lambda: plot(results, doc["analysis"], ppath),
+                  summary, (jpath, ppath))
     return doc
 
 

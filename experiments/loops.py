@@ -13,21 +13,23 @@ the wall time (speed against accuracy).
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import platform
+import sys
 import time
+from pathlib import Path
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as common  # noqa: E402
 
+common.float64()
 import flexmb as fm  # noqa: E402
 from flexmb import scenes  # noqa: E402
+
+fm.cpu_defaults()  # flexmb's XLA:CPU settings, before the first JAX computation
 
 
 def initial_state(model):
@@ -56,11 +58,9 @@ def run(model, s0, t_end, n_save, gains, projection, rtol):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true")
+    ap = common.parser(__doc__)
     ap.add_argument("--t-end", type=float, default=None)
     ap.add_argument("--rtol", type=float, default=1e-6)
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args()
     t_end = args.t_end or (2.0 if args.quick else 60.0)
     n_save = 21 if args.quick else 301
@@ -69,7 +69,7 @@ def main():
     cases = [(0.0, False), (1.0, False), (10.0, False), (100.0, False), (0.0, True)]
     if args.quick:  # one compiled program (the gains are array leaves)
         cases = [(0.0, False), (10.0, False)]
-    os.makedirs(args.out, exist_ok=True)
+    machine = common.machine_info()
     runs = []
     for gains, proj in cases:
         r = run(model, s0, t_end, n_save, gains, proj, args.rtol)
@@ -77,29 +77,18 @@ def main():
         print(f"{label:>18}: max|g| = {r['max_residual']:.2e}, |dE| = {r['energy_error']:.2e} J, "
               f"{r['num_steps']} steps, {r['wall_s']:.2f} s", flush=True)
         runs.append(r)
-        with open(os.path.join(args.out, "loops.json"), "w") as fh:  # finished runs are kept
-            json.dump({"t_end": t_end, "rtol": args.rtol, "machine": platform.platform(),
-                       "cpus": os.cpu_count(), "runs": runs}, fh, indent=1)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+        common.write_json(args.out / "loops.json",  # finished runs are kept
+                          {"t_end": t_end, "rtol": args.rtol, "machine": machine,
+                           "cpus": machine["cpus"], "runs": runs})
+    fig, ax = common.figure(1, 2, (11, 4))
     for r in runs:
         label = "projection at saved times" if r["projection"] else f"Baumgarte {r['gains']:g}"
         ax[0].semilogy(r["ts"], np.maximum(r["residual"], 1e-17), label=label)
         ax[1].loglog([r["wall_s"]], [r["max_residual"] + 1e-17], "o", label=label)
-    ax[0].set_xlabel("t [s]")
-    ax[0].set_ylabel("cut residual max|g| [m]")
-    ax[0].set_title(f"four-bar drift (rtol {args.rtol:g})")
-    ax[1].set_xlabel("wall time [s]")
-    ax[1].set_ylabel("largest residual [m]")
-    ax[1].set_title("accuracy against cost")
-    for a in ax:
-        a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "loops.png"), dpi=110)
+    ax[0].set(xlabel="t [s]", ylabel="cut residual max|g| [m]",
+              title=f"four-bar drift (rtol {args.rtol:g})")
+    ax[1].set(xlabel="wall time [s]", ylabel="largest residual [m]", title="accuracy against cost")
+    common.save_figure(fig, args.out / "loops.png", legend_fontsize=7)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,14 @@
-"""One XLA:CPU kernel per forward-dynamics call (``flexmb._xla.single_kernel``) vs the same
+"""One XLA:CPU kernel per forward-dynamics call (``flexmb.perf.single_kernel``) vs the same
 function as it is, and synchronous vs asynchronous CPU dispatch.
 
-For each scene, two jitted forward-dynamics functions are built in one process, one with the
-wrapper on and one with it off (``flexmb._xla._ONE_KERNEL`` at trace time; flexible scenes
-are compiled with ``one_kernel=True``, which ``"auto"`` leaves off for them), and timed in
-interleaved rounds (least per-call time of ``--rounds`` rounds): warm single calls and the
-per-state time of a vmapped batch, with the time of the first single call (trace and
-compile). The whole measurement runs twice, in this process (synchronous dispatch, as
-flexmb sets it) and in a child process with ``JAX_CPU_ENABLE_ASYNC_DISPATCH=1``.
+For each scene, two jitted forward-dynamics functions are built in one process, one of the
+scene compiled with ``one_kernel=True`` and one of it compiled with ``one_kernel=False``
+(flexible scenes too, which ``"auto"`` leaves off), and timed in interleaved rounds (least
+per-call time of ``--rounds`` rounds): warm single calls and the per-state time of a vmapped
+batch, with the time of the first single call (trace and compile). The whole measurement runs
+twice, in this process (synchronous dispatch, as ``fm.cpu_defaults()`` sets it) and in a child
+process with asynchronous dispatch (``fm.cpu_defaults(sync_dispatch=False)``, and
+``JAX_CPU_ENABLE_ASYNC_DISPATCH=1``).
 
     python experiments/onekernel.py [--quick]
 
@@ -19,22 +20,24 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
+from pathlib import Path
 
-import flexmb as fm  # before JAX's first computation: flexmb sets the XLA options
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as common  # noqa: E402
 
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
+common.float64()
+import flexmb as fm  # noqa: E402
+from flexmb import scenes  # noqa: E402
 
-from flexmb import _xla, scenes  # noqa: E402
-
-HERE = os.path.dirname(os.path.abspath(__file__))
+# flexmb's XLA:CPU settings, before the first JAX computation; the child keeps async dispatch
+fm.cpu_defaults(sync_dispatch="--child" not in sys.argv[1:])
 
 
 def beam_chain(n_bodies, flexible, n_modes):
@@ -67,39 +70,26 @@ def cases(quick):
     return rigid, flexible
 
 
-def timed(fs, args, rounds, calls):
-    best = [float("inf")] * len(fs)
-    for _ in range(rounds):
-        for i, f in enumerate(fs):
-            t0 = time.perf_counter()
-            for _ in range(calls):
-                f(*args).block_until_ready()
-            best[i] = min(best[i], (time.perf_counter() - t0) / calls)
-    return best
-
-
 def measure(quick, rounds, batch):
     rigid, flexible = cases(quick)
     out = {}
     for name, scene in {**rigid, **flexible}.items():
-        model = fm.compile_scene(scene, one_kernel=True)
-        st = scenes.random_state(model, 0, scale=0.05 if name in flexible else 1.0)
-        sts = [scenes.random_state(model, i) for i in range(batch)]
+        models = [fm.compile_scene(scene, one_kernel=on) for on in (False, True)]
+        st = scenes.random_state(models[1], 0, scale=0.05 if name in flexible else 1.0)
+        sts = [scenes.random_state(models[1], i) for i in range(batch)]
         qb, ub = jnp.stack([s.q for s in sts]), jnp.stack([s.u for s in sts])
         single, batched, compile_s = [], [], []
-        for on in (False, True):
-            _xla._ONE_KERNEL = on
-            g = lambda q, u: fm.forward_dynamics(model, fm.State(q, u)).udot  # noqa: E731
+        for model in models:  # as is, one kernel
+            g = lambda q, u, model=model: fm.forward_dynamics(model, fm.State(q, u)).udot  # noqa: E731
             f, v = jax.jit(g), jax.jit(jax.vmap(g))
             t0 = time.perf_counter()
             f(st.q, st.u).block_until_ready()
             compile_s.append(time.perf_counter() - t0)
             v(qb, ub).block_until_ready()
-            single.append(f)
-            batched.append(v)
-        _xla._ONE_KERNEL = True
-        ts = timed(single, (st.q, st.u), rounds, 20)
-        tb = [t / batch for t in timed(batched, (qb, ub), rounds, 2)]
+            single.append(common.blocking(f, st.q, st.u))
+            batched.append(common.blocking(v, qb, ub))
+        ts = common.interleaved(single, rounds, 20)
+        tb = [t / batch for t in common.interleaved(batched, rounds, 2)]
         out[name] = {"flexible": name in flexible, "single_s": {"as_is": ts[0], "one_kernel": ts[1]},
                      "batched_per_state_s": {"as_is": tb[0], "one_kernel": tb[1]},
                      "first_call_s": {"as_is": compile_s[0], "one_kernel": compile_s[1]}}
@@ -110,11 +100,9 @@ def measure(quick, rounds, batch):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true")
+    ap = common.parser(__doc__)
     ap.add_argument("--rounds", type=int, default=None)
     ap.add_argument("--batch", type=int, default=None)
-    ap.add_argument("--out", default=os.path.join(HERE, "results"))
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     rounds = a.rounds or (2 if a.quick else 9)
@@ -126,30 +114,22 @@ def main(argv=None):
         print("RESULT " + json.dumps(res), flush=True)
         return res
     env = {**os.environ, "JAX_CPU_ENABLE_ASYNC_DISPATCH": "1"}
-    cmd = [sys.executable, os.path.abspath(__file__), "--child", "--rounds", str(rounds), "--batch", str(batch)]
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--child", "--rounds", str(rounds),
+           "--batch", str(batch)]
     run = subprocess.run(cmd + (["--quick"] if a.quick else []), env=env, capture_output=True, text=True)
     print(run.stdout, end="")
     line = [ln for ln in run.stdout.splitlines() if ln.startswith("RESULT ")]
     doc = {"synchronous": res["scenes"],
            "asynchronous": json.loads(line[0][7:])["scenes"] if line else {"failed": run.stderr[-2000:]},
-           "rounds": rounds, "batch": batch, "quick": a.quick,
-           "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "jax": jax.__version__,
-                       "load": os.getloadavg()}}
-    os.makedirs(a.out, exist_ok=True)
-    with open(os.path.join(a.out, "onekernel.json"), "w") as fh:
-        json.dump(doc, fh, indent=1)
-    plot(doc, os.path.join(a.out, "onekernel.png"))
+           "rounds": rounds, "batch": batch, "quick": a.quick, "machine": common.machine_info()}
+    common.write_json(a.out / "onekernel.json", doc)
+    plot(doc, a.out / "onekernel.png")
     return doc
 
 
 def plot(doc, path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     names = list(doc["synchronous"])
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, ax = common.figure(1, 2, (12, 4.5))
     x = np.arange(len(names))
     for axis, key, title in ((ax[0], "single_s", "warm single call"), (ax[1], "batched_per_state_s",
                                                                        f"vmapped batch of {doc['batch']}, per state")):
@@ -167,9 +147,7 @@ def plot(doc, path):
         axis.set_ylabel("us")
         axis.set_yscale("log")
         axis.set_title(title)
-        axis.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    common.save_figure(fig, path, legend_fontsize=7)
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ Times cumulative prefixes of the pipeline, jitted and warm, for a hinge chain of
 one scan, accelerations and multipliers root to leaf). Each stage's
 own cost is the difference to the previous prefix. Both a single call and the per-state time
 of a vmapped batch are reported (each prefix evaluated as ``forward_dynamics`` is: a single
-call as one kernel, ``flexmb._xla.single_kernel``, a batch in chunks, ``flexmb._batching``), with the dispatch floor (an empty jitted call) and the
+call as one kernel, ``flexmb.perf.single_kernel``, a batch in chunks, ``flexmb.perf.chunked``), with the dispatch floor (an empty jitted call) and the
 number of kernels XLA launches per call (outside the level scans, the scans compiled whole
 into one kernel each, and per step of any scan run step by step).
 
@@ -19,39 +19,36 @@ Writes ``experiments/results/profile.json`` and ``profile.png``.
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import platform
-import time
+import sys
+from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as common  # noqa: E402
 
+common.float64()
 import flexmb as fm  # noqa: E402
-from flexmb import scenes  # noqa: E402
-from flexmb._batching import chunk_size, chunked  # noqa: E402
-from flexmb._dynamics import _terms  # noqa: E402
-from flexmb._xla import single_kernel  # noqa: E402
-from flexmb._kinematics import joint_coordinates, kinematics, poses  # noqa: E402
+from flexmb import core, perf, scenes  # noqa: E402  (public: stage functions, one kernel, chunks)
+
+fm.cpu_defaults()  # flexmb's XLA:CPU settings, before the first JAX computation
 
 
 def stages(model):
     def coords(q, u):
-        return joint_coordinates(model, fm.State(q, u)).q
+        return core.joint_coordinates(model, fm.State(q, u), 0.0).q
 
     def pose(q, u):
-        c = joint_coordinates(model, fm.State(q, u))
-        return poses(model, c.q, c.quat)
+        c = core.joint_coordinates(model, fm.State(q, u), 0.0)
+        return core.poses(model, c.q, c.quat)
 
     def kin(q, u):
-        k = kinematics(model, fm.State(q, u))
+        k = core.kinematics(model, fm.State(q, u), 0.0)
         return k.v, k.a, k.G
 
     def terms(q, u):
-        return _terms(model, fm.State(q, u), 0.0, None).z
+        return core.dynamics_terms(model, fm.State(q, u), 0.0, None).z
 
     def forward(q, u):
         return fm.forward_dynamics(model, fm.State(q, u)).udot
@@ -87,25 +84,15 @@ def kernel_counts(f, args):
 
 
 def best_time(f, args, repeats, min_time):
+    """Least seconds per call of ``f(*args)`` (warm) over ``repeats`` rounds of ``min_time`` s."""
     jax.block_until_ready(f(*args))
-    best = float("inf")
-    for _ in range(repeats):
-        n, t0 = 0, time.perf_counter()
-        while True:
-            jax.block_until_ready(f(*args))
-            n += 1
-            if time.perf_counter() - t0 > min_time:
-                break
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best
+    return common.time_calls(common.blocking(f, *args), repeats, min_time)["best_s"]
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true")
+    p = common.parser(__doc__)
     p.add_argument("--n", type=int, default=None)
     p.add_argument("--batch", type=int, default=None)
-    p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     a = p.parse_args(argv)
     n = a.n or (8 if a.quick else 32)
     B = a.batch or (32 if a.quick else 1024)
@@ -114,13 +101,13 @@ def main(argv=None):
     st = scenes.random_state(model, 0)
     qb, ub = jnp.tile(st.q, (B, 1)), jnp.tile(st.u, (B, 1))
     single, batched = {}, {}
-    size = chunk_size(model.topo)
+    size = perf.chunk_size(model)
     for name, f in stages(model).items():
         # every prefix runs as forward_dynamics does: one kernel per single call, a batch in
         # cache-sized chunks, so that the differences between prefixes are stage costs
-        one = f if name == "forward" else single_kernel(f)
+        one = f if name == "forward" else perf.single_kernel(f)
         single[name] = best_time(jax.jit(one), (st.q, st.u), repeats, min_time)
-        many = f if name == "forward" else (lambda q, u, f=f: chunked(lambda a: f(*a), size)((q, u)))
+        many = f if name == "forward" else (lambda q, u, f=f: perf.chunked(lambda a: f(*a), size)((q, u)))
         batched[name] = best_time(jax.jit(jax.vmap(many)), (qb, ub), repeats, min_time) / B
         print(f"{name:12s} single {single[name]*1e6:9.1f} us   batched {batched[name]*1e6:8.2f} us/state", flush=True)
     floor = best_time(jax.jit(lambda q, u: u + 1.0), (st.q, st.u), repeats, min_time)
@@ -130,24 +117,15 @@ def main(argv=None):
     own = lambda d: {k: d[k] - (d[names[i - 1]] if i else 0.0) for i, k in enumerate(names)}  # noqa: E731
     res = dict(n=n, batch=B, quick=a.quick, single_cumulative_s=single, batched_cumulative_s=batched,
                single_stage_s=own(single), batched_stage_s=own(batched),
-               dispatch_floor_s=floor, kernels=kernels,
-               machine=dict(platform=platform.platform(), cpus=os.cpu_count(), jax=jax.__version__))
-    os.makedirs(a.out, exist_ok=True)
-    with open(os.path.join(a.out, "profile.json"), "w") as fh:
-        json.dump(res, fh, indent=2)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+               dispatch_floor_s=floor, kernels=kernels, machine=common.machine_info())
+    common.write_json(a.out / "profile.json", res, indent=2)
+    fig, ax = common.figure(1, 2, (10, 4))
     for axis, d, title in ((ax[0], res["single_stage_s"], "single call"), (ax[1], res["batched_stage_s"], f"vmapped batch {B}, per state")):
         axis.bar(list(d), [max(v, 0) * 1e6 for v in d.values()])
         axis.set_ylabel("us")
         axis.set_title(f"{title} (chain N={n})")
         axis.tick_params(axis="x", rotation=30)
-    fig.tight_layout()
-    fig.savefig(os.path.join(a.out, "profile.png"), dpi=110)
+    common.save_figure(fig, a.out / "profile.png")
     return res
 
 

@@ -40,25 +40,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
-import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
-jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as common  # noqa: E402
 
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
+common.float64()
 import flexmb as fm  # noqa: E402
 from flexmb import scenes  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
+fm.cpu_defaults()  # flexmb's XLA:CPU settings, before the first JAX computation
+
 TOPOLOGIES = {"chain": scenes.chain, "tree": scenes.binary_tree}
 METHODS = {"order_n": fm.forward_dynamics, "dense": fm.dense_forward_dynamics}
 # the chain's physical parameters (scenes.chain defaults), used for the MuJoCo / Pinocchio models
@@ -68,41 +68,6 @@ LENGTH, MASS, RADIUS, GRAVITY = 1.0, 1.0, 0.05, 9.81
 # ---------------------------------------------------------------------------------------------
 # timing helpers
 # ---------------------------------------------------------------------------------------------
-def time_calls(fn, repeats: int, min_time: float) -> dict:
-    """Time a zero-argument callable (already warm): calls per round chosen so a round lasts
-    about ``min_time`` s; returns the best and median seconds per call over ``repeats`` rounds."""
-    t0 = time.perf_counter()
-    fn()
-    one = max(time.perf_counter() - t0, 1e-9)
-    number = max(1, int(math.ceil(min_time / one)))
-    per_call = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(number):
-            fn()
-        per_call.append((time.perf_counter() - t0) / number)
-    return {"best_s": float(min(per_call)), "median_s": float(np.median(per_call)),
-            "number": number, "repeats": repeats}
-
-
-def compile_timed(f, *args) -> tuple:
-    """Trace, lower and compile ``f`` (a fresh ``jax.jit``) for ``args``; return the compiled
-    executable and the times of each stage."""
-    t0 = time.perf_counter()
-    if hasattr(f, "trace"):
-        traced = f.trace(*args)
-        t1 = time.perf_counter()
-        lowered = traced.lower()
-    else:  # older JAX: lowering includes tracing
-        lowered = f.lower(*args)
-        t1 = time.perf_counter()
-    t2 = time.perf_counter()
-    compiled = lowered.compile()
-    t3 = time.perf_counter()
-    return compiled, {"trace_s": t1 - t0, "lower_s": t2 - t1, "xla_compile_s": t3 - t2,
-                      "compile_s": t3 - t0}
-
-
 def batch_states(model, batch: int, seed: int = 1):
     """``batch`` random states stacked along a leading axis (as ``scenes.random_state``)."""
     if model.nq == model.nv:  # no quaternions: plain normal draws, as random_state does
@@ -135,12 +100,11 @@ def measure(model, method: str, args, batch: int | None = None, do_batch: bool =
     accelerations at ``random_state(model, 0)`` go to ``udot0[method]`` if given."""
     st = scenes.random_state(model, 0)
     fn = udot_fn(method, model)
-    compiled, ct = compile_timed(jax.jit(fn), st.q, st.u)
+    compiled, ct = common.compile_timed(jax.jit(fn), st.q, st.u)
     out0 = compiled(st.q, st.u).block_until_ready()  # warm-up
     if udot0 is not None:
         udot0[method] = np.asarray(out0)
-    single = time_calls(lambda: compiled(st.q, st.u).block_until_ready(), args.repeats,
-                        args.min_time)
+    single = common.time_calls(common.blocking(compiled, st.q, st.u), args.repeats, args.min_time)
     res = {"single": {**ct, **single}}
     if not do_batch:
         return res
@@ -148,9 +112,9 @@ def measure(model, method: str, args, batch: int | None = None, do_batch: bool =
         batch = pick_batch(single["best_s"], args.batch if method == "order_n" else args.dense_batch,
                            args.batch_budget)
     qb, ub = batch_states(model, batch)
-    vcompiled, vct = compile_timed(jax.jit(jax.vmap(fn)), qb, ub)
+    vcompiled, vct = common.compile_timed(jax.jit(jax.vmap(fn)), qb, ub)
     vcompiled(qb, ub).block_until_ready()
-    vt = time_calls(lambda: vcompiled(qb, ub).block_until_ready(), args.repeats, args.min_time)
+    vt = common.time_calls(common.blocking(vcompiled, qb, ub), args.repeats, args.min_time)
     res["vmap"] = {"batch": batch, **vct, **vt,
                    "per_state_best_s": vt["best_s"] / batch,
                    "per_state_median_s": vt["median_s"] / batch}
@@ -222,10 +186,8 @@ def series(rows: dict, method: str, key: str) -> tuple[np.ndarray, np.ndarray]:
 
 def power_fit(ns, ts) -> dict | None:
     """Least squares ``log t = log c + p log N``."""
-    if len(ns) < 2:
-        return None
-    p, logc = np.polyfit(np.log(ns), np.log(ts), 1)
-    return {"exponent": float(p), "coef": float(np.exp(logc)), "N": [int(n) for n in ns]}
+    f = common.loglog_fit(ns, ts)
+    return None if f is None else {"exponent": f[0], "coef": f[1], "N": [int(n) for n in ns]}
 
 
 def fit_in_range(ns, ts, lo, hi) -> dict | None:
@@ -382,12 +344,12 @@ def compare_libraries(args, sweep_rows: dict, check: dict) -> dict:
         tau = np.zeros(n)
         a_pin = np.array(pin.aba(pm, pd, q0, u0, tau))
         res["agreement"]["order_n_vs_pinocchio"] = rel_diff(ours_udot, a_pin)
-        single = time_calls(lambda: pin.aba(pm, pd, q0, u0, tau), args.repeats, args.min_time)
+        single = common.time_calls(lambda: pin.aba(pm, pd, q0, u0, tau), args.repeats, args.min_time)
 
         def loop():
             for i in range(batch):
                 pin.aba(pm, pd, qb[i], ub[i], tau)
-        bt = time_calls(loop, args.repeats, args.min_time)
+        bt = common.time_calls(loop, args.repeats, args.min_time)
         res["pinocchio"] = {"version": pin.__version__, "single_s": single["best_s"],
                             "loop_per_state_s": bt["best_s"] / batch}
         res["ratio_ours_over_pinocchio"] = {
@@ -405,13 +367,13 @@ def compare_libraries(args, sweep_rows: dict, check: dict) -> dict:
         md.qpos[:], md.qvel[:] = q0, u0
         mujoco.mj_forward(mm, md)
         res["agreement"]["order_n_vs_mujoco"] = rel_diff(ours_udot, md.qacc.copy())
-        single = time_calls(lambda: mujoco.mj_forward(mm, md), args.repeats, args.min_time)
+        single = common.time_calls(lambda: mujoco.mj_forward(mm, md), args.repeats, args.min_time)
 
         def loop():
             for i in range(batch):
                 md.qpos[:], md.qvel[:] = qb[i], ub[i]
                 mujoco.mj_forward(mm, md)
-        bt = time_calls(loop, args.repeats, args.min_time)
+        bt = common.time_calls(loop, args.repeats, args.min_time)
         mj = {"version": mujoco.__version__, "single_s": single["best_s"],
               "loop_per_state_s": bt["best_s"] / batch}
         try:  # one mj_step per state in C (forward + Euler), single thread
@@ -422,7 +384,7 @@ def compare_libraries(args, sweep_rows: dict, check: dict) -> dict:
                 md.qpos[:], md.qvel[:] = qb[i], ub[i]
                 mujoco.mj_getState(mm, md, init[i], spec)
             rollout.rollout(mm, md, init, nstep=1)
-            rt = time_calls(lambda: rollout.rollout(mm, md, init, nstep=1), args.repeats,
+            rt = common.time_calls(lambda: rollout.rollout(mm, md, init, nstep=1), args.repeats,
                             args.min_time)
             mj["rollout_step_per_state_s"] = rt["best_s"] / batch
         except Exception as e:  # noqa: BLE001
@@ -437,33 +399,8 @@ def compare_libraries(args, sweep_rows: dict, check: dict) -> dict:
 # ---------------------------------------------------------------------------------------------
 # output
 # ---------------------------------------------------------------------------------------------
-def machine_info() -> dict:
-    info = {"platform": platform.platform(), "processor": platform.processor(),
-            "machine": platform.machine(), "python": sys.version.split()[0],
-            "cpu_count": os.cpu_count(), "jax": jax.__version__, "numpy": np.__version__,
-            "jax_backend": jax.default_backend(), "jax_devices": [str(d) for d in jax.devices()],
-            "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""), "flexmb": fm.__version__,
-            "loadavg_start": list(os.getloadavg())}  # other jobs on the machine skew timings
-    if hasattr(os, "sched_getaffinity"):
-        info["cpu_affinity"] = len(os.sched_getaffinity(0))
-    try:
-        root = HERE.parent
-        info["git_commit"] = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root,
-                                            capture_output=True, text=True).stdout.strip()
-        info["flexmb_dirty"] = bool(subprocess.run(
-            ["git", "status", "--porcelain", "flexmb"], cwd=root, capture_output=True,
-            text=True).stdout.strip())
-    except OSError:
-        pass
-    return info
-
-
 def plot(results: dict, ana: dict, path: Path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(2, 2, figsize=(12, 9))
+    fig, ax = common.figure(2, 2, (12, 9))
     colors = {"chain": "C0", "tree": "C1"}
     for topo, rows in results.items():
         c = colors[topo]
@@ -501,9 +438,7 @@ def plot(results: dict, ana: dict, path: Path):
         a.grid(True, which="both", alpha=0.3)
         a.legend(fontsize=7)
     fig.suptitle(f"flexmb scaling ({jax.default_backend()}, float64)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    common.save_figure(fig, path, dpi=120)
 
 
 def fmt(t):
@@ -570,10 +505,7 @@ def summary(doc: dict) -> str:
 
 
 def parse_args(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="tiny sizes, few repeats, small batches")
-    p.add_argument("--out", type=Path, default=HERE / "results", help="output directory")
+    p = common.parser(__doc__, raw=False, quick_help="tiny sizes, few repeats, small batches")
     p.add_argument("--sizes", type=int, nargs="+", help="N values (default by mode)")
     p.add_argument("--repeats", type=int, help="timing rounds (best is reported)")
     p.add_argument("--min-time", type=float, help="seconds per timing round")
@@ -629,17 +561,15 @@ def main(argv=None):
     args = parse_args(argv)
     if args.one_core and hasattr(os, "sched_setaffinity"):  # before JAX creates its CPU client
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    args.out.mkdir(parents=True, exist_ok=True)
     jpath, ppath = args.out / "scaling.json", args.out / "scaling.png"
-    cfg = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    doc = {"config": cfg, "machine": machine_info(), "results": {}}
+    doc = {"config": common.config(args), "machine": common.machine_info(), "results": {}}
     print(f"flexmb scaling benchmark ({'quick' if args.quick else 'full'}), "
           f"{doc['machine']['jax_backend']}, {doc['machine']['cpu_count']} CPUs, "
           f"jax {jax.__version__}", flush=True)
 
     def save(results):
         doc["results"] = results
-        jpath.write_text(json.dumps(doc, indent=1))
+        common.write_json(jpath, doc)
 
     t0 = time.perf_counter()
     check = {}
@@ -656,14 +586,8 @@ def main(argv=None):
         if not args.no_one_core:
             print("side-by-side on one CPU ...", flush=True)
             doc["compare_one_core"] = one_core_compare(args)
-    doc["wall_s"] = time.perf_counter() - t0
-    doc["machine"]["loadavg_end"] = list(os.getloadavg())
-    save(results)
-    plot(results, doc["analysis"], ppath)
-    print(summary(doc))
-    print(f"load average start/end: {doc['machine']['loadavg_start'][0]:.1f} / "
-          f"{doc['machine']['loadavg_end'][0]:.1f} on {doc['machine']['cpu_count']} CPUs")
-    print(f"\nwrote {jpath} and {ppath} ({doc['wall_s']:.0f} s)")
+    common.finish(doc, t0, lambda: save(results), lambda: plot(results, doc["analysis"], ppath),
+                  summary, (jpath, ppath))
     return doc
 
 

@@ -13,19 +13,22 @@ as bending ones, so the script reports how the tip history converges with both c
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
+import sys
 import time
+from pathlib import Path
 
 import diffrax
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-jax.config.update("jax_enable_x64", True)
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as common  # noqa: E402
 
+common.float64()
 import flexmb as fm  # noqa: E402
+
+fm.cpu_defaults()  # flexmb's XLA:CPU settings, before the first JAX computation
 
 L, E, RHO, A, I = 10.0, 7e10, 3000.0, 4e-4, 2e-7
 W, T = 6.0, 15.0
@@ -61,22 +64,19 @@ def run(n_bend, n_axial, strain, t_end, n_save, solver="tsit5", max_steps=2_000_
             "status": int(tr.status), "num_steps": int(tr.num_steps), "wall_s": wall}
 
 
-def save(out, t_end, runs):
-    os.makedirs(out, exist_ok=True)
-    with open(os.path.join(out, "spinup.json"), "w") as fh:
-        json.dump({"params": {"L": L, "E": E, "rho": RHO, "A": A, "I": I, "Omega_s": W, "T": T,
-                              "t_end": t_end}, "runs": runs}, fh, indent=1)
+def save(out, t_end, runs, machine):
+    common.write_json(out / "spinup.json", {
+        "params": {"L": L, "E": E, "rho": RHO, "A": A, "I": I, "Omega_s": W, "T": T,
+                   "t_end": t_end}, "runs": runs, "machine": machine})
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true")
+    ap = common.parser(__doc__)
     ap.add_argument("--t-end", type=float, default=None)
     ap.add_argument("--bend", type=int, nargs="+", default=None)
     ap.add_argument("--axial", type=int, nargs="+", default=None)
     ap.add_argument("--pairs", nargs="+", default=None, help="bend,axial pairs (instead of the product)")
     ap.add_argument("--solver", default="tsit5", choices=["tsit5", "kvaerno5"])
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args()
     t_end = args.t_end or (2.0 if args.quick else 30.0)
     bends = args.bend or ([1] if args.quick else [1, 2, 3])
@@ -85,36 +85,29 @@ def main():
     pairs = ([tuple(int(v) for v in p.split(",")) for p in args.pairs] if args.pairs
              else [(nb, na) for nb in bends for na in axials])
     bends = [nb for nb, _ in pairs]
+    machine = common.machine_info()
     runs = []
     for nb, na in pairs:
         r = run(nb, na, "nonlinear", t_end, n_save, args.solver)
         print(f"nonlinear bend={nb} axial={na}: max|tip| = {r['max_abs_tip']:.4f} m, "
               f"final {r['final_tip']:.4f} m, {r['num_steps']} steps, {r['wall_s']:.1f} s", flush=True)
         runs.append(r)
-        save(args.out, t_end, runs)  # finished runs are never lost
+        save(args.out, t_end, runs, machine)  # finished runs are never lost
     # the linear model diverges: once the deflection is astronomically large the solver's steps
     # collapse, so its step budget is capped (the run then ends early with a non-zero status)
     r = run(max(bends), 0, "linear", t_end, n_save, args.solver, max_steps=100_000)
     print(f"linear bend={max(bends)}: max|tip| = {r['max_abs_tip']:.4f} m (status {r['status']})", flush=True)
     runs.append(r)
-    save(args.out, t_end, runs)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    save(args.out, t_end, runs, machine)
+    fig, ax = common.figure(1, 2, (11, 4))
     for r in runs:
         lab = f"{r['strain']} b={r['n_bend']} a={r['n_axial']}"
         (ax[1] if r["strain"] == "linear" else ax[0]).plot(r["ts"], r["tip_deflection"], label=lab)
     ax[0].set_title("nonlinear strain (geometric stiffening)")
     ax[1].set_title("linear strain")
     for a in ax:
-        a.set_xlabel("t [s]")
-        a.set_ylabel("in-plane tip deflection [m]")
-        a.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "spinup.png"), dpi=110)
+        a.set(xlabel="t [s]", ylabel="in-plane tip deflection [m]")
+    common.save_figure(fig, args.out / "spinup.png", legend_fontsize=7)
 
 
 if __name__ == "__main__":

@@ -9,12 +9,10 @@ rates, and the work ``w`` dissipated by joint dampers and structural damping
 
 Solvers are data (any ``diffrax.AbstractSolver``). The rule of ``solver="auto"``: ``Tsit5``
 (explicit, 5th order) for every scene, rigid or flexible. Stiff axial modes do limit an explicit
-solver's step, but on the spin-up benchmark (``experiments/spinup.py``: 2 bending + 3 axial
-modes, 3 s, rtol 1e-7) ``Tsit5`` took 22,422 steps and 57 s, ``diffrax.Kvaerno5()`` (implicit)
-61,703 steps and 519 s — the Newton iterations of an implicit solver with autodiff Jacobians
-cost more than they save at these sizes. Pass an implicit solver explicitly for scenes that
-are stiffer still. Steps are adaptive (PID controller) unless ``dt0`` is given with
-``adaptive=False``.
+solver's step, but on the spin-up benchmark (``experiments/spinup.py``, docs/performance.md) an
+implicit solver with autodiff Jacobians cost more than it saved. Pass an implicit solver
+explicitly for scenes that are stiffer still. Steps are adaptive (PID controller) unless
+``dt0`` is given with ``adaptive=False``.
 
 Failure is loud: a failed solve (step limit, step-size collapse, non-finite state) raises
 :class:`SimulationError` saying when and why; ``throw=False`` returns the partial trajectory

@@ -22,10 +22,9 @@ def transpose(a):
 
 
 #: above this many multiply-adds per product :func:`mm` is a ``dot``: a multiply-reduce of
-#: 33x33 blocks (a body with 27 modes on a free joint) measured 54 us per product against
-#: 1.9 us for ``jnp.matmul`` (batch of 64, 2-core CPU), while at 17x17 both took 1 us. The
-#: bound above which a ``dot`` keeps a call from being one kernel (such blocks take LAPACK's
-#: Cholesky anyway).
+#: large blocks (a body with tens of modes) is many times slower than ``jnp.matmul``, while
+#: small ones are as fast and fuse. The same bound above which a ``dot`` keeps a call from
+#: being one kernel (such blocks take LAPACK's Cholesky anyway).
 MM_DOT_FROM = ONE_KERNEL_MAX_DOT
 
 
@@ -114,9 +113,9 @@ CHOLESKY_FROM = 10
 def spd_inverse(A):
     """Inverse of a batch of small symmetric positive definite matrices in closed form
     (adjugates up to 3x3, block Schur complements above: no pivoting is needed for SPD).
-    Plain elementwise ops that XLA fuses, instead of a LAPACK call per scan step. From ``CHOLESKY_FROM`` rows on (flexible
-    bodies' blocks) LAPACK's Cholesky measured faster than the unrolled elimination and is
-    used instead (a 16-body chain with two 8-mode beams, 14x14 blocks: 1.43 -> 0.98 ms).
+    Plain elementwise ops that XLA fuses, instead of a LAPACK call per scan step. From
+    ``CHOLESKY_FROM`` rows on (flexible bodies' blocks) LAPACK's Cholesky is faster than the
+    unrolled elimination and is used instead.
 
     Derivative by its rule, ``d(A^{-1}) = -A^{-1} dA A^{-1}`` (two products, also when
     transposed for reverse mode), not by differentiating the elimination step by step."""

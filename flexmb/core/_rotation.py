@@ -4,7 +4,7 @@ Conventions
 -----------
 * Quaternions are scalar-first unit quaternions ``(w, x, y, z)``; ``quat_to_matrix(q)`` maps
   body-frame vectors to the reference frame.
-* The *local chart* of FORMULATION §7: a 3-DOF rotation is stored as a unit quaternion ``q0``
+* The *local chart* of docs/formulation.md §7: a 3-DOF rotation is stored as a unit quaternion ``q0``
   and evaluated as ``R(psi) = R(q0) expm2([psi]x)`` with ``psi = 0`` at the current attitude,
   where ``expm2(S) = I + S + S^2/2`` is the matrix exponential truncated after second order.
   The formulation only ever evaluates the chart at ``psi = 0`` and differentiates it at most

@@ -315,6 +315,51 @@ class Model(eqx.Module):
         """``(joint, coordinate)`` of each entry of ``state.u``."""
         return self.topo.state.v_names
 
+    @property
+    def cut_names(self) -> tuple[str, ...]:
+        return self.topo.cuts.names
+
+    @property
+    def cut_row_names(self) -> tuple[tuple[str, str], ...]:
+        """``(cut joint, row)`` of each row of :func:`flexmb.loop_residual`."""
+        return self.topo.cuts.row_names
+
+    def q_names(self) -> tuple[tuple[str, str], ...]:
+        """``(joint, coordinate)`` of each entry of ``state.q`` (a quaternion's four entries,
+        and a flexible body's modes as ``(body, mode)``)."""
+        out = [None] * self.nq
+        for key, (i0, n) in self.topo.state.q_index.items():
+            out[i0:i0 + n] = [key] * n
+        return tuple(out)
+
+    def _index(self, joint, coordinate, rate):
+        index = self.topo.state.v_index if rate else self.topo.state.q_index
+        if (joint, coordinate) not in index:
+            avail = [c for (j, c) in index if j == joint]
+            raise SceneError(f"joint '{joint}' has no free coordinate '{coordinate}' (has {avail})")
+        i0, n = index[(joint, coordinate)]
+        return slice(i0, i0 + n)
+
+    def q_slice(self, joint: str, coordinate: str) -> slice:
+        """Where a coordinate sits in ``state.q`` (four entries for a quaternion)."""
+        return self._index(joint, coordinate, False)
+
+    def u_slice(self, joint: str, coordinate: str) -> slice:
+        """Where a coordinate's rate sits in ``state.u`` (and in efforts and accelerations)."""
+        return self._index(joint, coordinate, True)
+
+    def state_dict(self, state: State) -> dict:
+        """``{"q": {joint: {coordinate: value}}, "u": {...}}`` of a state (NumPy values; a
+        quaternion as ``(w, x, y, z)``), the inverse of ``model.state(**d)``."""
+        self.check_state(state)
+        out = {}
+        for field, index in (("q", self.topo.state.q_index), ("u", self.topo.state.v_index)):
+            x = np.asarray(getattr(state, field))
+            d = out[field] = {}
+            for (j, c), (i0, n) in index.items():
+                d.setdefault(j, {})[c] = x[..., i0] if n == 1 else x[..., i0:i0 + n]
+        return out
+
     def state(self, q=None, u=None, dtype=None) -> State:
         """Build a :class:`State` from ``{joint: {coordinate: value}}`` mappings (or flat arrays).
 
@@ -430,6 +475,12 @@ class Model(eqx.Module):
             return self.topo.names.point_names.index(name)
         except ValueError:
             raise SceneError(f"unknown point '{name}' (points: {list(self.topo.names.point_names)})") from None
+
+    def joint_index(self, name: str) -> int:
+        try:
+            return self.topo.names.joint_names.index(name)
+        except ValueError:
+            raise SceneError(f"unknown joint '{name}' (joints: {list(self.topo.names.joint_names)})") from None
 
     def body_index(self, name: str) -> int:
         try:

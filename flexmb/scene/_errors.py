@@ -21,3 +21,18 @@ def finite_array(value, shape, what):
     return a
 
 
+
+
+def body_where(name) -> str:
+    """``"body 'name'"`` for messages, after checking the name is a non-empty string."""
+    if not isinstance(name, str) or not name:
+        raise SceneError(f"body name must be a non-empty string, got {name!r}")
+    return f"body '{name}'"
+
+
+def positive(value, what) -> float:
+    """A finite positive number, or a :class:`SceneError` naming ``what``."""
+    v = float(finite_array(value, (), what))
+    if v <= 0:
+        raise SceneError(f"{what} must be positive, got {v}")
+    return v

@@ -1,4 +1,4 @@
-"""Flexible bodies by assumed modes (FORMULATION §3; the paper's Sections II.C, III.A).
+"""Flexible bodies by assumed modes (docs/formulation.md §3; the paper's Sections II.C, III.A).
 
 A flexible body deforms by ``f(r) = Phi(r) delta``: the mass element at ``r`` (body frame) moves
 to ``r + Phi(r) delta``, and the ``n`` modal coordinates ``delta`` join the state. Every kind of
@@ -15,7 +15,7 @@ body here is reduced, once, in NumPy, to the same data (:class:`FlexData`):
   so ``U = 1/2 delta^T K delta + integral EA [u' s/2 + s^2/8] dx`` with ``s = v'^2 + w'^2``;
 * translation and rotation shapes at any material point, ``Phi(r)`` and ``Psi(r)`` (small
   rotation vector ``Psi delta``): a child joint on the body moves with ``Phi`` and turns with
-  ``Psi`` (FORMULATION §7, "flexible parent"), and named points move with ``Phi``;
+  ``Psi`` (docs/formulation.md §7, "flexible parent"), and named points move with ``Phi``;
 * the Rayleigh dissipation matrix ``C`` (``1/2 deltadot^T C deltadot``): modal damping ratios
   (``C = M V diag(2 zeta_k omega_k) V^T M`` with ``V`` the M-normalised modes of ``(K, M)``) or
   ``C = alpha M + beta K``.
@@ -35,7 +35,7 @@ from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
-from ._errors import SceneError, finite_array
+from ._errors import SceneError, body_where, finite_array, positive
 from ._shapes import BOUNDARY, axial_family, bending_shapes, harmonic_shapes
 
 Property = float | Callable[[np.ndarray], np.ndarray]
@@ -101,7 +101,7 @@ class FlexData:
 
 
 def invariants(fd: FlexData):
-    """Inertia invariants of Eq. 16 by summing over the mass points (FORMULATION §3):
+    """Inertia invariants of Eq. 16 by summing over the mass points (docs/formulation.md §3):
 
     ``S1 = sum m Phi`` [3, n], ``A_k = sum m r Phi_k^T`` [3, 3, n],
     ``B_kl = sum m Phi_k Phi_l^T`` [n, n, 3, 3].
@@ -214,12 +214,8 @@ class Beam:
     _boundaries = BOUNDARY
 
     def validated(self):
-        if not isinstance(self.name, str) or not self.name:
-            raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
-        where = f"body '{self.name}'"
-        L = float(finite_array(self.length, (), f"{where}: field 'length'"))
-        if L <= 0:
-            raise SceneError(f"{where}: field 'length' must be positive, got {L}")
+        where = body_where(self.name)
+        L = positive(self.length, f"{where}: field 'length'")
         if self.boundary not in self._boundaries:
             raise SceneError(f"{where}: field 'boundary' must be one of {self._boundaries}, got {self.boundary!r}")
         if self._string and self.torsion:
@@ -410,7 +406,7 @@ class Plate:
     harmonics (cantilever) or free-free functions with rigid parts (free; the in-plane rigid
     motions ``u = 1``, ``v = 1`` and ``v = x`` are left out), ``Y`` free-free with rigid parts.
 
-    Strain energy, by Gauss quadrature (FORMULATION §3):
+    Strain energy, by Gauss quadrature (docs/formulation.md §3):
 
         U = D/2 integral [w_xx^2 + w_yy^2 + 2 nu w_xx w_yy + 2 (1 - nu) w_xy^2]
           + 1/2 integral eps^T A_m eps,   A_m = E h / (1 - nu^2) [[1, nu, 0], [nu, 1, 0], [0, 0, (1 - nu)/2]],
@@ -454,14 +450,10 @@ class Plate:
     quadrature: int | None = None
 
     def validated(self):
-        if not isinstance(self.name, str) or not self.name:
-            raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
-        where = f"body '{self.name}'"
+        where = body_where(self.name)
         vals = {}
         for f in ("a", "b", "h", "E", "rho"):
-            v = float(finite_array(getattr(self, f), (), f"{where}: field '{f}'"))
-            if v <= 0:
-                raise SceneError(f"{where}: field '{f}' must be positive, got {v}")
+            v = positive(getattr(self, f), f"{where}: field '{f}'")
             vals[f] = v
         nu = float(finite_array(self.nu, (), f"{where}: field 'nu'"))
         if not (-1.0 < nu < 0.5):
@@ -599,9 +591,7 @@ class ModalBody:
     points: Mapping[str, Sequence[float]] = dataclasses.field(default_factory=dict)
 
     def validated(self):
-        if not isinstance(self.name, str) or not self.name:
-            raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
-        where = f"body '{self.name}'"
+        where = body_where(self.name)
         r = finite_array(self.positions, None, f"{where}: field 'positions'")
         if r.ndim != 2 or r.shape[1] != 3 or r.shape[0] == 0:
             raise SceneError(f"{where}: field 'positions' must have shape [Q, 3], got {r.shape}")

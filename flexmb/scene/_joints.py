@@ -30,7 +30,7 @@ FREE, LOCKED, PRESCRIBED = "free", "locked", "prescribed"
 
 @dataclasses.dataclass(frozen=True)
 class Joint:
-    """A joint in its general form (FORMULATION §2, §5): six rigid coordinates, each free or locked.
+    """A joint in its general form (docs/formulation.md §2, §5): six rigid coordinates, each free or locked.
 
     Use the constructors (:func:`Revolute`, :func:`Prismatic`, ...) rather than this class.
 
@@ -317,7 +317,7 @@ _CUT_ROTATIONS = {(False, False, False): "all", (True, False, False): "axis",
 
 @dataclasses.dataclass(frozen=True)
 class Cut:
-    """A loop-closing (cut) joint (FORMULATION §6; Eqs. 23, 29).
+    """A loop-closing (cut) joint (docs/formulation.md §6; Eqs. 23, 29).
 
     ``joint`` is any joint of this module (:func:`Revolute`, :func:`Spherical`, :func:`General`,
     ...): its ``parent`` (a body, or ``None`` for the inertial frame) carries the joint frame A

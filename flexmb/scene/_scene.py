@@ -11,7 +11,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from ._errors import SceneError, finite_array
+from ._errors import SceneError, body_where, finite_array, positive
 from ._flexible import FLEXIBLE_TYPES
 from ._joints import Cut, Joint
 
@@ -41,12 +41,8 @@ class Body:
     points: Mapping[str, Sequence[float]] = dataclasses.field(default_factory=dict)
 
     def validated(self) -> "Body":
-        if not isinstance(self.name, str) or not self.name:
-            raise SceneError(f"body name must be a non-empty string, got {self.name!r}")
-        where = f"body '{self.name}'"
-        m = float(finite_array(self.mass, (), f"{where}: field 'mass'"))
-        if m <= 0:
-            raise SceneError(f"{where}: field 'mass' must be positive, got {m}")
+        where = body_where(self.name)
+        m = positive(self.mass, f"{where}: field 'mass'")
         com = finite_array(self.com, (3,), f"{where}: field 'com'")
         inertia = self.inertia
         if np.ndim(inertia) == 0:

@@ -1,4 +1,4 @@
-"""Assumed-mode shape functions of slender bodies (FORMULATION §3), evaluated in NumPy once at
+"""Assumed-mode shape functions of slender bodies (docs/formulation.md §3), evaluated in NumPy once at
 compile time.
 
 Bending (Euler-Bernoulli) modes are the eigenfunctions of the uniform beam,
