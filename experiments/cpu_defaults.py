@@ -11,7 +11,8 @@ backend), which times, on chains of hinged links (``scenes.chain``), as a user c
 * ``fm.forward_dynamics`` on the 256-link chain (single);
 * ``fm.simulate`` of the 8-link chain over 2 s (warm second call, outputs off).
 
-Best of ``--repeats`` rounds. Ratios are against the run with every setting.
+Best of ``--repeats`` rounds in each of ``--passes`` fresh processes per configuration
+(run in alternating order). Ratios are against the run with every setting.
 
     python experiments/cpu_defaults.py [--quick]
 
@@ -73,17 +74,13 @@ def child(name: str, quick: bool, repeats: int, out: Path) -> None:
     us = jnp.stack([scenes.random_state(model, i).u for i in range(batch)])
     vf = jax.jit(jax.vmap(lambda q, u: fm.forward_dynamics(model, fm.State(q, u)).udot))
     timed("batched", common.blocking(vf, qs, us))
-    res["batched"]["per_state_s"] = res["batched"]["best_s"] / batch
     big = fm.compile_scene(scenes.chain(n_big))
     sb = scenes.random_state(big, 0)
     timed("single_big", lambda: jax.block_until_ready(fm.forward_dynamics(big, sb).udot))
     sim_model = fm.compile_scene(scenes.chain(n_sim))
     s0 = sim_model.state(q={f"hinge{i}": {"angle": 0.4} for i in range(n_sim)})
     sim = lambda: jax.block_until_ready(fm.simulate(sim_model, s0, 2.0, n_save=11, outputs=False).q)  # noqa: E731
-    sim()
-    t0 = time.perf_counter()
-    sim()
-    res["simulate"] = {"best_s": time.perf_counter() - t0}
+    timed("simulate", sim)
     res["settings"] = dataclasses.asdict(fm.cpu_settings())
     res["sizes"] = {"single": n_small, "batch": batch, "single_big": n_big, "simulate": n_sim}
     out.write_text(json.dumps(res))
@@ -92,6 +89,8 @@ def child(name: str, quick: bool, repeats: int, out: Path) -> None:
 def main(argv=None):
     p = common.parser(__doc__)
     p.add_argument("--repeats", type=int, default=None, help="timing rounds (best is reported)")
+    p.add_argument("--passes", type=int, default=None,
+                   help="fresh processes per configuration, in alternating order (best is reported)")
     p.add_argument("--child", help=argparse.SUPPRESS)
     p.add_argument("--child-out", type=Path, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -107,16 +106,24 @@ def main(argv=None):
     doc = {"config": common.config(args), "machine": common.machine_info(), "results": {}}
     names = QUICK if args.quick else tuple(CONFIGS)
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_CPU_ENABLE_ASYNC_DISPATCH")}
+    passes = args.passes or (1 if args.quick else 2)
     with tempfile.TemporaryDirectory() as tmp:
-        for name in names:
-            path = Path(tmp) / "child.json"
-            cmd = [sys.executable, __file__, "--child", name, "--child-out", str(path),
-                   "--repeats", str(repeats)] + (["--quick"] if args.quick else [])
-            run = subprocess.run(cmd, env=env, capture_output=True, text=True)
-            print(run.stdout, end="", flush=True)
-            if run.returncode:
-                raise SystemExit(f"{name}: child failed\n{run.stderr[-3000:]}")
-            doc["results"][name] = json.loads(path.read_text())
+        for k in range(passes):
+            for name in (names if k % 2 == 0 else names[::-1]):
+                path = Path(tmp) / "child.json"
+                cmd = [sys.executable, __file__, "--child", name, "--child-out", str(path),
+                       "--repeats", str(repeats)] + (["--quick"] if args.quick else [])
+                run = subprocess.run(cmd, env=env, capture_output=True, text=True)
+                print(run.stdout, end="", flush=True)
+                if run.returncode:
+                    raise SystemExit(f"{name}: child failed\n{run.stderr[-3000:]}")
+                new = json.loads(path.read_text())
+                old = doc["results"].setdefault(name, new)
+                for key, r in new.items():  # the best of the passes
+                    if isinstance(r, dict) and "best_s" in r and r["best_s"] < old[key]["best_s"]:
+                        old[key] = r
+    for r in doc["results"].values():
+        r["batched"]["per_state_s"] = r["batched"]["best_s"] / r["sizes"]["batch"]
     base = doc["results"]["cpu_defaults()"]
     metric = {"single": "best_s", "single_jit": "best_s", "batched": "per_state_s", "single_big": "best_s", "simulate": "best_s"}
     doc["slowdown"] = {name: {k: r[k][m] / base[k][m] for k, m in metric.items()}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 
 from .model import State
@@ -174,8 +175,6 @@ def four_bar(a=1.0, b=3.0, c=2.5, d=3.0, crank_speed=None, gravity=9.81, mass=1.
 
 def random_state(model, seed=0, scale=1.0):
     """Random coordinates and rates (quaternions random unit) for a compiled model."""
-    import jax.numpy as jnp
-
     rng = np.random.default_rng(seed)
     q = rng.normal(size=model.nq) * scale
     for (j, c), (i0, n) in model.topo.state.q_index.items():

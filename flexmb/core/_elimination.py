@@ -51,7 +51,7 @@ def free_basis(topo, R: _tree.Blocks) -> _tree.Blocks:
     the most any body of the run has, zero columns pad the rest)."""
     idx, valid = topo.state.free_columns
     cols = _tree.split(topo.tree, jnp.asarray(idx), "f")
-    used = _tree.split(topo.tree, jnp.asarray(valid, R.parts[0].dtype), "f")
+    used = _tree.split(topo.tree, jnp.asarray(valid, R.dtype), "f")
     return R.map(lambda Rr, i, v: jnp.take_along_axis(Rr, i[:, None, :], -1) * v[:, None, :], cols, used)
 
 
@@ -104,7 +104,7 @@ def factor(topo, Mt, RE, Rn, Z=None, Ra=None) -> _tree.Blocks:
         bw, up = _back_step(RE_l, fac, Rn_l, Z_l, Ra_l, sc)
         return (Kup, up), (fac, bw)
 
-    dtype = Mt.parts[0].dtype
+    dtype = Mt.dtype
     tree = topo.tree
     used = _tree.split(tree, jnp.asarray(topo.state.free_columns[1], dtype), "f")
     k = Z.shape[-1] if rhs else 0

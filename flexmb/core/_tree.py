@@ -90,6 +90,10 @@ class Blocks(eqx.Module):
     runs: tuple = eqx.field(static=True)
     W: int = eqx.field(static=True)
 
+    @property
+    def dtype(self):
+        return jax.tree.leaves(self.parts)[0].dtype
+
     def _slots(self, r: Run):
         return slice(r.l0 * self.W, r.l1 * self.W)
 
