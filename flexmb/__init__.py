@@ -13,18 +13,24 @@ flexmb changes no global JAX or XLA state: call :func:`cpu_defaults` before the 
 computation for the XLA:CPU settings flexmb's speed is measured with.
 """
 
-from ._constraints import assemble, loop_residual, loop_velocity, project
-from ._dense import dense_bias, dense_forward_dynamics, dense_mass_matrix
-from ._dynamics import Dynamics, forward_dynamics, inverse_dynamics, mass_matrix_t, transformation_matrix
-from ._outputs import Energy, beam_strain, deflections, energy, modal_energies, plate_strain, points
-from ._simulate import SimulationError, Trajectory, simulate, vector_field
-from .core import body_velocities, kinematics, position_derivative
-from .model import Loads, Model, State, body_values, compile_scene, replace_body_param
-from .perf import cpu_defaults, cpu_settings
+# 1. scene description
 from .scene import (
-    Beam, Body, CentralGravity, Cut, Fixed, FlexData, Free, General, Joint, ModalBody, NoGravity, Plate,
-    Prismatic, Revolute, Scene, SceneError, Spherical, Tether, UniformGravity, Universal,
+    Scene, Body, Joint, Fixed, Revolute, Prismatic, Universal, Spherical, Free, General, Cut,
+    NoGravity, UniformGravity, CentralGravity, Beam, Tether, Plate, ModalBody, FlexData, SceneError,
 )
+# 2. compiled model
+from .model import compile_scene, Model, State, Loads, body_values, replace_body_param
+# 3. kinematics
+from .core import kinematics, body_velocities, position_derivative
+# 4. dynamics, outputs, constraints, dense reference
+from ._dynamics import Dynamics, forward_dynamics, inverse_dynamics, mass_matrix_t, transformation_matrix
+from ._outputs import Energy, energy, points, deflections, modal_energies, beam_strain, plate_strain
+from ._constraints import assemble, project, loop_residual, loop_velocity
+from ._dense import dense_forward_dynamics, dense_mass_matrix, dense_bias
+# 5. integration
+from ._simulate import simulate, vector_field, Trajectory, SimulationError
+# performance settings
+from .perf import cpu_defaults, cpu_settings
 
 __all__ = [
     # 1. scene description

@@ -117,6 +117,39 @@ def dense_bias(model: Model, state: State, t=0.0):
     return _system(model, state, t, None)[1]
 
 
+def _solve(M, F, Q, a_c, cons, Gx, gamma, method):
+    """The constrained system with the tree selectors ``C`` (the constrained coordinates
+    ``cons``) and ``r`` cut rows ``Gx`` (``r`` may be 0):
+
+        M xdd - C lam - Gx^T lam_c = Q - F,     C^T xdd = a_c,     Gx xdd = gamma,
+
+    in minimal coordinates (``"cholesky"``: Cholesky of ``M_ff``, then the Schur complement of
+    the cut rows) or as the full KKT system (``"kkt"``). Returns ``xdd``, ``lam`` (on the
+    constrained coordinates) and ``lam_c``."""
+    n, r = M.shape[0], Gx.shape[0]
+    ci, fi = np.nonzero(cons)[0], np.nonzero(~cons)[0]
+    if method == "cholesky":
+        xdd_c = jnp.zeros(n, M.dtype).at[ci].set(a_c[ci])
+        chol = jsl.cho_factor(M[np.ix_(fi, fi)])
+        x_f = jsl.cho_solve(chol, (Q - F - M @ xdd_c)[fi])
+        lam_c = jnp.zeros(0, M.dtype)
+        if r:
+            Gf = Gx[:, fi]
+            XG = jsl.cho_solve(chol, Gf.T)
+            lam_c = jnp.linalg.solve(Gf @ XG, gamma - Gx @ xdd_c - Gf @ x_f)
+            x_f = x_f + XG @ lam_c
+        xdd = xdd_c.at[fi].set(x_f)
+    else:
+        C = np.zeros((n, len(ci)))
+        C[ci, np.arange(len(ci))] = 1.0
+        Bc = jnp.concatenate([jnp.asarray(C, M.dtype), Gx.T], 1)
+        K = jnp.block([[M, -Bc], [Bc.T, jnp.zeros((len(ci) + r, len(ci) + r), M.dtype)]])
+        sol = jnp.linalg.solve(K, jnp.concatenate([Q - F, a_c[ci], gamma]))
+        xdd, lam_c = sol[:n], sol[n + len(ci):]
+    lam = jnp.zeros(n, M.dtype).at[ci].set((M @ xdd + F - Q - Gx.T @ lam_c)[ci])
+    return xdd, lam, lam_c
+
+
 @eqx.filter_jit
 def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
                            method: str = "cholesky") -> Dynamics:
@@ -124,54 +157,18 @@ def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | Non
     model.check_state(state)
     topo = model.topo
     M, F, Q, V, cons, a_c, eff, poses_b, cut = _system(model, state, t, loads)
-    n = M.shape[0]
-    ci = np.nonzero(cons)[0]
-    fi = np.nonzero(~cons)[0]
+    if method not in ("cholesky", "kkt"):
+        raise SceneError(f"dense_forward_dynamics: unknown method '{method}' (cholesky or kkt)")
     cut_f = cut_t = jnp.zeros((0, 3), M.dtype)
-    if cut is not None:
-        # KKT with the tree selectors C and the cut rows Gx:
-        #   M xdd - C lam - Gx^T lam_c = Q - F,  C^T xdd = a_c,
-        #   Gx xdd = -quad - 2 alpha gdot - beta^2 g
+    if cut is None:
+        Gx, gamma = jnp.zeros((0, M.shape[0]), M.dtype), jnp.zeros(0, M.dtype)
+    else:  # cut rows: Gx xdd = -quad - 2 alpha gdot - beta^2 g
         g, gdot, Gx, quad = cut
         gains = row_gains(model)
         gamma = -quad - 2.0 * gains[:, 0] * gdot - gains[:, 1] ** 2 * g
-        r = g.shape[0]
-        if method == "cholesky":  # minimal coordinates: Schur complement of M_ff by Cholesky
-            xdd_c = jnp.zeros(n, M.dtype).at[ci].set(a_c[ci])
-            Gf = Gx[:, fi]
-            chol = jsl.cho_factor(M[np.ix_(fi, fi)])
-            b = (Q - F - M @ xdd_c)[fi]
-            X0 = jsl.cho_solve(chol, b)
-            XG = jsl.cho_solve(chol, Gf.T)
-            lam_c = jnp.linalg.solve(Gf @ XG, gamma - Gx @ xdd_c - Gf @ X0)
-            xdd = xdd_c.at[fi].set(X0 + XG @ lam_c)
-        elif method == "kkt":
-            C = np.zeros((n, len(ci)))
-            C[ci, np.arange(len(ci))] = 1.0
-            C = jnp.asarray(C, M.dtype)
-            Bc = jnp.concatenate([C, Gx.T], 1)
-            K = jnp.block([[M, -Bc], [Bc.T, jnp.zeros((len(ci) + r, len(ci) + r), M.dtype)]])
-            sol = jnp.linalg.solve(K, jnp.concatenate([Q - F, a_c[ci], gamma]))
-            xdd, lam_c = sol[:n], sol[n + len(ci):]
-        else:
-            raise SceneError(f"dense_forward_dynamics: unknown method '{method}' (cholesky or kkt)")
-        lam = jnp.zeros(n, M.dtype).at[ci].set((M @ xdd + F - Q - Gx.T @ lam_c)[ci])
+    xdd, lam, lam_c = _solve(M, F, Q, a_c, cons, Gx, gamma, method)
+    if cut is not None:
         cut_f, cut_t = cut_wrench(model, *_slot_order(topo, *poses_b), lam_c)
-    elif method == "cholesky":
-        rhs = (Q - F)[fi] - M[np.ix_(fi, ci)] @ a_c[ci]
-        chol = jsl.cho_factor(M[np.ix_(fi, fi)])
-        xdd = jnp.zeros(n, M.dtype).at[fi].set(jsl.cho_solve(chol, rhs)).at[ci].set(a_c[ci])
-        lam = jnp.zeros(n, M.dtype).at[ci].set((M @ xdd + F - Q)[ci])
-    elif method == "kkt":
-        C = np.zeros((n, len(ci)))
-        C[ci, np.arange(len(ci))] = 1.0
-        C = jnp.asarray(C, M.dtype)
-        K = jnp.block([[M, -C], [C.T, jnp.zeros((len(ci), len(ci)), M.dtype)]])
-        sol = jnp.linalg.solve(K, jnp.concatenate([Q - F, a_c[ci]]))
-        xdd = sol[:n]
-        lam = jnp.zeros(n, M.dtype).at[ci].set(sol[n:])
-    else:
-        raise SceneError(f"dense_forward_dynamics: unknown method '{method}' (cholesky or kkt)")
     N = topo.names.n_bodies
     # wrench on each body from its joint: Lambda_j = V_jj^T w_j (virtual power, parent held)
     nd = topo.state.ndof

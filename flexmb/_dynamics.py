@@ -34,7 +34,7 @@ from .core import (
     free_part, joint_coordinates, kinematics, linear_sweep, reactions, tree_solve, with_free,
 )
 from .model import NDOF, Loads, Model, State
-from .perf import chunk_size, chunked, single_kernel
+from .perf import chunk_size, chunked, is_traced, single_kernel
 from .scene import SceneError
 
 
@@ -155,13 +155,9 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
     function theorem (:func:`_tree_dynamics_jvp`), forward and reverse mode. On the CPU a call
     is one XLA kernel where the scene allows it (:func:`flexmb.perf.single_kernel`)."""
     model.check_state(state)
-    if _traced(state, t, loads):  # inside the caller's trace: a model it closes over stays constant
+    if is_traced(state, t, loads):  # inside the caller's trace: a model it closes over stays constant
         return _forward_dynamics(model, state, t, loads, gimbal_tol)
     return _forward_dynamics_jit(model, state, t, loads, gimbal_tol)
-
-
-def _traced(*args) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args))
 
 
 def _one_kernel(model, *args) -> bool:

@@ -29,7 +29,6 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ._constraints import project
 from ._dynamics import forward_dynamics
@@ -39,6 +38,7 @@ from .core import (
     rayleigh_power,
 )
 from .model import Loads, Model, Names, State, StateIndex
+from .perf import is_traced
 from .scene import SceneError
 
 
@@ -168,10 +168,9 @@ def _damping_power(model: Model, s: State, t):
 
 
 def _normalise_quaternions(model: Model, q):
-    quats = [i for (_, (i, n)) in model.topo.state.q_index.items() if n == 4]
-    if not quats:
+    idx = model.topo.state.quat_q
+    if not len(idx):
         return q
-    idx = np.array(quats)[:, None] + np.arange(4)
     qq = q[..., idx]
     return q.at[..., idx].set(qq / jnp.linalg.norm(qq, axis=-1, keepdims=True))
 
@@ -193,10 +192,6 @@ def _outputs(model: Model, ts, q, u, controls, args):
             d.reaction_torque, d.effort, d.cut_force, d.cut_torque, g
 
     return jax.vmap(one)(ts, q, u)
-
-
-def _is_traced(*xs):
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(xs))
 
 
 def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
@@ -256,9 +251,9 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
         controller = diffrax.ConstantStepSize()
     if projection and not model.topo.cuts.n_rows:
         raise SceneError("simulate: projection=True needs cut joints (the scene has no closed loop)")
-    if projection and not _is_traced(ts, t0) and float(ts[0]) != float(t0):
+    if projection and not is_traced(ts, t0) and float(ts[0]) != float(t0):
         raise SceneError("simulate: projection=True needs ts[0] == t0 (the segments start at saved times)")
-    traced = _is_traced(state, model, ts, t0, t1, args)
+    traced = is_traced(state, model, ts, t0, t1, args)
     meter = diffrax.TqdmProgressMeter() if (progress and not traced) else diffrax.NoProgressMeter()
     traj = _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args,
                   adjoint, meter, throw and traced, outputs, projection)

@@ -177,10 +177,9 @@ def random_state(model, seed=0, scale=1.0):
     """Random coordinates and rates (quaternions random unit) for a compiled model."""
     rng = np.random.default_rng(seed)
     q = rng.normal(size=model.nq) * scale
-    for (j, c), (i0, n) in model.topo.state.q_index.items():
-        if n == 4:
-            v = rng.normal(size=4)
-            q[i0:i0 + 4] = v / np.linalg.norm(v)
+    for qi in model.topo.state.quat_q:
+        v = rng.normal(size=4)
+        q[qi] = v / np.linalg.norm(v)
     u = rng.normal(size=model.nv) * scale
     return State(jnp.asarray(q), jnp.asarray(u))
 

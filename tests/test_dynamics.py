@@ -9,22 +9,9 @@ import pytest
 
 import flexmb as fm
 from flexmb import scenes
+from helpers import random_loads, rel_err
 
 TOPOLOGIES = ["chain", "binary", "star", "random"]
-
-
-def rel_err(a, b):
-    a, b = np.asarray(a), np.asarray(b)
-    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
-
-
-def random_loads(model, seed):
-    rng = np.random.default_rng(seed + 100)
-    return fm.Loads(
-        effort=jnp.asarray(rng.normal(size=model.nv)),
-        point_force=jnp.asarray(rng.normal(size=(len(model.point_names), 3))),
-        body_torque=jnp.asarray(rng.normal(size=(model.n_bodies, 3))),
-    )
 
 
 def _forest(parts):

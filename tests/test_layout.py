@@ -83,7 +83,8 @@ def test_runs_match_dense(flexible, n_bodies, max_runs, monkeypatch):
     model = _chain(flexible, n_bodies)
     topo = model.topo
     runs = topo.tree.runs
-    _check_layout(runs, topo.tree.L, topo.flex.flexible.reshape(topo.tree.L, topo.tree.W).any(1), topo.state.ndof)
+    flexible = np.isin(np.arange(topo.tree.S), topo.flex.flexible_slots)
+    _check_layout(runs, topo.tree.L, flexible.reshape(topo.tree.L, topo.tree.W).any(1), topo.state.ndof)
     assert len(runs) <= max_runs and any(r.w == 6 for r in runs)
     s = scenes.random_state(model, 1, scale=0.3)
     kin = fm.kinematics(model, s)

@@ -18,11 +18,7 @@ import flexmb as fm
 from flexmb import _dynamics, scenes
 from flexmb.core import _linalg, _tree
 from flexmb.perf import _cpu, single_kernel_blocker
-
-
-def rel_err(a, b):
-    a, b = np.asarray(a), np.asarray(b)
-    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
+from helpers import random_loads, rel_err
 
 
 def test_sum_children_equals_scatter_add():
@@ -99,10 +95,7 @@ def test_forward_dynamics_call_is_one_kernel(name):
     stray loop is left in the entry computation."""
     model = fm.compile_scene(ONE_KERNEL_SCENES[name](), one_kernel=True)
     state = scenes.random_state(model, 0)
-    rng = np.random.default_rng(2)
-    loads = fm.Loads(effort=jnp.asarray(rng.normal(size=model.nv)),
-                     point_force=jnp.asarray(rng.normal(size=(len(model.point_names), 3))),
-                     body_torque=jnp.asarray(rng.normal(size=(model.n_bodies, 3))))
+    loads = random_loads(model, 2)
     assert single_kernel_blocker(_dynamics._forward_dynamics, model, state, 0.3, loads, 1e-6) is None
     f = jax.jit(lambda q, u, e, pf, bt: fm.forward_dynamics(
         model, fm.State(q, u), 0.3, fm.Loads(e, pf, bt)).udot)

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ..model import NDOF, Model
 from . import _tree
@@ -190,7 +189,7 @@ def slot_energy_terms(model: Model, T, D, v, a, delta):
     if not topo.flex.n_modes or topo.rigid_terms != "closed-form":
         Mt, y, K, P = terms(S, T, D, v, a, delta)
         return _tree.split(topo.tree, Mt, "w", "w"), y, K, P
-    fs, rs = np.nonzero(topo.flex.flexible)[0], np.nonzero(~topo.flex.flexible)[0]
+    fs, rs = topo.flex.flexible_slots, topo.flex.rigid_slots
     nd = topo.state.ndof
     Mt_f, y_f, K_f, P_f = terms(fs, T[fs], D[fs], v[fs], a[fs], delta[fs])
     Mt6, y6, K_r, P_r = jax.vmap(lambda s, T, D, v, a: rigid_energy_terms(model, s, T, D, v, a))(
@@ -314,7 +313,7 @@ def joint_generalized_forces(model: Model, coords, effort_slots):
         idx, coords.q[:, :NDOF], coords.quat)
     Q = -dP - model.damping * coords.qd[:, :NDOF]
     if topo.flex.n_modes:  # Rayleigh dissipation 1/2 deltadot^T C deltadot (flexible bodies only)
-        fs, rs = np.nonzero(topo.flex.flexible)[0], np.nonzero(~topo.flex.flexible)[0]
+        fs, rs = topo.flex.flexible_slots, topo.flex.rigid_slots
         Qd = -mv(model.modal_damping[fs], coords.qd[fs, NDOF:])
         Qd = interleave([jnp.zeros((len(rs), topo.flex.n_modes), Q.dtype), Qd], [rs, fs])
         Q = jnp.concatenate([Q, Qd], -1)

@@ -353,15 +353,10 @@ def body_velocities(model: Model, kin: Kinematics):
 
 def position_derivative(model: Model, state: State):
     """``dq/dt`` of the free coordinates: rates, and ``quat * (0, omega) / 2`` for quaternions."""
-    topo = model.topo
+    st = model.topo.state
     qdot = jnp.zeros_like(state.q)
-    scalar_q = [i for (key, (i, n)) in topo.state.q_index.items() if n == 1]
-    scalar_v = [topo.state.v_index[key][0] for (key, (i, n)) in topo.state.q_index.items() if n == 1]
-    if scalar_q:
-        qdot = put(qdot, (np.array(scalar_q),), state.u[np.array(scalar_v)])
-    quats = [(i, topo.state.v_index[key][0]) for (key, (i, n)) in topo.state.q_index.items() if n == 4]
-    if quats:
-        qi = np.array([i for i, _ in quats])[:, None] + np.arange(4)
-        vi = np.array([v for _, v in quats])[:, None] + np.arange(3)
-        qdot = put(qdot, (qi,), quat_rate(state.q[qi], state.u[vi]))
+    if len(st.scalar_q):
+        qdot = put(qdot, (st.scalar_q,), state.u[st.scalar_u])
+    if len(st.quat_q):
+        qdot = put(qdot, (st.quat_q,), quat_rate(state.q[st.quat_q], state.u[st.quat_u]))
     return qdot

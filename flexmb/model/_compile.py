@@ -172,13 +172,18 @@ def _state_index(scene, slot_of, flex, free, presc, is_quat, prescribed, S, ndof
     euler = tuple(sorted((slot_of[j.child], j.name) for j in scene.joints
                          if not j.uses_quaternion and j.n_free_rot == 3))
     used = is_quat[mask]
+    quats = [(i0, v_index[key][0]) for key, (i0, n) in q_index.items() if n == 4]
+    scalars = [(i0, v_index[key][0]) for key, (i0, n) in q_index.items() if n == 1]
     return StateIndex(
         nq=len(q_default), nv=len(v_source), ndof=ndof, q_index=q_index, v_index=v_index,
         v_names=tuple(v_names), q_default=np.array(q_default), q_slot=q_slot, v_slot=v_slot,
         quat_slot=quat_slot, v_source=np.array(v_source, int).reshape(-1, 2), is_quat=is_quat,
         rotation_kind="quat" if used.all() else "seq" if not used.any() else "mixed",
         free=free, prescribed_mask=presc, constrained=constrained, free_columns=(free_idx, free_valid),
-        prescribed=prescribed, euler_joints=euler)
+        prescribed=prescribed, euler_joints=euler,
+        quat_q=np.array([q for q, _ in quats], int).reshape(-1, 1) + np.arange(4),
+        quat_u=np.array([u for _, u in quats], int).reshape(-1, 1) + np.arange(3),
+        scalar_q=np.array([q for q, _ in scalars], int), scalar_u=np.array([u for _, u in scalars], int))
 
 
 def _point_arrays(scene, slot_of, flex, n):
@@ -258,7 +263,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
                     point_names=point_names, slot_of_body=np.array([slot_of[b] for b in body_names], int),
                     point_slot=point_slot),
         state=state,
-        flex=FlexLayout(n_modes=n, data=flex, names=tuple(flex), flexible=flexible,
+        flex=FlexLayout(n_modes=n, data=flex, names=tuple(flex),
+                        flexible_slots=np.nonzero(flexible)[0], rigid_slots=np.nonzero(~flexible)[0],
                         parent_flexible=parent_flexible, modal_path=flexible | parent_flexible,
                         modal_pad=modal_pad),
         cuts=cuts,

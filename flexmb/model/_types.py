@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..scene import SceneError
-from ..scene._frames import matrix_to_quat
+from ..scene._frames import is_rotation, matrix_to_quat
 
 
 NDOF = 6  # rigid joint coordinates per body; a body's modal coordinates follow them
@@ -98,6 +98,9 @@ class StateIndex:
             which are real (the elimination's free basis).
         prescribed: ``(slot, k, fn, joint, coordinate)`` of each prescribed coordinate.
         euler_joints: ``(slot, joint)`` of each 3-angle (Euler) rotation, checked for gimbal lock.
+        quat_q, quat_u: ``[n_quat, 4]`` / ``[n_quat, 3]`` the ``q`` and ``u`` entries of each
+            quaternion rotation; scalar_q, scalar_u: ``[k]`` the ``q`` and ``u`` entries of
+            every other coordinate (``dq/dt = u`` there).
     """
 
     nq: int
@@ -119,6 +122,10 @@ class StateIndex:
     free_columns: tuple
     prescribed: tuple
     euler_joints: tuple
+    quat_q: np.ndarray
+    quat_u: np.ndarray
+    scalar_q: np.ndarray
+    scalar_u: np.ndarray
 
 
 @_record
@@ -128,7 +135,8 @@ class FlexLayout:
     Attributes:
         n_modes: the most modal coordinates of any body (0: a rigid scene).
         data: ``{body: FlexData}`` their discretisations; names: their names.
-        flexible: ``[S]`` the slot's body is flexible; parent_flexible: its parent is;
+        flexible_slots, rigid_slots: the slots with and without a flexible body (padding in the
+            latter); parent_flexible: ``[S]`` the slot's parent is flexible;
             modal_path: either (the slot's coordinate map involves modal coordinates).
         modal_pad: ``[S, n_modes]`` 1 on padded (inert) modal coordinates.
     """
@@ -136,7 +144,8 @@ class FlexLayout:
     n_modes: int
     data: dict
     names: tuple
-    flexible: np.ndarray
+    flexible_slots: np.ndarray
+    rigid_slots: np.ndarray
     parent_flexible: np.ndarray
     modal_path: np.ndarray
     modal_pad: np.ndarray
@@ -381,12 +390,12 @@ class Model(eqx.Module):
                     raise SceneError(f"state: field '{size}' contains NaN or inf")
                 target[:] = arr
                 if size == "q":
-                    for (jn, cn), (i0, n) in index.items():
-                        if n == 4:
-                            nq = np.linalg.norm(target[i0:i0 + 4])
-                            if nq < 1e-12:
-                                raise SceneError(f"state: joint '{jn}' coordinate '{cn}' is a zero quaternion")
-                            target[i0:i0 + 4] /= nq
+                    for qi in topo.state.quat_q:
+                        nq = np.linalg.norm(target[qi])
+                        if nq < 1e-12:
+                            jn, cn = self.q_names()[qi[0]]
+                            raise SceneError(f"state: joint '{jn}' coordinate '{cn}' is a zero quaternion")
+                        target[qi] /= nq
                 continue
             for jname, coords in vals.items():
                 if jname not in topo.names.joint_names and jname not in topo.flex.names:
@@ -408,8 +417,7 @@ class Model(eqx.Module):
                             f"state: joint '{jname}' coordinate '{cname}' ({size}) must be numeric, got {val!r}"
                         ) from None
                     if size == "q" and n == 4 and val.shape == (3, 3):
-                        if (not np.all(np.isfinite(val)) or not np.allclose(val.T @ val, np.eye(3), atol=1e-9)
-                                or np.linalg.det(val) < 0):
+                        if not is_rotation(val):
                             raise SceneError(
                                 f"state: joint '{jname}' coordinate '{cname}': the 3x3 matrix is not a rotation"
                             )

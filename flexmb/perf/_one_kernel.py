@@ -27,6 +27,12 @@ NOT_IN_ONE_KERNEL = frozenset((
 ONE_KERNEL_MAX_DOT = 4096
 
 
+def is_traced(*trees) -> bool:
+    """Whether any leaf of ``trees`` is a JAX tracer (the call is inside a ``jit``, ``vmap`` or
+    derivative)."""
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
+
+
 def _where(eqn) -> str:
     try:
         from jax._src import source_info_util
@@ -167,7 +173,7 @@ def single_kernel(fun=None, *, when=None):
             return fun(*args)
         flat, treedef = jax.tree.flatten(args)
         const = {i: x for i, x in enumerate(flat)
-                 if eqx.is_array(x) and not isinstance(x, jax.core.Tracer)}
+                 if eqx.is_array(x) and not is_traced(x)}
 
         def with_consts(*dyn):
             it = iter(dyn)

@@ -36,3 +36,10 @@ def complete_triad(a, b=None):
     b = b - a * (a @ b)
     b = b / np.linalg.norm(b)
     return np.stack([a, b, np.cross(a, b)], axis=1)
+
+
+def is_rotation(R, tol=1e-9) -> bool:
+    """Whether ``R`` is a finite proper rotation matrix (orthonormal, determinant +1)."""
+    R = np.asarray(R, float)
+    return bool(R.shape == (3, 3) and np.all(np.isfinite(R)) and np.allclose(R.T @ R, np.eye(3), atol=tol)
+                and np.linalg.det(R) > 0)

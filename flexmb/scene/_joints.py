@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from ._errors import SceneError, finite_array
-from ._frames import complete_triad
+from ._frames import complete_triad, is_rotation
 
 
 # --------------------------------------------------------------------------------------------
@@ -109,7 +109,7 @@ class Joint:
             raise SceneError(f"{where}: field 'names' has duplicate coordinate names {self.names}")
         pos = finite_array(self.position, (3,), f"{where}: field 'position'")
         R = finite_array(self.orientation, (3, 3), f"{where}: field 'orientation'")
-        if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+        if not is_rotation(R):
             raise SceneError(f"{where}: field 'orientation' is not a rotation matrix")
         for field in ("trans_axes", "rot_axes"):
             A = finite_array(getattr(self, field), (3, 3), f"{where}: field '{field}'")
@@ -137,7 +137,7 @@ class Joint:
                         if np.linalg.norm(r) < 1e-12:
                             raise SceneError(f"{where}: field 'rest' ['rotation'] is a zero quaternion")
                     elif r.shape == (3, 3):
-                        if not np.allclose(r.T @ r, np.eye(3), atol=1e-9) or np.linalg.det(r) < 0:
+                        if not is_rotation(r):
                             raise SceneError(f"{where}: field 'rest' ['rotation'] is not a rotation matrix")
                     else:
                         raise SceneError(
@@ -364,7 +364,7 @@ class Cut:
                              "joint can lock (use Revolute, Universal, Spherical, Fixed or General)")
         pos = finite_array(self.position, (3,), f"{where}: field 'position'")
         R = finite_array(self.orientation, (3, 3), f"{where}: field 'orientation'")
-        if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+        if not is_rotation(R):
             raise SceneError(f"{where}: field 'orientation' is not a rotation matrix")
         gains = finite_array(self.baumgarte, (2,), f"{where}: field 'baumgarte'")
         if np.any(gains < 0):

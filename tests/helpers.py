@@ -1,0 +1,22 @@
+"""Comparisons and builders the test files share."""
+
+import jax.numpy as jnp
+import numpy as np
+
+import flexmb as fm
+
+
+def rel_err(a, b):
+    """Largest absolute difference relative to the largest entry of the reference ``b``."""
+    a, b = np.asarray(a), np.asarray(b)
+    return np.abs(a - b).max() / max(np.abs(b).max(), 1e-300)
+
+
+def random_loads(model, seed):
+    """Random joint efforts, point forces and body torques for a compiled model."""
+    rng = np.random.default_rng(seed + 100)
+    return fm.Loads(
+        effort=jnp.asarray(rng.normal(size=model.nv)),
+        point_force=jnp.asarray(rng.normal(size=(len(model.point_names), 3))),
+        body_torque=jnp.asarray(rng.normal(size=(model.n_bodies, 3))),
+    )
