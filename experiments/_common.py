@@ -215,15 +215,18 @@ def blocking(f, *args):
 def time_calls(fn, repeats: int, min_time: float = 0.0, budget: float | None = None,
                number: int | None = None) -> dict:
     """Time a zero-argument callable that waits for its result (:func:`blocking`): one first
-    call (warm-up, or the compile of a fresh jit), then ``repeats`` rounds of ``number``
+    call (warm-up, or the compile of a fresh jit) and one warm call, then ``repeats`` rounds of ``number``
     back-to-back calls (default: as many as make a round last about ``min_time`` s), fewer
     rounds where they would exceed ``budget`` s (at least one). Best and median seconds per
     call over the rounds, and the first call's time."""
     t0 = time.perf_counter()
     fn()
     first = max(time.perf_counter() - t0, 1e-9)
-    number = number or max(1, int(math.ceil(min_time / first)))
-    rounds = repeats if budget is None else max(1, min(repeats, int(budget // (number * first))))
+    t0 = time.perf_counter()
+    fn()  # a warm call sizes the rounds (the first may hold a compile)
+    warm = max(time.perf_counter() - t0, 1e-9)
+    number = number or max(1, int(math.ceil(min_time / warm)))
+    rounds = repeats if budget is None else max(1, min(repeats, int(budget // (number * warm))))
     per_call = []
     for _ in range(rounds):
         t0 = time.perf_counter()

@@ -34,7 +34,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common as common  # noqa: E402
 
-#: configuration -> (XLA_FLAGS to set, or None for cpu_defaults' own; sync dispatch)
+#: configuration -> (XLA_FLAGS set by hand, or None for ``cpu_defaults(sync_dispatch=...)``;
+#: synchronous dispatch)
 CONFIGS = {
     "cpu_defaults()": (None, True),
     "none (import only)": ("", False),
@@ -56,8 +57,11 @@ def child(name: str, quick: bool, repeats: int, out: Path) -> None:
     import jax
     import jax.numpy as jnp
 
-    if flags is None or flags:  # "none" calls nothing: what a user gets by importing flexmb
+    if flags is None:
         fm.cpu_defaults(sync_dispatch=sync)
+    elif flags:  # one option left out: the rest set by hand (cpu_defaults would add it back)
+        jax.config.update("jax_cpu_enable_async_dispatch", not sync)
+    # "none" sets nothing: what a user gets by importing flexmb
     n_small, n_big, batch, n_sim = (4, 8, 16, 3) if quick else (32, 256, 1024, 8)
     res = {}
 
