@@ -37,7 +37,7 @@ from .core import (
     joint_coordinates, kinematics, loop_residual_from_poses, point_kinematics, position_derivative,
     rayleigh_power,
 )
-from .model import Loads, Model, Names, State, StateIndex
+from .model import Loads, Model, State
 from .perf import is_traced
 from .scene import SceneError
 
@@ -68,8 +68,8 @@ class Trajectory(eqx.Module):
         cut_force, cut_torque: cut-joint wrenches on each cut's child at its frame B ``[T, C, 3]``;
         loop_residual: the cut-constraint rows ``g`` ``[T, r]`` (position drift of closed loops).
         status: 0 on success, else a Diffrax result code; failed_at: time reached.
-        names: the model's body, joint and point names (:class:`flexmb.model.Names`);
-        index: its state layout (:class:`flexmb.model.StateIndex`); cut_names: its cut joints.
+        body_names, joint_names, point_names, cut_names: the model's names (scene order);
+        q_index, v_index: ``{(joint, coordinate): (offset, size)}`` into ``q`` and ``u``.
     """
 
     ts: jax.Array
@@ -92,9 +92,12 @@ class Trajectory(eqx.Module):
     cut_force: jax.Array
     cut_torque: jax.Array
     loop_residual: jax.Array
-    names: Names = eqx.field(static=True)
-    index: StateIndex = eqx.field(static=True)
+    body_names: tuple = eqx.field(static=True)
+    joint_names: tuple = eqx.field(static=True)
+    point_names: tuple = eqx.field(static=True)
     cut_names: tuple = eqx.field(static=True)
+    q_index: dict = eqx.field(static=True)
+    v_index: dict = eqx.field(static=True)
 
     @property
     def total(self):
@@ -109,7 +112,7 @@ class Trajectory(eqx.Module):
 
     def coordinate(self, joint: str, coordinate: str, rate: bool = False):
         """History of one joint coordinate (or its rate) ``[T]`` (``[T, 4]`` for a quaternion)."""
-        q_index, v_index = self.index.q_index, self.index.v_index
+        q_index, v_index = self.q_index, self.v_index
         index = v_index if rate else q_index
         if (joint, coordinate) not in index:
             raise SceneError(f"trajectory: joint '{joint}' has no free coordinate '{coordinate}'")
@@ -119,7 +122,7 @@ class Trajectory(eqx.Module):
 
     def point(self, name: str, velocity: bool = False):
         """History of a named point's inertial position (or velocity) ``[T, 3]``."""
-        names = self.names.point_names
+        names = self.point_names
         if name not in names:
             raise SceneError(f"trajectory: unknown point '{name}' (points: {list(names)})")
         arr = self.point_velocity if velocity else self.point_position
@@ -127,7 +130,7 @@ class Trajectory(eqx.Module):
 
     def body(self, name: str):
         """``(position [T, 3], attitude [T, 3, 3])`` of a body's frame."""
-        names = self.names.body_names
+        names = self.body_names
         if name not in names:
             raise SceneError(f"trajectory: unknown body '{name}' (bodies: {list(names)})")
         i = names.index(name)
@@ -136,7 +139,7 @@ class Trajectory(eqx.Module):
     def reaction(self, joint: str):
         """``(force [T, 3], torque [T, 3])`` the joint exerts on its child body (for a cut
         joint: at the child's frame B)."""
-        names, cuts = self.names.joint_names, self.cut_names
+        names, cuts = self.joint_names, self.cut_names
         if joint in cuts:
             i = cuts.index(joint)
             return self.cut_force[..., i, :], self.cut_torque[..., i, :]
@@ -306,7 +309,8 @@ def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, control
         K = P = jnp.zeros(ts.shape, dtype)
         Dpos = T = pp = pv = udot = rf = rt = eff = cf = ct = g = e0
     topo = model.topo
-    names = (topo.names, topo.state, topo.cuts.names)
+    names = (topo.names.body_names, topo.names.joint_names, topo.names.point_names, topo.cuts.names,
+             topo.state.q_index, topo.state.v_index)
     return Trajectory(ts, q, u, w, K, P, Dpos, T, pp, pv, udot, rf, rt, eff, status, failed_at,
                       num_steps, cf, ct, g, *names)
 

@@ -3,8 +3,8 @@ the JSON names no absolute path of the machine. The scripts use flexmb's public 
 the committed results hold no absolute paths.
 
 ``gradients.py`` is not run here: its smallest configuration (``--quick --steps 10 --links 2
---repeats 1``) still compiles five executables, about two minutes on a 2-core machine (the
-``checkpoint`` and ``direct`` reverse-mode programs take 35-55 s each); it is run by hand.
+--repeats 1``) still compiles five executables, two of them reverse-mode programs through a
+whole simulation: minutes on a 2-core machine; it is run by hand.
 """
 
 import glob

@@ -1,4 +1,4 @@
-"""Closed loops through cut joints (issue: cut joints; FORMULATION §6, Eqs. 23 and 29).
+"""Closed loops through cut joints (issue: cut joints; docs/formulation.md §6, Eqs. 23 and 29).
 
 Expected values come from the closed-form loop closure of a four-bar, from the dense KKT
 system with the same constraints, and from conservation laws.

@@ -78,7 +78,7 @@ def test_state_dict_round_trip(model):
 def test_trajectory_named_fields(model):
     state = model.state(u={"hinge": {"angle": 1.0}})
     traj = fm.simulate(model, state, 0.05, n_save=3)
-    assert traj.names.body_names == model.body_names and traj.cut_names == ()
+    assert traj.body_names == model.body_names and traj.cut_names == ()
     np.testing.assert_allclose(traj.coordinate("hinge", "angle", rate=True),
                                traj.u[:, model.u_slice("hinge", "angle")][:, 0])
     pos, att = traj.body("arm")

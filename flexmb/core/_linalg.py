@@ -49,7 +49,7 @@ def mtv(a, x):
 def contract(spec, *operands):
     """``jnp.einsum(spec, *operands)`` as one broadcast product and a sum, for small operands
     (explicit ``->`` output, no ellipsis). XLA:CPU hands matrix-matrix ``dot``\\ s to YNNPACK,
-    whose kernels a loop compiled whole cannot hold (:func:`flexmb._xla.single_kernel`), and
+    whose kernels a loop compiled whole cannot hold (:func:`flexmb.perf.single_kernel`), and
     runs each ``dot`` as a kernel of its own; a multiply-reduce fuses with its neighbours."""
     inputs, out = spec.replace(" ", "").split("->")
     inputs = inputs.split(",")
@@ -87,7 +87,7 @@ def put(x, index, values):
     """``x.at[index].set(values)`` as a gather, for a static ``index`` (a tuple of integer
     arrays over the leading axes of ``x``, broadcast together, no repeats): the result reads
     each entry from ``x`` or from ``values``. XLA:CPU compiles a gather into the surrounding
-    kernel, a scatter never (:func:`flexmb._xla.single_kernel`)."""
+    kernel, a scatter never (:func:`flexmb.perf.single_kernel`)."""
     index = tuple(np.broadcast_arrays(*(np.asarray(i) for i in index)))
     k = len(index)
     lead, rest = x.shape[:k], x.shape[k:]

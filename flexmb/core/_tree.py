@@ -55,6 +55,10 @@ MAX_GATHER_CHILDREN = 16
 # ---------------------------------------------------------------------------------------------
 # per-run blocks
 # ---------------------------------------------------------------------------------------------
+def _run_slots(r: Run, W: int) -> slice:
+    return slice(r.l0 * W, r.l1 * W)
+
+
 def _dims(r: Run, spec):
     return tuple({"w": r.w, "wp": r.wp, "f": r.f}.get(d, d) for d in spec)
 
@@ -94,9 +98,6 @@ class Blocks(eqx.Module):
     def dtype(self):
         return jax.tree.leaves(self.parts)[0].dtype
 
-    def _slots(self, r: Run):
-        return slice(r.l0 * self.W, r.l1 * self.W)
-
     def map(self, fn: Callable, *others: "Blocks") -> "Blocks":
         """``fn(part, *other_parts)`` run by run."""
         return Blocks(tuple(fn(*ps) for ps in zip(self.parts, *(o.parts for o in others))), self.runs, self.W)
@@ -112,7 +113,7 @@ class Blocks(eqx.Module):
         rest = (None,) * (x.ndim - 2)
         out = []
         for r, a in zip(self.runs, self.parts):
-            xr = resize(x[self._slots(r)], (a.shape[-2] if transposed else a.shape[-1],) + rest)
+            xr = resize(x[_run_slots(r, self.W)], (a.shape[-2] if transposed else a.shape[-1],) + rest)
             at = _linalg.transpose(a) if transposed else a
             out.append(_linalg.mv(at, xr) if x.ndim == 2 else _linalg.mm(at, xr))
         return Blocks(tuple(out), self.runs, self.W).full(x.shape[1], *rest)
@@ -129,7 +130,7 @@ class Blocks(eqx.Module):
 def split(tree, x, *spec) -> Blocks:
     """Whole per-slot ``x`` [S, ...] cut into per-run blocks: ``spec`` names the trailing sizes
     (``"w"``, ``"wp"``, ``"f"`` or ``None`` to keep), e.g. ``split(tree, Rn, "w", "wp")``."""
-    return Blocks(tuple(resize(x[r.l0 * tree.W:r.l1 * tree.W], _dims(r, spec)) for r in tree.runs),
+    return Blocks(tuple(resize(x[_run_slots(r, tree.W)], _dims(r, spec)) for r in tree.runs),
                   tree.runs, tree.W)
 
 
@@ -242,8 +243,14 @@ def _result(tree, per_run, outs):
 
 
 def _initial(value, tree, i, per_run):
-    """A sweep's root value or childless accumulator: ``value(run)`` if callable."""
-    return value(tree.runs[i] if per_run else tree.runs[0]) if callable(value) else value
+    """A sweep's root value or childless accumulator: ``value(run)`` if callable (per-run
+    sweeps, or a layout of one run)."""
+    if not callable(value):
+        return value
+    if not per_run and len(tree.runs) > 1:
+        raise ValueError("a sweep over whole arrays of a layout of several runs takes a root or "
+                         "zero value, not a function of the run")
+    return value(tree.runs[i])
 
 
 def down(tree, step, xs: tuple, root):

@@ -91,7 +91,8 @@ def _joint_arrays(scene, slot_of, flex, S, n):
     free, presc = np.zeros((S, ndof), bool), np.zeros((S, ndof), bool)
     is_quat, parent = np.zeros(S, bool), np.full(S, S, int)  # S = "no parent" (inertial frame)
     prescribed = []  # (slot, k, fn, joint, coord)
-    for j in scene.joints:
+    joint_of = {j.child: j for j in scene.joints}
+    for j in (joint_of[b.name] for b in scene.bodies):  # scene body order, as the state
         s = slot_of[j.child]
         if j.parent is not None:
             parent[s] = slot_of[j.parent]
@@ -126,9 +127,10 @@ def _joint_arrays(scene, slot_of, flex, S, n):
     return a, free, presc, is_quat, parent, tuple(prescribed)
 
 
-def _state_index(scene, slot_of, flex, free, presc, is_quat, prescribed, S, ndof) -> StateIndex:
+def _state_index(scene, slot_of, flex, free, presc, is_quat, prescribed, mask, ndof) -> StateIndex:
     """The free state's layout: ``q`` and ``u`` entries in scene body order, each joint's
     coordinates then its body's modes (named ``(body, mode)``)."""
+    S = len(mask)
     q_slot, v_slot = np.full((S, ndof), -1, int), np.full((S, ndof), -1, int)
     quat_slot = np.full(S, -1, int)
     q_default, v_names, q_index, v_index, v_source = [], [], {}, {}, []
@@ -159,8 +161,6 @@ def _state_index(scene, slot_of, flex, free, presc, is_quat, prescribed, S, ndof
                 if (b, mname) in q_index:
                     raise SceneError(f"body '{b}': mode '{mname}' clashes with a coordinate of joint '{b}'")
                 add((b, mname), s, NDOF + k)
-    mask = np.zeros(S, bool)
-    mask[list(slot_of.values())] = True
     constrained = mask[:, None] & ~free  # locked or prescribed coordinates carry multipliers
     constrained[:, NDOF:] = False  # padded modes are neither free nor constrained: inert
     # each slot's free coordinates as columns (the elimination's free basis, padded to the most)
@@ -227,7 +227,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     balanced binary tree, a star) is not padded to its widest level at every depth.
 
     ``one_kernel``: whether a single call of :func:`flexmb.forward_dynamics` on the CPU runs as
-    one XLA kernel (:func:`flexmb.perf.single_kernel`): ``True``, ``False``, or ``"auto"``
+    one XLA kernel (:func:`flexmb.perf.single_kernel`; only with :func:`flexmb.cpu_defaults`'
+    loop threshold in effect): ``True``, ``False``, or ``"auto"``
     (default: rigid scenes only). A flexible scene runs faster per call as one kernel but
     compiles longer (docs/performance.md, "One kernel per call"); inside
     :func:`flexmb.simulate` the solver's own loop is compiled whole either way, so only
@@ -244,7 +245,9 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     S = L * W
     bodies, modal_pad = _body_arrays(scene, slot_of, flex, S, n)
     joints, free, presc, is_quat, parent, prescribed = _joint_arrays(scene, slot_of, flex, S, n)
-    state = _state_index(scene, slot_of, flex, free, presc, is_quat, prescribed, S, NDOF + n)
+    mask = np.zeros(S, bool)
+    mask[list(slot_of.values())] = True
+    state = _state_index(scene, slot_of, flex, free, presc, is_quat, prescribed, mask, NDOF + n)
     point_names, point_slot, point_pos, point_modes = _point_arrays(scene, slot_of, flex, n)
     cut_data, cuts = compile_cuts(scene.cuts, slot_of, flex, n, S, dtype)
 
@@ -252,8 +255,6 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     flexible[[slot_of[b] for b in flex]] = True
     # the slot's coordinate map involves modal coordinates (its body's or its parent's)
     parent_flexible = np.where(parent < S, flexible[np.minimum(parent, S - 1)], False)
-    mask = np.zeros(S, bool)
-    mask[list(slot_of.values())] = True
     runs = level_runs(L, W, NDOF + n, NDOF, flexible, free.sum(1), chunked)
     body_names = tuple(b.name for b in scene.bodies)
     joint_of = {j.child: j.name for j in scene.joints}

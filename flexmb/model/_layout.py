@@ -1,5 +1,5 @@
 """The tree layout: bodies in padded, level-ordered slots, and runs of steps of one block width
-(docs/formulation.md §1; docs/architecture.md, "Layout").
+(docs/formulation.md §1; docs/architecture.md, "Slot layout").
 
 Every per-body array has leading axes ``[L, W]`` (L steps, W lanes), flattened to one slot axis
 ``S = L * W`` (slot ``s = l * W + w``), so that non-recursive work is one ``vmap`` over slots and
@@ -20,7 +20,7 @@ rigid chain carrying one flexible body is at most four runs: the rigid bodies ab
 flexible body, its rigid child (6 rows, ``n`` parent columns) and the rest. Steps mixing rigid
 and flexible bodies stay ``n`` wide. A run boundary costs kernels, so stretches of fewer than
 :data:`MIN_NARROW` all-rigid steps stay wide, and at most :data:`MAX_RUNS` runs are made: past
-that the shortest all-rigid stretches are widened (docs/performance.md, "Runs").
+that the shortest all-rigid stretches are widened (docs/architecture.md, "Block widths (runs)").
 
 Nothing here is traced: this is NumPy, run once by :func:`flexmb.compile_scene`.
 """
@@ -53,8 +53,8 @@ def chunk_width(widths, level_width=None) -> int:
 
 #: most runs per sweep (each run is one scan in every sweep of the dynamics)
 MAX_RUNS = 8
-#: stretches of fewer all-rigid steps than this stay wide: a run boundary costs kernels that a
-#: short stretch does not save (docs/performance.md, "Runs")
+#: stretches of fewer all-rigid steps than this stay wide: a run boundary costs kernels (about
+#: ten times what one narrow step saves), which a short stretch does not win back
 MIN_NARROW = 8
 
 

@@ -249,15 +249,15 @@ class Model(eqx.Module):
 
     Flexible bodies (``n = topo.flex.n_modes``, the most modes of any body; 0 for a rigid scene):
         modal_S1 [S,3,n], modal_A [S,3,3,n], modal_B [S,n,n,3,3] (inertia invariants of
-        :func:`flexmb._flexible.invariants`), modal_stiffness, modal_damping [S,n,n],
+        :func:`flexmb.scene._flexible.invariants`), modal_stiffness, modal_damping [S,n,n],
         strain_weight [S,nq,c,c], strain_axial [S,nq,c,n], strain_slope [S,nq,2,n],
         strain_quad [S,c,2,2] (nonlinear strain quadrature, ``c`` strain components:
-        :func:`flexmb._flexible.nonlinear_strain_energy`), strain_nonlinear [S] (1 or 0),
+        :func:`flexmb.core.nonlinear_strain_energy`), strain_nonlinear [S] (1 or 0),
         attach_disp / attach_rot [S,3,n] (the parent's translation / rotation shapes at this
         slot's joint), point_modes [P,3,n].
         Padded modes (rigid bodies, or bodies with fewer modes) carry zeros.
 
-    Cut joints (closed loops): ``cut`` (:class:`flexmb._loops.CutData`, one entry per cut).
+    Cut joints (closed loops): ``cut`` (:class:`CutData`, one entry per cut).
     """
 
     mass: jax.Array

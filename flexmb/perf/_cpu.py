@@ -49,10 +49,6 @@ class CpuSettings:
     loop_threshold: bool
     sync_dispatch: bool
 
-    @property
-    def one_kernel(self) -> bool:
-        return self.loop_threshold
-
 
 def _backend_started() -> bool:
     try:
