@@ -46,12 +46,16 @@ def _column_of_free(topo) -> np.ndarray:
     return out
 
 
+def _free_columns(topo, dtype):
+    """Blocks ``[f]`` of each slot's free coordinates (column indices) and which are real."""
+    idx, valid = topo.state.free_columns
+    return _tree.split(topo.tree, jnp.asarray(idx), "f"), _tree.split(topo.tree, jnp.asarray(valid, dtype), "f")
+
+
 def free_basis(topo, R: _tree.Blocks) -> _tree.Blocks:
     """``R_j E_j`` ``[w, f]``: the columns of ``R_j`` of body ``j``'s free coordinates (``f``
     the most any body of the run has, zero columns pad the rest)."""
-    idx, valid = topo.state.free_columns
-    cols = _tree.split(topo.tree, jnp.asarray(idx), "f")
-    used = _tree.split(topo.tree, jnp.asarray(valid, R.dtype), "f")
+    cols, used = _free_columns(topo, R.dtype)
     return R.map(lambda Rr, i, v: jnp.take_along_axis(Rr, i[:, None, :], -1) * v[:, None, :], cols, used)
 
 
@@ -106,7 +110,7 @@ def factor(topo, Mt, RE, Rn, Z=None, Ra=None) -> _tree.Blocks:
 
     dtype = Mt.dtype
     tree = topo.tree
-    used = _tree.split(tree, jnp.asarray(topo.state.free_columns[1], dtype), "f")
+    used = _free_columns(topo, dtype)[1]
     k = Z.shape[-1] if rhs else 0
     zero = lambda r: (jnp.zeros((r.w, r.w), dtype), jnp.zeros((r.w, k), dtype))  # noqa: E731
     rhs_blocks = lambda X: None if X is None else _tree.split(tree, X, "w", None)  # noqa: E731
