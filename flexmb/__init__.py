@@ -17,18 +17,20 @@ computation for the XLA:CPU settings flexmb's speed is measured with.
 from .scene import (
     Scene, Body, Joint, Fixed, Revolute, Prismatic, Universal, Spherical, Free, General, Cut,
     NoGravity, UniformGravity, CentralGravity, Beam, Tether, Plate, ModalBody, FlexData, SceneError,
+    FlexmbWarning, PhysicsWarning, AccuracyWarning,
 )
 # 2. compiled model
-from .model import compile_scene, Model, State, Loads, body_values, replace_body_param
+from .model import compile_scene, Model, State, Loads, body_values, replace_body_param, body_param, check_model
 # 3. kinematics
 from .core import kinematics, body_velocities, position_derivative
-# 4. dynamics, outputs, constraints, dense reference
+# 4. run-time checks, dynamics, outputs, constraints, dense reference
+from ._checks import SimulationError, runtime_checks
 from ._dynamics import Dynamics, forward_dynamics, inverse_dynamics, mass_matrix_t, transformation_matrix
 from ._outputs import Energy, energy, points, deflections, modal_energies, beam_strain, plate_strain
 from ._constraints import assemble, project, loop_residual, loop_velocity
 from ._dense import dense_forward_dynamics, dense_mass_matrix, dense_bias
 # 5. integration
-from ._simulate import simulate, vector_field, Trajectory, SimulationError
+from ._simulate import simulate, vector_field, Trajectory
 # performance settings
 from .perf import cpu_defaults, cpu_settings
 
@@ -36,18 +38,19 @@ __all__ = [
     # 1. scene description
     "Scene", "Body", "Joint", "Fixed", "Revolute", "Prismatic", "Universal", "Spherical", "Free",
     "General", "Cut", "NoGravity", "UniformGravity", "CentralGravity", "Beam", "Tether", "Plate",
-    "ModalBody", "FlexData", "SceneError",
+    "ModalBody", "FlexData", "SceneError", "FlexmbWarning", "PhysicsWarning", "AccuracyWarning",
     # 2. compiled model
     "compile_scene", "Model", "State", "Loads", "body_values", "replace_body_param",
+    "body_param", "check_model",
     # 3. kinematics
     "kinematics", "body_velocities", "position_derivative",
-    # 4. dynamics, outputs, constraints, dense reference
-    "Dynamics", "forward_dynamics", "inverse_dynamics", "mass_matrix_t", "transformation_matrix",
+    # 4. run-time checks, dynamics, outputs, constraints, dense reference
+    "SimulationError", "runtime_checks", "Dynamics", "forward_dynamics", "inverse_dynamics", "mass_matrix_t", "transformation_matrix",
     "Energy", "energy", "points", "deflections", "modal_energies", "beam_strain", "plate_strain",
     "assemble", "project", "loop_residual", "loop_velocity",
     "dense_forward_dynamics", "dense_mass_matrix", "dense_bias",
     # 5. integration
-    "simulate", "vector_field", "Trajectory", "SimulationError",
+    "simulate", "vector_field", "Trajectory",
     # performance settings
     "cpu_defaults", "cpu_settings",
 ]

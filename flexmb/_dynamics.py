@@ -34,6 +34,7 @@ from .core import (
     free_part, joint_coordinates, kinematics, linear_sweep, reactions, tree_solve, with_free,
 )
 from .model import NDOF, Loads, Model, State
+from ._checks import check_table, error_if_code, first_code, input_flags, raise_for_code, result_flags, runtime_checks
 from .perf import chunk_size, chunked, is_traced, single_kernel
 from .scene import SceneError
 
@@ -68,19 +69,6 @@ class Dynamics(eqx.Module):
         s_of_body = {int(s): i for i, s in enumerate(model.topo.names.slot_of_body)}
         return {(j, c): self.multipliers[..., s_of_body[s], k]
                 for s, k, _, j, c in model.topo.state.prescribed}
-
-
-def _check_euler(model: Model, q, out, tol):
-    """Raise (at run time, inside jit too) if an Euler-angle joint is at gimbal lock (``q``:
-    the joint coordinates per slot)."""
-    for s, jname in model.topo.state.euler_joints:
-        c = jnp.abs(jnp.cos(q[s, 4]))
-        out = eqx.error_if(
-            out, c < tol,
-            f"joint '{jname}': Euler-angle attitude is singular (middle angle at +-90 degrees, "
-            "gimbal lock); use the default quaternion rotation",
-        )
-    return out
 
 
 def _tree_from_terms(topo, tm: Terms):
@@ -153,11 +141,34 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
 
     Differentiable in every input; without cut joints its derivatives come from the implicit
     function theorem (:func:`_tree_dynamics_jvp`), forward and reverse mode. On the CPU a call
-    is one XLA kernel where the scene allows it (:func:`flexmb.perf.single_kernel`)."""
-    model.check_state(state)
+    is one XLA kernel where the scene allows it (:func:`flexmb.perf.single_kernel`).
+
+    Run-time checks (:mod:`flexmb._checks`; off with :class:`flexmb.runtime_checks`): a NaN or
+    inf state, time, load or prescribed motion, a non-unit quaternion, gimbal lock of an Euler
+    joint and a non-finite result raise an error that names the input (from Python: a
+    :class:`SceneError` or :class:`flexmb.SimulationError` with the time; inside ``jit``: an
+    ``equinox`` run-time error)."""
+    model.check_state(state, values=False)
+    loads = model.loads(loads, state.u.dtype)
+    checks = runtime_checks.enabled()
     if is_traced(state, t, loads):  # inside the caller's trace: a model it closes over stays constant
-        return _forward_dynamics(model, state, t, loads, gimbal_tol)
-    return _forward_dynamics_jit(model, state, t, loads, gimbal_tol)
+        d, code = _forward_dynamics(model, state, t, loads, gimbal_tol, checks)
+        return error_if_code(d, code, check_table(model, loads), "forward_dynamics") if checks else d
+    t = jnp.asarray(t, state.u.dtype)  # a traced time: a new value never recompiles
+    d, code = _forward_dynamics_jit(model, state, t, loads, gimbal_tol, checks)
+    if checks and is_traced(code):  # concrete inputs inside an outer trace (jax.eval_shape)
+        return error_if_code(d, code, check_table(model, loads), "forward_dynamics")
+    if checks:
+        raise_for_code(int(code), check_table(model, loads), "forward_dynamics", model, t)
+    return d
+
+
+def dynamics_with_code(model: Model, state: State, t, loads: Loads | None, gimbal_tol: float = 1e-6,
+                       checks: bool = True):
+    """``(Dynamics, check code)`` of a state inside traced code, no error raised (for
+    :func:`flexmb.simulate`, which reports failures itself); ``loads`` as arrays
+    (:meth:`Model.loads`)."""
+    return _forward_dynamics(model, state, t, loads, gimbal_tol, checks)
 
 
 def _one_kernel(model, *args) -> bool:
@@ -166,7 +177,9 @@ def _one_kernel(model, *args) -> bool:
 
 
 @single_kernel(when=_one_kernel)
-def _forward_dynamics(model: Model, state: State, t, loads, gimbal_tol) -> Dynamics:
+def _forward_dynamics(model: Model, state: State, t, loads, gimbal_tol, checks=True):
+    """The forward dynamics and their check code (:mod:`flexmb._checks`; 0 with ``checks``
+    off)."""
     topo = model.topo
     coords = joint_coordinates(model, state, t)
     dtype = coords.q.dtype
@@ -179,11 +192,14 @@ def _forward_dynamics(model: Model, state: State, t, loads, gimbal_tol) -> Dynam
     else:
         udot, lam, G, T = _tree_dynamics(model, state, t, loads)
         qdd = with_free(topo, coords.qdd_prescribed, udot)
-    udot = _check_euler(model, coords.q, udot, gimbal_tol)
     f, tau = reactions(model, T, G, lam)
     _, eff = effort_slots(model, loads, dtype)
     sb = topo.names.slot_of_body
-    return Dynamics(udot, qdd[sb], lam[sb], f, tau, eff, cut_f, cut_t)
+    d = Dynamics(udot, qdd[sb], lam[sb], f, tau, eff, cut_f, cut_t)
+    if not checks:
+        return d, jnp.zeros((), jnp.int32)
+    code = first_code(input_flags(model, state, t, loads, coords, gimbal_tol), result_flags(udot, lam))
+    return d, code
 
 
 _forward_dynamics_jit = eqx.filter_jit(_forward_dynamics)

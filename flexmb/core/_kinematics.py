@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..model import NDOF, Model, State
+from ..scene._errors import traced_call
 from . import _tree
 from ._linalg import embed_block, interleave, mm, mtv, mv, put
 from ._rotation import (
@@ -60,8 +61,9 @@ def joint_coordinates(model: Model, state: State, t=0.0) -> JointCoordinates:
     t = jnp.asarray(t, dtype)
     if topo.state.prescribed:
         vals = []
-        for s, k, fn, _, _ in topo.state.prescribed:
-            val = lambda tt, fn=fn: jnp.asarray(fn(tt), dtype)  # noqa: E731
+        for s, k, fn, jname, cname in topo.state.prescribed:
+            what = f"the prescribed motion of joint '{jname}' coordinate '{cname}'"
+            val = lambda tt, fn=fn, what=what: jnp.asarray(traced_call(fn, what, tt), dtype)  # noqa: E731
             rate = lambda tt, val=val: jax.jvp(val, (tt,), (jnp.ones_like(tt),))[1]  # noqa: E731
             v, r = jax.jvp(val, (t,), (jnp.ones_like(t),))
             vals.append((v, r, jax.jvp(rate, (t,), (jnp.ones_like(t),))[1]))

@@ -15,11 +15,10 @@ Nothing here is traced: it is NumPy, run once per scene.
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..scene import CentralGravity, NoGravity, Scene, SceneError, UniformGravity
+from ..scene import CentralGravity, NoGravity, Scene, SceneError, Tether, UniformGravity
 from ..scene._flexible import FLEXIBLE_TYPES, invariants
 from ..scene._frames import matrix_to_quat
 from ._cuts import compile_cuts
@@ -267,7 +266,8 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
         flex=FlexLayout(n_modes=n, data=flex, names=tuple(flex),
                         flexible_slots=np.nonzero(flexible)[0], rigid_slots=np.nonzero(~flexible)[0],
                         parent_flexible=parent_flexible, modal_path=flexible | parent_flexible,
-                        modal_pad=modal_pad),
+                        modal_pad=modal_pad,
+                        tethers=tuple(b.name for b in scene.bodies if isinstance(b, Tether))),
         cuts=cuts,
         rigid_terms=rigid_terms,
         one_kernel=(n == 0) if one_kernel == "auto" else bool(one_kernel),
@@ -281,10 +281,3 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
 def body_values(model: Model, slot_values):
     """Gather a slot-major array ``[S, ...]`` into scene body order ``[N, ...]``."""
     return slot_values[model.topo.names.slot_of_body]
-
-
-def replace_body_param(model: Model, field: str, body: str, value) -> Model:
-    """Return ``model`` with one body's (or its joint's) parameter replaced, e.g.
-    ``replace_body_param(model, "mass", "link2", 2.0)``; differentiable in ``value``."""
-    s = int(model.topo.names.slot_of_body[model.body_index(body)])
-    return eqx.tree_at(lambda m: getattr(m, field), model, getattr(model, field).at[s].set(value))

@@ -26,6 +26,10 @@ from ..scene._frames import is_rotation, matrix_to_quat
 
 NDOF = 6  # rigid joint coordinates per body; a body's modal coordinates follow them
 
+#: How far a quaternion's norm may be from 1 in a :class:`State` given to the dynamics (wider
+#: than round-off, so hand-typed values such as ``(0.7071, 0.7071, 0, 0)`` pass).
+QUAT_NORM_TOL = 1e-3
+
 
 def _record(cls):
     """A frozen record compared and hashed by identity: one per compiled scene, so that a
@@ -139,6 +143,8 @@ class FlexLayout:
             latter); parent_flexible: ``[S]`` the slot's parent is flexible;
             modal_path: either (the slot's coordinate map involves modal coordinates).
         modal_pad: ``[S, n_modes]`` 1 on padded (inert) modal coordinates.
+        tethers: the :class:`flexmb.Tether` bodies (they cannot carry compression: the
+            simulation checks their axial strain).
     """
 
     n_modes: int
@@ -149,6 +155,7 @@ class FlexLayout:
     parent_flexible: np.ndarray
     modal_path: np.ndarray
     modal_pad: np.ndarray
+    tethers: tuple
 
 
 @_record
@@ -222,21 +229,45 @@ class Gravity(eqx.Module):
     center: jax.Array
 
 
+def _as_float(x):
+    """Lists, tuples and integer or boolean arrays as floating arrays (the default float
+    dtype); floating arrays, tracers of them and anything else (``None``, ``vmap`` axis specs)
+    as they are."""
+    if isinstance(x, (list, tuple)):
+        return jnp.asarray(x, jnp.result_type(float))
+    dtype = getattr(x, "dtype", None)
+    if dtype is not None and not jnp.issubdtype(dtype, jnp.inexact):
+        return jnp.asarray(x, jnp.result_type(float))
+    return x
+
+
 class State(eqx.Module):
     """The free coordinates ``q`` (quaternions take four entries) and their rates ``u``
-    (a quaternion rotation's rate is the body-frame angular velocity, three entries)."""
+    (a quaternion rotation's rate is the body-frame angular velocity, three entries).
 
-    q: jax.Array
-    u: jax.Array
+    Lists and integer arrays are converted to floating arrays; :meth:`Model.state` builds one
+    from names."""
+
+    q: jax.Array = eqx.field(converter=_as_float)
+    u: jax.Array = eqx.field(converter=_as_float)
+
+
+def _as_float_or_named(x):
+    return x if isinstance(x, dict) else _as_float(x)
 
 
 class Loads(eqx.Module):
     """Applied loads: joint efforts on the free coordinates (``u``-shaped), forces on named
-    points ``[P, 3]`` and torques on bodies ``[N, 3]``, both in the inertial frame."""
+    points ``[P, 3]`` and torques on bodies ``[N, 3]``, both in the inertial frame.
 
-    effort: jax.Array | None = None
-    point_force: jax.Array | None = None
-    body_torque: jax.Array | None = None
+    Each may also be given by name: ``effort={joint: {coordinate: value}}`` (or ``{joint:
+    value}`` for a joint with one free coordinate), ``point_force={point: [fx, fy, fz]}``,
+    ``body_torque={body: [tx, ty, tz]}``; unnamed entries are zero. :meth:`Model.loads` turns
+    them into arrays (the dynamics do so on entry)."""
+
+    effort: jax.Array | dict | None = eqx.field(default=None, converter=_as_float_or_named)
+    point_force: jax.Array | dict | None = eqx.field(default=None, converter=_as_float_or_named)
+    body_torque: jax.Array | dict | None = eqx.field(default=None, converter=_as_float_or_named)
 
 
 class Model(eqx.Module):
@@ -436,18 +467,110 @@ class Model(eqx.Module):
                     target[i0:i0 + n] = val
         return State(jnp.asarray(qv, dtype), jnp.asarray(uv, dtype))
 
-    def check_state(self, state: State) -> None:
-        """Raise a :class:`SceneError` naming the field if ``state`` has the wrong shape."""
+    def check_state(self, state: State, values: bool = True) -> State:
+        """``state`` if it fits the model, else a :class:`SceneError` naming the field (shape,
+        dtype) and, with ``values`` and concrete arrays, the joint and coordinate of a NaN or
+        inf entry or of a quaternion whose norm is not 1 (within :data:`QUAT_NORM_TOL`)."""
         if not isinstance(state, State):
-            raise SceneError(f"expected a flexmb.State, got {type(state).__name__}")
+            raise SceneError(f"expected a flexmb.State, got {type(state).__name__} "
+                             "(build one with model.state(...) or flexmb.State(q, u))")
         for field, n in (("q", self.nq), ("u", self.nv)):
-            shape = jnp.shape(getattr(state, field))
-            if shape[-1:] != (n,):
-                raise SceneError(f"state: field '{field}' must have trailing shape ({n},), got {shape}")
-        if jnp.shape(state.q)[:-1] != jnp.shape(state.u)[:-1]:
+            x = getattr(state, field)
+            if not hasattr(x, "dtype") or not hasattr(x, "shape"):
+                raise SceneError(f"state: field '{field}' must be an array, got {type(x).__name__}")
+            if not jnp.issubdtype(x.dtype, jnp.floating):
+                raise SceneError(f"state: field '{field}' must be a real floating array, got dtype {x.dtype}")
+            if x.shape[-1:] != (n,):
+                raise SceneError(f"state: field '{field}' must have trailing shape ({n},), got {x.shape}")
+        if state.q.shape[:-1] != state.u.shape[:-1]:
             raise SceneError(
-                f"state: fields 'q' and 'u' have different batch shapes {jnp.shape(state.q)} / {jnp.shape(state.u)}"
+                f"state: fields 'q' and 'u' have different batch shapes {state.q.shape} / {state.u.shape}"
             )
+        if state.q.dtype != state.u.dtype:
+            raise SceneError(f"state: fields 'q' and 'u' have different dtypes {state.q.dtype} / {state.u.dtype}")
+        if values and not isinstance(state.q, jax.core.Tracer) and not isinstance(state.u, jax.core.Tracer):
+            self._check_state_values(np.asarray(state.q), np.asarray(state.u))
+        return state
+
+    def _check_state_values(self, q, u):
+        for field, x, names in (("q", q, None), ("u", u, self.topo.state.v_names)):
+            bad = ~np.isfinite(x)
+            if bad.any():
+                i = int(np.nonzero(bad.reshape(-1, x.shape[-1]).any(0))[0][0])
+                j, c = (names or self.q_names())[i]
+                raise SceneError(f"state: field '{field}' entry {i} (joint '{j}', coordinate '{c}') is NaN or inf")
+        for qi in self.topo.state.quat_q:
+            norm = np.linalg.norm(q[..., qi], axis=-1)
+            if np.any(np.abs(norm - 1) > QUAT_NORM_TOL):
+                j, c = self.q_names()[qi[0]]
+                raise SceneError(f"state: joint '{j}' coordinate '{c}' is not a unit quaternion (norm "
+                                 f"{float(np.ravel(norm)[np.argmax(np.abs(np.ravel(norm) - 1))]):.6g}); "
+                                 "normalise it, or build the state with model.state(...)")
+
+    def loads(self, loads: Loads | None, dtype=None) -> Loads | None:
+        """``loads`` with every field an array of the model's shapes (``effort [nv]``,
+        ``point_force [P, 3]``, ``body_torque [N, 3]``): names resolved, lists converted,
+        shapes checked (a :class:`SceneError` naming the field, joint, point or body)."""
+        if loads is None:
+            return None
+        if not isinstance(loads, Loads):
+            raise SceneError(f"loads: expected a flexmb.Loads, got {type(loads).__name__} "
+                             "(e.g. flexmb.Loads(effort=...); controls must return one)")
+        dtype = dtype or jnp.result_type(float)
+        topo = self.topo
+        out = {}
+        for field, names, shape in (("effort", None, (topo.state.nv,)),
+                                    ("point_force", topo.names.point_names, (len(topo.names.point_names), 3)),
+                                    ("body_torque", topo.names.body_names, (topo.names.n_bodies, 3))):
+            x = getattr(loads, field)
+            if x is None:
+                out[field] = None
+                continue
+            if isinstance(x, (int, float)):
+                x = jnp.asarray(x, dtype)
+            if isinstance(x, dict):
+                x = self._named_effort(x, dtype) if field == "effort" else self._named_rows(field, x, names, dtype)
+            elif not hasattr(x, "shape"):
+                raise SceneError(f"loads: field '{field}' must be an array or a dict of names, got {type(x).__name__}")
+            if tuple(x.shape) != shape:
+                what = "point" if field == "point_force" else "body"
+                hint = "" if field == "effort" else f" (one row per {what}: {list(names)})"
+                raise SceneError(f"loads: field '{field}' must have shape {shape}, got {tuple(x.shape)}{hint}")
+            if not jnp.issubdtype(x.dtype, jnp.floating):
+                x = jnp.asarray(x, dtype)
+            out[field] = x
+        return Loads(**out)
+
+    def _named_rows(self, field, values, names, dtype):
+        rows = jnp.zeros((len(names), 3), dtype)
+        for name, v in values.items():
+            if name not in names:
+                what = "point" if field == "point_force" else "body"
+                plural = "points" if what == "point" else "bodies"
+                raise SceneError(f"loads: field '{field}': unknown {what} '{name}' ({plural}: {list(names)})")
+            v = jnp.asarray(v, dtype)
+            if v.shape != (3,):
+                raise SceneError(f"loads: field '{field}' entry '{name}' needs 3 values, got shape {v.shape}")
+            rows = rows.at[names.index(name)].set(v)
+        return rows
+
+    def _named_effort(self, values, dtype):
+        e = jnp.zeros(self.nv, dtype)
+        for jname, coords in values.items():
+            if not isinstance(coords, dict):
+                avail = [c for (j, c) in self.topo.state.v_index if j == jname]
+                if len(avail) != 1:
+                    raise SceneError(f"loads: field 'effort': joint '{jname}' has free coordinates {avail}; "
+                                     "give {coordinate: value}")
+                coords = {avail[0]: coords}
+            for cname, v in coords.items():
+                sl = self._index(jname, cname, True)
+                v = jnp.reshape(jnp.asarray(v, dtype), (-1,))
+                if v.shape != (sl.stop - sl.start,):
+                    raise SceneError(f"loads: field 'effort': joint '{jname}' coordinate '{cname}' needs "
+                                     f"{sl.stop - sl.start} values, got {v.shape[0]}")
+                e = e.at[sl].set(v)
+        return e
 
     def named(self, u_like) -> dict:
         """Split a ``u``-shaped vector (rates, efforts, accelerations) by joint and coordinate."""

@@ -1,0 +1,172 @@
+"""Physical parameters of a compiled model: reading and replacing them by body name, and
+checking that they are physical (:func:`check_model`).
+
+A parameter is an array leaf of :class:`Model` with the slot axis first (``mass [S]``,
+``inertia [S, 3, 3]``, ``modal_stiffness [S, n, n]``, ...). :func:`replace_body_param` is the
+one way to set one (identification uses it): outside traced code it refuses a non-physical
+value with a :class:`SceneError` naming the body and field; inside ``jit``/``grad`` (an
+optimiser's step) the same conditions are a run-time error (``equinox.error_if``). To keep an
+optimiser inside the physical set, optimise an unconstrained variable and map it there, e.g.
+``mass = exp(log_mass)``, ``modal_stiffness = L L^T``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..scene import SceneError
+from ._types import Model
+
+#: Relative tolerance of the symmetry, definiteness and triangle-inequality checks.
+PARAM_RTOL = 1e-9
+
+#: Fields with one value per body (slot axis first) that :func:`replace_body_param` may set,
+#: with what each must satisfy.
+BODY_FIELDS = {
+    "mass": "non-negative",
+    "com": "finite",
+    "inertia": "inertia",
+    "joint_position": "finite",
+    "joint_orientation": "rotation",
+    "stiffness": "non-negative",
+    "damping": "non-negative",
+    "rest": "finite",
+    "modal_stiffness": "psd",
+    "modal_damping": "psd",
+}
+
+
+def _slot(model: Model, body: str) -> int:
+    return int(model.topo.names.slot_of_body[model.body_index(body)])
+
+
+def _violation(kind: str, v: np.ndarray) -> str | None:
+    """Why the concrete value ``v`` breaks ``kind`` (None if it does not)."""
+    if not v.size:
+        return None
+    if not np.all(np.isfinite(v)):
+        return "is NaN or inf"
+    if kind == "non-negative" and np.any(v < 0):
+        return f"must be non-negative, got {v.tolist()}"
+    if kind in ("inertia", "psd"):
+        if v.ndim != 2 or v.shape[0] != v.shape[1]:
+            return f"must be a square matrix, got shape {v.shape}"
+        scale = max(float(np.abs(v).max()), 1e-300)
+        if np.abs(v - v.T).max() > PARAM_RTOL * scale + 1e-300:
+            return f"is not symmetric: {v.tolist()}"
+        ev = np.linalg.eigvalsh(0.5 * (v + v.T))
+        if ev.size and ev.min() < -PARAM_RTOL * scale:
+            return f"is not positive semi-definite (eigenvalues {ev.tolist()})"
+        if kind == "inertia" and ev.size == 3 and ev[0] + ev[1] < ev[2] - PARAM_RTOL * scale:
+            return f"breaks the triangle inequality of principal moments ({ev.tolist()}): no mass distribution has it"
+    if kind == "rotation":
+        if v.shape != (3, 3) or np.abs(v @ v.T - np.eye(3)).max() > 1e-6 or np.linalg.det(v) < 0:
+            return "is not a rotation matrix"
+    return None
+
+
+def _traced_ok(kind: str, v):
+    """The condition of ``kind`` on a traced value, as a boolean scalar."""
+    ok = jnp.all(jnp.isfinite(v))
+    if kind == "non-negative":
+        ok &= jnp.all(v >= 0)
+    elif kind in ("inertia", "psd"):
+        scale = jnp.maximum(jnp.abs(v).max(), 1e-300)
+        ok &= jnp.abs(v - jnp.swapaxes(v, -1, -2)).max() <= PARAM_RTOL * scale + 1e-300
+        ev = jnp.linalg.eigvalsh(0.5 * (v + jnp.swapaxes(v, -1, -2)))
+        ok &= ev.min() >= -PARAM_RTOL * scale
+        if kind == "inertia":
+            ok &= ev[0] + ev[1] >= ev[2] - PARAM_RTOL * scale
+    return ok
+
+
+def replace_body_param(model: Model, field: str, body: str, value) -> Model:
+    """``model`` with one body's (or its joint's) parameter replaced, e.g.
+    ``replace_body_param(model, "mass", "link2", 2.0)``; differentiable in ``value``.
+
+    ``field`` is one of :data:`BODY_FIELDS`: ``mass`` (>= 0), ``com``, ``inertia`` (symmetric,
+    positive semi-definite, principal moments obeying the triangle inequality), the joint's
+    ``joint_position``, ``joint_orientation`` (a rotation), ``stiffness``, ``damping`` (>= 0),
+    ``rest``, and a flexible body's ``modal_stiffness`` / ``modal_damping`` (its ``k x k``
+    block, symmetric positive semi-definite). A non-physical value raises a
+    :class:`SceneError` naming the body and field; inside traced code it is a run-time error
+    (the module docstring says how to keep an optimiser physical)."""
+    if field not in BODY_FIELDS:
+        raise SceneError(f"replace_body_param: unknown field '{field}' (one of {sorted(BODY_FIELDS)})")
+    s = _slot(model, body)
+    old = getattr(model, field)
+    shape = old.shape[1:]
+    if field in ("modal_stiffness", "modal_damping"):
+        k = model.topo.flex.data[body].n_modes if body in model.topo.flex.data else 0
+        if not k:
+            raise SceneError(f"replace_body_param: body '{body}' is rigid: it has no '{field}'")
+        shape = (k, k)
+    where = f"replace_body_param: body '{body}' field '{field}'"
+    if isinstance(value, jax.core.Tracer):
+        value = jnp.asarray(value, old.dtype)
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise SceneError(f"{where} must be numeric, got {value!r}") from None
+        if arr.shape != shape:
+            raise SceneError(f"{where} must have shape {shape}, got {arr.shape}")
+        why = _violation(BODY_FIELDS[field], arr)
+        if why:
+            raise SceneError(f"{where} {why}")
+        value = jnp.asarray(value, old.dtype)
+    if value.shape != shape:
+        raise SceneError(f"{where} must have shape {shape}, got {value.shape}")
+    if isinstance(value, jax.core.Tracer):
+        value = eqx.error_if(value, ~_traced_ok(BODY_FIELDS[field], value),
+                             f"{where}: the value is not physical ({BODY_FIELDS[field]}); optimise an "
+                             "unconstrained variable mapped into the physical set (flexmb.model._params)")
+    if field in ("modal_stiffness", "modal_damping"):
+        new = old.at[s, :shape[0], :shape[1]].set(value)
+    else:
+        new = old.at[s].set(value)
+    return eqx.tree_at(lambda m: getattr(m, field), model, new)
+
+
+def body_param(model: Model, field: str, body: str):
+    """One body's value of a parameter (the inverse of :func:`replace_body_param`)."""
+    if field not in BODY_FIELDS:
+        raise SceneError(f"body_param: unknown field '{field}' (one of {sorted(BODY_FIELDS)})")
+    v = getattr(model, field)[_slot(model, body)]
+    if field in ("modal_stiffness", "modal_damping"):
+        k = model.topo.flex.data[body].n_modes if body in model.topo.flex.data else 0
+        v = v[:k, :k]
+    return v
+
+
+def check_model(model: Model) -> None:
+    """Raise a :class:`SceneError` naming the body and field if a parameter of ``model`` is
+    non-finite or non-physical (a model built by :func:`compile_scene` passes; this catches
+    values set later, e.g. with ``eqx.tree_at``). Needs concrete values (not inside ``jit``)."""
+    topo = model.topo
+    names = {int(s): b for s, b in zip(topo.names.slot_of_body, topo.names.body_names)}
+    for field, kind in BODY_FIELDS.items():
+        arr = np.asarray(getattr(model, field))
+        for s, body in names.items():
+            v = arr[s]
+            if field in ("modal_stiffness", "modal_damping"):
+                k = topo.flex.data[body].n_modes if body in topo.flex.data else 0
+                v = v[:k, :k]
+            why = _violation(kind, v)
+            if why:
+                raise SceneError(f"model: body '{body}' field '{field}' {why}")
+    for path, leaf in jax.tree_util.tree_leaves_with_path(model):
+        if not eqx.is_array(leaf) or np.all(np.isfinite(np.asarray(leaf))):
+            continue
+        field = jax.tree_util.keystr(path).lstrip(".")
+        arr = np.asarray(leaf)
+        if field in ("points", "point_modes"):
+            bad = [p for i, p in enumerate(topo.names.point_names) if not np.all(np.isfinite(arr[i]))]
+            raise SceneError(f"model: field '{field}' is NaN or inf at point '{bad[0]}'")
+        if arr.ndim and arr.shape[0] == topo.tree.S:
+            bad = [b for s, b in names.items() if not np.all(np.isfinite(arr[s]))]
+            raise SceneError(f"model: field '{field}' is NaN or inf for body '{bad[0] if bad else '?'}'")
+        raise SceneError(f"model: field '{field}' is NaN or inf")
