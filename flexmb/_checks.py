@@ -25,12 +25,15 @@ checks off (``with flexmb.runtime_checks(False): ...``).
 from __future__ import annotations
 
 import functools
+import inspect
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .model import QUAT_NORM_TOL, Loads, Model, State, check_model
+from .perf import is_traced
 from .scene import SceneError
 
 
@@ -185,3 +188,38 @@ def raise_for_code(code: int, table: CheckTable, where: str, model: Model, t) ->
     if group == "result":
         check_model(model)
     raise SimulationError(f"{where}{at}: {msg}")
+
+
+def checked(fn):
+    """``fn(model, state, ...)`` compiled with ``equinox.filter_jit`` and called as a user calls
+    it: before the trace the state is checked (:meth:`Model.check_state`: its values too when
+    concrete), the loads resolved (:meth:`Model.loads`) and a Python-number time made an array
+    (a new time never recompiles); after a call from Python a NaN or inf result raises (after
+    :func:`flexmb.check_model`, which names a non-physical parameter) while the run-time
+    checks are on."""
+    jitted = eqx.filter_jit(fn)
+    signature = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        bound = signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        a = bound.arguments
+        model, state = a["model"], a["state"]
+        model.check_state(state)
+        dtype = state.u.dtype
+        if isinstance(a.get("t"), (int, float)):
+            a["t"] = jnp.asarray(a["t"], dtype)
+        if "loads" in a:
+            a["loads"] = model.loads(a["loads"], dtype)
+        out = jitted(*bound.args, **bound.kwargs)
+        if runtime_checks.enabled() and not is_traced(out):
+            leaves = [x for x in jax.tree.leaves(out) if eqx.is_inexact_array(x)]
+            if not all(bool(np.all(np.isfinite(np.asarray(x)))) for x in leaves):
+                check_model(model)
+                raise SimulationError(
+                    f"{fn.__name__}: the result is NaN or inf from a finite state (a prescribed "
+                    "motion or load at t, or a singular configuration)")
+        return out
+
+    return call

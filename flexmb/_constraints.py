@@ -10,6 +10,7 @@ import numpy as np
 
 from .core import cut_terms, joint_coordinates, kinematics, loop_residual_from_poses, poses
 from .core._rotation import quat_multiply
+from ._checks import checked
 from .model import NDOF, Model, State
 from .scene import SceneError
 
@@ -62,7 +63,7 @@ def _project_step(model, state, t, hold_mask, iters):
     return State(q, u)
 
 
-@eqx.filter_jit
+@checked
 def project(model: Model, state: State, t=0.0, iters: int = 3) -> State:
     """Project ``state`` onto the constraint manifold: Gauss-Newton on ``g(q) = 0`` (``iters``
     minimum-norm steps), then ``u`` onto ``gdot = 0``. Jit- and vmap-friendly (fixed iteration

@@ -13,7 +13,6 @@ in the free coordinates by Cholesky (``method="cholesky"``) or as the full KKT s
 
 from __future__ import annotations
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
@@ -25,6 +24,7 @@ from .core import (
     loop_residual_from_poses, poses, row_gains, spring_potential,
 )
 from .core._rotation import vee
+from ._checks import checked
 from .model import NDOF, Loads, Model, State
 from .scene import SceneError
 
@@ -105,13 +105,13 @@ def _system(model: Model, state: State, t, loads):
     return M, F, Q, V, cons, a_c, eff, (T, D, x0.reshape(N, nd)[:, NDOF:]), cut
 
 
-@eqx.filter_jit
+@checked
 def dense_mass_matrix(model: Model, state: State, t=0.0):
     """``M`` (full joint coordinates, six per body, scene body order) from the dense Lagrangian."""
     return _system(model, state, t, None)[0]
 
 
-@eqx.filter_jit
+@checked
 def dense_bias(model: Model, state: State, t=0.0):
     """``F`` of ``M xddot + F = Q`` from the dense Lagrangian."""
     return _system(model, state, t, None)[1]
@@ -150,7 +150,7 @@ def _solve(M, F, Q, a_c, cons, Gx, gamma, method):
     return xdd, lam, lam_c
 
 
-@eqx.filter_jit
+@checked
 def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
                            method: str = "cholesky") -> Dynamics:
     """Reference forward dynamics by assembling ``M`` and ``F`` and solving densely."""

@@ -34,7 +34,7 @@ from .core import (
     free_part, joint_coordinates, kinematics, linear_sweep, reactions, tree_solve, with_free,
 )
 from .model import NDOF, Loads, Model, State
-from ._checks import check_table, error_if_code, first_code, input_flags, raise_for_code, result_flags, runtime_checks
+from ._checks import check_table, checked, error_if_code, first_code, input_flags, raise_for_code, result_flags, runtime_checks
 from .perf import chunk_size, chunked, is_traced, single_kernel
 from .scene import SceneError
 
@@ -213,7 +213,7 @@ def _inverse_tau(model: Model, state: State, udot, t, loads):
     return _tau_from_terms(model.topo, tm, udot), tm.kin
 
 
-@eqx.filter_jit
+@checked
 def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | None = None) -> Dynamics:
     """Order-N inverse dynamics: joint efforts on the free coordinates for given accelerations,
     and the reactions. ``tau = J^T (M^t J qddot + y - Q^t) - Q_q`` per coordinate; on free
@@ -237,7 +237,7 @@ def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | Non
     return Dynamics(udot, qdd[sb], lam[sb], f, torque, effort)
 
 
-@eqx.filter_jit
+@checked
 def mass_matrix_t(model: Model, state: State, t=0.0):
     """Per-body ``M^t_j`` (Eq. 16) in the local chart, scene body order ``[N, n, n]``."""
     model.check_state(state)
@@ -246,7 +246,7 @@ def mass_matrix_t(model: Model, state: State, t=0.0):
     return tm.Mt.full(n, n, fill=1.0)[model.topo.names.slot_of_body]
 
 
-@eqx.filter_jit
+@checked
 def transformation_matrix(model: Model, state: State, t=0.0):
     """``J = dq^t/dq = (U - R^n)^{-1} R`` assembled densely ``[nN, nN]`` (``n = topo.state.ndof``) (scene body order) from
     the per-body blocks, for inspection and tests — the dynamics never forms it."""

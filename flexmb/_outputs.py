@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .core import joint_coordinates, kinematics, point_kinematics, slot_energy_terms, spring_energy, strain_energy
+from ._checks import checked
 from .model import NDOF, Model, State
 from .scene import SceneError
 
@@ -39,7 +40,7 @@ class Energy(eqx.Module):
         return self.kinetic + self.potential
 
 
-@eqx.filter_jit
+@checked
 def energy(model: Model, state: State, t=0.0) -> Energy:
     """Kinetic and potential (gravity + joint springs) energy of the system."""
     model.check_state(state)
@@ -51,14 +52,14 @@ def energy(model: Model, state: State, t=0.0) -> Energy:
                   jnp.sum(jnp.where(mask, P, 0.0)) + spring_energy(model, kin.coords))
 
 
-@eqx.filter_jit
+@checked
 def points(model: Model, state: State, t=0.0):
     """Inertial positions and velocities of the named points, ``([P,3], [P,3])``."""
     model.check_state(state)
     return point_kinematics(model, kinematics(model, state, t))
 
 
-@eqx.filter_jit
+@checked
 def deflections(model: Model, state: State, t=0.0):
     """Deflection ``Phi(r) delta`` of every named point in its body's (undeformed) frame, and the
     same in inertial axes: ``([P, 3], [P, 3])``. Zero on rigid bodies."""
@@ -73,7 +74,7 @@ def deflections(model: Model, state: State, t=0.0):
     return local, jnp.einsum("pij,pj->pi", kin.T[s], local)
 
 
-@eqx.filter_jit
+@checked
 def modal_energies(model: Model, state: State, t=0.0) -> dict:
     """``{body: (kinetic, strain)}`` of every flexible body: ``1/2 deltadot^T M deltadot``
     (the deformation rate alone) and the strain energy."""

@@ -47,7 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._checks import SimulationError, check_table, first_code, input_flags
+from ._checks import SimulationError, check_table, first_code, input_flags, runtime_checks
 from ._constraints import project
 from ._dynamics import dynamics_with_code, forward_dynamics
 from ._outputs import beam_strain, energy
@@ -75,6 +75,7 @@ LOOSE_TOLERANCE = 1e-3
 ENERGY_RESIDUAL_WARN = 1e-3
 ERROR_ESTIMATE_WARN = 1e-2  # relative to the coordinate's largest value over the run
 TETHER_COMPRESSION_TOL = 1e-9
+GIMBAL_TOL = 1e-6  # |cos(middle angle)| of an Euler joint below which simulate stops
 PROBE_STEP = 1e-9  # relative to the time span: where a failed solve's rejected steps are probed
 _warned_float32 = []
 
@@ -251,9 +252,12 @@ def _input_power(model: Model, s: State, t, loads, coords, d):
     return p
 
 
-def vector_field(model: Model, controls: Controls | None = None, audit: bool = True):
+def vector_field(model: Model, controls: Controls | None = None, audit: bool = True,
+                 gimbal: bool = False):
     """The ODE right-hand side ``f(t, (q, u, w, W), args)`` used by :func:`simulate` (``W``, the
-    input work, only with ``audit``; the run-time checks are :func:`simulate`'s own)."""
+    input work, only with ``audit``). The run-time checks are :func:`simulate`'s own, except
+    gimbal lock of Euler-angle joints (a modelling error, not a failed sample), raised here
+    with ``gimbal``."""
 
     def f(t, y, args):
         q, u = y[0], y[1]
@@ -261,7 +265,12 @@ def vector_field(model: Model, controls: Controls | None = None, audit: bool = T
         loads = _controls_loads(model, controls, t, s, args, u.dtype)
         d, _ = dynamics_with_code(model, s, t, loads, checks=False)
         coords = joint_coordinates(model, s, t)
-        out = (position_derivative(model, s), d.udot, rayleigh_power(model, coords))
+        udot = d.udot
+        for slot, joint in model.topo.state.euler_joints if gimbal else ():
+            udot = eqx.error_if(udot, jnp.abs(jnp.cos(coords.q[slot, 4])) < GIMBAL_TOL,
+                                f"simulate: joint '{joint}': the Euler-angle attitude is singular (middle "
+                                "angle at +-90 degrees, gimbal lock); use the default quaternion rotation")
+        out = (position_derivative(model, s), udot, rayleigh_power(model, coords))
         return out + ((_input_power(model, s, t, loads, coords, d),) if audit else ())
 
     return f
@@ -448,11 +457,21 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
         else:
             controller = diffrax.ConstantStepSize()
         return _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args,
-                      adjoint, meter, throw and traced, outputs, projection, audit)
+                      adjoint, meter, throw and traced, outputs, projection, audit,
+                      throw and runtime_checks.enabled())
 
-    traj, last = run(rtol, atol)
+    def checked_run(rtol, atol):
+        if traced:
+            return run(rtol, atol)
+        try:
+            return run(rtol, atol)
+        except eqx.EquinoxRuntimeError as exc:  # gimbal lock: the message without JAX's stack
+            msg = next((ln for ln in str(exc).splitlines() if "simulate: joint" in ln), str(exc))
+            raise SimulationError(msg[msg.find("simulate: joint"):].strip()) from None
+
+    traj, last = checked_run(rtol, atol)
     if error_estimate:
-        ref, _ = run(rtol / 100, atol / 100)
+        ref, _ = checked_run(rtol / 100, atol / 100)
         traj = eqx.tree_at(lambda tr: (tr.q_error, tr.u_error), traj, (traj.q - ref.q, traj.u - ref.u))
     if not traced and not is_traced(traj.status):
         if throw:
@@ -506,11 +525,11 @@ def _warn_accuracy(model, traj, atol, audit, error_estimate):
 
 @eqx.filter_jit
 def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args, adjoint,
-           meter, throw_traced, outputs, projection=False, audit=True):
+           meter, throw_traced, outputs, projection=False, audit=True, gimbal=False):
     dtype = state.u.dtype
     zero = jnp.zeros((), dtype)
     y0 = (state.q, state.u, zero) + ((zero,) if audit else ())
-    term = diffrax.ODETerm(vector_field(model, controls, audit))
+    term = diffrax.ODETerm(vector_field(model, controls, audit, gimbal))
     if projection:
         sol_ts, ys, t_reached, result_code, num_steps, y_last = _solve_projected(
             model, term, solver, y0, ts, dt0, controller, max_steps, adjoint, args)

@@ -201,6 +201,13 @@ def test_gimbal_lock_is_a_simulation_error():
     st = model.state({"ball": {"ry": np.pi / 2}})  # the middle angle
     with pytest.raises(fm.SimulationError, match="joint 'ball': the Euler-angle attitude is singular"):
         fm.forward_dynamics(model, st)
+    # a simulation through it: the same error, without JAX's stack in the message
+    # (fixed steps that land on the singular attitude at t = pi / 4)
+    sat = fm.compile_scene(fm.Scene([b], [fm.Free("float", "b", euler=True)]))
+    spin = sat.state(u={"float": {"ry": 2.0}})
+    with pytest.raises(fm.SimulationError, match="^simulate: joint 'float': the Euler-angle attitude is singular"):
+        fm.simulate(sat, spin, np.pi / 2, ts=jnp.array([0.0, np.pi / 2]), adaptive=False, dt0=np.pi / 200,
+                    outputs=False)
 
 
 # ---- simulate -------------------------------------------------------------------------------
@@ -402,3 +409,38 @@ def test_tether_in_tension_does_not_warn():
 def test_progress_bar_runs(m, s):
     tr = fm.simulate(m, s, 0.5, n_save=3, progress=True)
     assert int(tr.status) == 0
+
+
+def test_outputs_and_inverse_dynamics_check_their_inputs(m, s):
+    for f in (fm.energy, fm.points, fm.mass_matrix_t):
+        with pytest.raises(fm.SceneError, match=r"field 'q' entry 0 \(joint 'hinge0', coordinate 'angle'\)"):
+            f(m, nan_state(m))
+    with pytest.raises(fm.SceneError, match=r"field 'u' entry 0"):
+        fm.inverse_dynamics(m, nan_state(m, "u"), jnp.zeros(1))
+    bad = eqx.tree_at(lambda mm: mm.mass, m, m.mass.at[int(m.topo.names.slot_of_body[0])].set(jnp.inf))
+    with pytest.raises(fm.SceneError, match="body 'link0' field 'mass' is NaN or inf"):
+        fm.energy(bad, s)
+
+
+def test_python_float_times_do_not_recompile(m, s):
+    """A new time value (a Python float) must not trace or compile the program again."""
+    import logging
+
+    fm.energy(m, s, 0.1)
+    fm.forward_dynamics(m, s, 0.1)
+    messages = []
+
+    class Record(logging.Handler):
+        def emit(self, record):
+            messages.append(record.getMessage())
+
+    handler = Record()
+    logging.getLogger("jax").addHandler(handler)
+    try:
+        with jax.log_compiles(True):
+            for t in (0.2, 0.3, 0.4):
+                fm.energy(m, s, t)
+                fm.forward_dynamics(m, s, t)
+    finally:
+        logging.getLogger("jax").removeHandler(handler)
+    assert not [x for x in messages if x.startswith(("Compiling", "Finished tracing"))], messages

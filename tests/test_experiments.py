@@ -29,6 +29,7 @@ SCRIPTS = sorted(glob.glob(os.path.join(EXPERIMENTS, "*.py")))
     ("spinup.py", ["--quick", "--t-end", "0.5"]),
     ("onekernel.py", ["--quick"]),
     ("cpu_defaults.py", ["--quick"]),
+    ("runtime_checks.py", ["--quick"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]
