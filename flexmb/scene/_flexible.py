@@ -31,11 +31,14 @@ translate with the axis, no rotary inertia of bending) are all exact for the qua
 from __future__ import annotations
 
 import dataclasses
+import os
+import sys
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 
-from ._errors import SceneError, body_where, finite_array, positive
+from ._errors import PhysicsWarning, SceneError, body_where, finite_array, positive
 from ._shapes import BOUNDARY, axial_family, bending_shapes, harmonic_shapes
 
 Property = float | Callable[[np.ndarray], np.ndarray]
@@ -88,16 +91,21 @@ class FlexData:
 
     def rigid_properties(self):
         """Mass, centre of mass and inertia about it of the undeformed body."""
-        mass = self.m.sum()
-        com = (self.m[:, None] * self.r).sum(0) / mass
-        d = self.r - com
-        inertia = np.einsum("q,qij->ij", self.m, np.einsum("qk,qk->q", d, d)[:, None, None] * np.eye(3)
-                            - d[:, :, None] * d[:, None, :])
-        return mass, com, inertia
+        return _rigid_properties(self.r, self.m)
 
     def mass_matrix(self):
         """Modal mass ``M = sum_i m_i Phi_i^T Phi_i`` ``[n, n]``."""
-        return np.einsum("q,qkn,qkl->nl", self.m, self.Phi, self.Phi)
+        return np.einsum("q,qkn,qkl->nl", self.m, self.Phi, self.Phi, optimize=True)
+
+
+def _rigid_properties(r, m):
+    """Mass, centre of mass and inertia about it of mass points ``r`` [Q, 3], ``m`` [Q]."""
+    mass = m.sum()
+    com = (m[:, None] * r).sum(0) / mass
+    d = r - com
+    inertia = np.einsum("q,qij->ij", m, np.einsum("qk,qk->q", d, d)[:, None, None] * np.eye(3)
+                        - d[:, :, None] * d[:, None, :])
+    return mass, com, inertia
 
 
 def invariants(fd: FlexData):
@@ -107,8 +115,8 @@ def invariants(fd: FlexData):
     ``B_kl = sum m Phi_k Phi_l^T`` [n, n, 3, 3].
     """
     S1 = np.einsum("q,qin->in", fd.m, fd.Phi)
-    A = np.einsum("q,qi,qjn->ijn", fd.m, fd.r, fd.Phi)
-    B = np.einsum("q,qik,qjl->klij", fd.m, fd.Phi, fd.Phi)
+    A = np.einsum("q,qi,qjn->ijn", fd.m, fd.r, fd.Phi, optimize=True)
+    B = np.einsum("q,qik,qjl->klij", fd.m, fd.Phi, fd.Phi, optimize=True)
     return S1, A, B
 
 
@@ -132,6 +140,98 @@ def _prop(value, x, where, field, positive=True, allow_zero=False):
     if positive and (np.any(v < 0) or (not allow_zero and np.any(v <= 0))):
         raise SceneError(f"{where}: field '{field}' must be {'non-negative' if allow_zero else 'positive'}")
     return v
+
+
+#: A body with more shapes than this in one family (a beam's ``bending_y``, ``bending_z``,
+#: ``axial``, ``torsion``; a plate's ``modes_x``, ``modes_y``, ``membrane_x``, ``membrane_y``)
+#: draws a :class:`PhysicsWarning` from ``discretize``. The k-th bending shape's stiffness grows
+#: like ``beta_k^4 ~ ((k - 1/2) pi)^4``, so its share of a static deflection falls like k^-4: the
+#: 25th shape of a cantilever adds (1.875 / 24.5 pi)^4 = 3.5e-7 of the first shape's tip
+#: deflection, and all shapes past the 24th together 3.1e-6, below the tolerances of typical use,
+#: while its frequency is 1.7e3 times the first one's, which an explicit solver must resolve.
+#: (Axial and torsion shapes converge more slowly, like k^-2: the 25th adds 4e-4 of the first's,
+#: but they are far stiffer than bending already, and 24 of them put the stiffest frequency at
+#: 47 times the first axial one.)
+MANY_SHAPES = 24
+#: ... or more modal coordinates than this on one body (every flexible body of a scene is
+#: padded to the largest count, and each compiled step works on ``6 + n`` wide blocks with an
+#: O(n^3) solve, which already shows at 32 modes: docs/performance.md, "Cost of flexibility").
+MANY_MODES = 64
+
+# Cost model of ``discretize`` (for the warning). Nearly all of a beam's or plate's
+# discretisation is the search for the eigenvalues of the beam functions, which
+# _shapes.bending_shapes repeats on every call (a Python loop over a grid of 0.01 in beta L up
+# to past the n-th root, then 80 bisections per root): one table of n bending (or free-free)
+# functions costs about a + b n seconds; a beam evaluates three (derivative orders 0, 1, 2; both
+# bending families share them), a plate three per direction, and each shape_at (a point or child
+# joint on the body, in compile_scene) two (a plate's: four). Measured with time.process_time
+# (one BLAS thread, least of 3) on a 2-core AMD EPYC (family 25 model 1, KVM guest; `lscpu`),
+# Python 3.11, NumPy 2: a beam with bending_y = n took 0.55, 0.92, 1.65, 3.19, 6.11, 20.7 s for
+# n = 4, 8, 16, 32, 64, 200 (the same with both bending families and axial and torsion shapes;
+# before the tables were shared: 0.57, 0.92, 1.72, 3.33, 6.61 s, and twice that with two bending
+# families); a cantilever plate of 8 x 8 functions 1.66 s. Hence, per table,
+_TABLE_SECONDS = (0.06, 0.033)
+
+
+def _table_seconds(tables):
+    """Estimated seconds to evaluate tables of ``n`` beam functions each (``n <= 0``: none)."""
+    a, b = _TABLE_SECONDS
+    return sum(a + b * n for n in tables if n > 0)
+
+
+_PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.sep
+
+
+def _user_stacklevel():
+    """``stacklevel`` for a ``warnings.warn`` in the caller of this function that points at the
+    first frame outside flexmb (the user's ``compile_scene`` or ``discretize`` line)."""
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_code.co_filename.startswith(_PACKAGE_DIR):
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+# beta_1 L of the first bending shape and the asymptotic beta_k L = (k + c) pi of the others
+_BETA_1 = {"clamped-free": (1.8751, -0.5), "pinned-free": (3.9266, 0.25), "clamped-clamped": (4.7300, 0.5),
+           "free-free": (4.7300, 0.5)}
+
+
+def _frequency_ratio(body, family, n):
+    """About how many times the n-th shape of a family vibrates faster than the first."""
+    if isinstance(body, Beam) and family.startswith("bending") and not body._string:
+        b1, c = _BETA_1[body.boundary]
+        return ((n + c) * np.pi / b1) ** 2 if n > 1 else 1.0
+    if isinstance(body, Beam):  # harmonic shapes: axial, torsion, string
+        fam = body.boundary if body._string else axial_family(body.boundary)
+        return 2 * n - 1 if fam == "fixed-free" else n
+    return None
+
+
+def _warn_many_shapes(body):
+    """:class:`PhysicsWarning` if ``body`` (a validated :class:`Beam` or :class:`Plate`) asks for
+    more than :data:`MANY_SHAPES` shapes in a family or :data:`MANY_MODES` modes in all."""
+    counts = body._shape_counts()
+    total = counts.pop("modes", sum(counts.values()))
+    over = {f: k for f, k in counts.items() if k > MANY_SHAPES}
+    if not over and total <= MANY_MODES:
+        return
+    asked = ", ".join(f"{f}={k}" for f, k in counts.items())
+    why = (f"more than {MANY_SHAPES} shapes in " + ", ".join(over) if over else
+           f"more than {MANY_MODES} modal coordinates")
+    ratios = [(r, f, k) for f, k in counts.items() if (r := _frequency_ratio(body, f, k)) is not None]
+    t_body, t_point = body._discretize_seconds()
+    stiff = ("" if not ratios else
+             " (shape {2} of {1} vibrates about {0:.2g} times faster than the first)".format(*max(ratios)))
+    warnings.warn(
+        f"body '{body.name}': {asked} ({total} modal coordinates) is far more shapes than a simulation "
+        f"needs ({why}): past the {MANY_SHAPES}th, a bending shape adds less than 4e-7 of the first "
+        f"one's static deflection. Discretising it takes about {t_body:.1f} s, and {t_point:.1f} s more "
+        "for each point or joint on it (a cost model measured on a 2-core AMD EPYC); every mode also "
+        "adds to the compile and run time of every simulation (every flexible body of the scene is "
+        "padded to the largest mode count), and the highest shapes raise the stiffest frequency an "
+        f"explicit solver must resolve{stiff}. Ask for fewer shapes (convergence is usually reached "
+        "with 4 to 8 per family).",
+        PhysicsWarning, stacklevel=_user_stacklevel())
 
 
 def _count(value, where, field):
@@ -188,6 +288,23 @@ class Beam:
             ``(alpha, beta)`` for ``C = alpha M + beta K``.
         points: named stations: a number ``x`` (on the axis) or a body-frame point ``(x, y, z)``.
         quadrature: Gauss points along the beam (default ``max(24, 4 n + 12)``).
+
+    Checks (at validation, so also in :meth:`Scene.validated`): a family of modes whose
+    stiffness is zero all along the beam is a :class:`SceneError` naming the field, since its
+    modes would have zero frequency: ``bending_y`` (deflection along ``y``) needs ``E Iz > 0``
+    somewhere, ``bending_z`` ``E Iy``, ``torsion`` ``G J`` (and the polar inertia
+    ``rho (Iy + Iz)``); ``E`` and ``A`` must be positive anyway. So ``Iy = 0`` is fine for a beam
+    that bends along ``y`` only. (:class:`Tether` is exempt from bending stiffness.)
+
+    Many shapes: :meth:`discretize` warns (:class:`PhysicsWarning`) when a family has more than
+    ``MANY_SHAPES = 24`` shapes, or the body more than ``MANY_MODES = 64`` modes. The k-th
+    bending shape's stiffness grows like ``k^4``, so its share of a static deflection falls like
+    ``k^-4``: past the 24th a shape adds less than 4e-7 of the first one's (all of them together
+    3e-6), below the tolerances of typical use, while the highest shape's frequency (about
+    ``((k - 1/2) / 0.6)^2`` times the first's for a cantilever) bounds an explicit solver's step,
+    every mode adds to the compile and run time of every simulation (all flexible bodies of a
+    scene are padded to the largest count), and discretising takes seconds (about 0.1 s per
+    bending shape on a 2-core machine, and 0.07 s per shape for each point or child joint).
     """
 
     name: str
@@ -233,18 +350,103 @@ class Beam:
             if not (-1e-12 <= p[0] <= L * (1 + 1e-12)):
                 raise SceneError(f"{where}: point '{pname}' at x = {p[0]} is off the beam [0, {L}]")
             pts[pname] = p
-        return dataclasses.replace(self, length=L, points=pts)
+        b = dataclasses.replace(self, length=L, points=pts)
+        b._check_sections(where)
+        return b
+
+    def _check_sections(self, where):
+        """Refuse a mode family that has no stiffness anywhere along the beam (at every Gauss
+        station): its modes would have zero frequency, a direction that does not resist
+        deformation. Bending along ``y`` (``bending_y``) is resisted by ``E I_z``, along ``z``
+        (``bending_z``) by ``E I_y``, torsion by ``G J``, axial stretch by ``E A`` (``E`` and
+        ``A`` are positive, so axial modes always have it). Tethers are exempt from bending
+        stiffness (their transverse stiffness is tension). Torsion modes also need the
+        section's polar inertia ``rho (I_y + I_z)``, or their mass matrix is singular."""
+        _, _, sec = self._sections(where)
+        if self._string:
+            return
+        for field, count, prop, stiff, motion in (
+                ("bending_y", self.bending_y, "Iz", sec["EIz"], "deflect along y"),
+                ("bending_z", self.bending_z, "Iy", sec["EIy"], "deflect along z"),
+                ("torsion", self.torsion, "J", sec["GJ"], "twist")):
+            if count and not np.any(stiff > 0):
+                what = "'J' (by default Iy + Iz)" if prop == "J" and self.J is None else f"'{prop}'"
+                modulus = "G" if prop == "J" else "E"
+                raise SceneError(
+                    f"{where}: field {what} is zero all along the beam, but its {field} = {count} modes "
+                    f"{motion} with stiffness {modulus}*{prop}: they would have no stiffness (zero "
+                    f"frequency). Give {prop} > 0 where the beam deforms, or set {field}=0")
+        if self.torsion and not np.any((sec["ay"] > 0) | (sec["az"] > 0)):
+            raise SceneError(
+                f"{where}: fields 'Iy' and 'Iz' are zero all along the beam, so the section has no polar "
+                f"inertia rho*(Iy + Iz) for its torsion = {self.torsion} modes (their mass matrix would "
+                "be singular). Give Iy + Iz > 0, or set torsion=0")
+
+    def _sections(self, where):
+        """Gauss stations ``xq``, weights ``wq`` and the section properties there (finite;
+        ``E, G, rho, A`` positive; ``Iy, Iz, J`` non-negative): a dict of ``rho, A, EA, EIy,
+        EIz, GJ`` and the mass points' offsets ``ay, az``."""
+        names, _ = self._mode_layout()
+        L = self.length
+        nq = self.quadrature or max(24, 4 * len(names) + 12)
+        xq, wq = np.polynomial.legendre.leggauss(int(nq))
+        xq, wq = 0.5 * L * (xq + 1), 0.5 * L * wq
+        rho, A = _prop(self.rho, xq, where, "rho"), _prop(self.A, xq, where, "A")
+        E = _prop(self.E, xq, where, "E")
+        if self._string:
+            EA, EIy, EIz, GJ = E * A, 0 * xq, 0 * xq, 0 * xq
+            ay = az = np.sqrt(A / (2 * np.pi))  # mass of a round section (no bending stiffness)
+        else:
+            Iy = _prop(self.Iy, xq, where, "Iy", allow_zero=True)
+            Iz = _prop(self.Iz, xq, where, "Iz", allow_zero=True)
+            Jt = _prop(self.J, xq, where, "J", allow_zero=True) if self.J is not None else Iy + Iz
+            Gm = _prop(self.G, xq, where, "G")
+            EA, EIy, EIz, GJ = E * A, E * Iy, E * Iz, Gm * Jt
+            ay, az = np.sqrt(2 * Iz / A), np.sqrt(2 * Iy / A)
+        return xq, wq, dict(rho=rho, A=A, EA=EA, EIy=EIy, EIz=EIz, GJ=GJ, ay=ay, az=az)
+
+    @staticmethod
+    def _mass_points(xq, wq, sec):
+        """Four mass points per station, at ``(x, +-a_y, 0)`` and ``(x, 0, +-a_z)``: positions
+        ``r`` [4 nq, 3], masses ``m`` [4 nq] and the offsets ``(y, z)`` of each quarter."""
+        mq = sec["rho"] * sec["A"] * wq
+        offs = [(sy * sec["ay"], sz * sec["az"]) for sy, sz in ((1, 0), (-1, 0), (0, 1), (0, -1))]
+        r = np.concatenate([np.stack([xq, y, z], -1) for y, z in offs])
+        return r, np.concatenate([mq / 4] * 4), offs
+
+    def mass_properties(self):
+        """Mass, centre of mass (body frame) and inertia about it of the undeformed beam: those
+        of the mass points of :meth:`discretize`, without computing any mode."""
+        b = self.validated()
+        r, m, _ = b._mass_points(*b._sections(body_where(b.name)))
+        return _rigid_properties(r, m)
+
+    def _shape_counts(self):
+        """Number of shapes per family, ``{"bending_y": n, ...}`` (families with shapes)."""
+        fams = ("bending_y", "bending_z", "axial") + (() if self._string else ("torsion",))
+        return {f: getattr(self, f) for f in fams if getattr(self, f)}
+
+    def _discretize_seconds(self):
+        """Estimated seconds of :meth:`discretize` and of one :meth:`shape_at` (one per point
+        or child joint on the beam) by the measured cost model (``_TABLE_SECONDS``): three tables
+        of bending shapes, and two; string, axial and torsion shapes cost next to nothing."""
+        nb = 0 if self._string else max(self.bending_y, self.bending_z)
+        return _table_seconds(3 * [nb]), _table_seconds(2 * [nb])
 
     # -- modal data ----------------------------------------------------------------------------
     def _fields(self, x, order):
         """Per mode kind, shapes ``[len(x), n_kind]`` of u, v, w, theta (the others zero)."""
         L, bc = self.length, self.boundary
         fam = axial_family(bc) if not self._string else bc
-        bend = (lambda n: harmonic_shapes(fam, n, L, x, order)) if self._string else \
-            (lambda n: bending_shapes(bc, n, L, x, order))
+        # one table serves both bending families: the first k shapes of a family of n are the
+        # family of k (neither the eigenvalue search nor the normalisation depends on n), and
+        # each table of bending shapes costs one eigenvalue search, the cost of discretising
+        nb = max(self.bending_y, self.bending_z)
+        bend = None if not nb else harmonic_shapes(fam, nb, L, x, order) if self._string else \
+            bending_shapes(bc, nb, L, x, order)
         return {"axial": self._axial_shapes(fam, x, order) if self.axial else None,
-                "bend_y": bend(self.bending_y) if self.bending_y else None,
-                "bend_z": bend(self.bending_z) if self.bending_z else None,
+                "bend_y": bend[:, :self.bending_y] if self.bending_y else None,
+                "bend_z": bend[:, :self.bending_z] if self.bending_z else None,
                 "torsion": harmonic_shapes(fam, self.torsion, L, x, order) if self.torsion else None}
 
     def _axial_shapes(self, fam, x, order):
@@ -288,40 +490,20 @@ class Beam:
         names, _ = b._mode_layout()
         n = len(names)
         L = b.length
-        nq = b.quadrature or max(24, 4 * n + 12)
-        xq, wq = np.polynomial.legendre.leggauss(int(nq))
-        xq, wq = 0.5 * L * (xq + 1), 0.5 * L * wq
-        rho, A = _prop(b.rho, xq, where, "rho"), _prop(b.A, xq, where, "A")
-        E = _prop(b.E, xq, where, "E")
-        if b._string:
-            EA, EIy, EIz, GJ = E * A, 0 * xq, 0 * xq, 0 * xq
-            ay = az = np.sqrt(A / (2 * np.pi))  # mass of a round section (no bending stiffness)
-        else:
-            Iy = _prop(b.Iy, xq, where, "Iy", allow_zero=True)
-            Iz = _prop(b.Iz, xq, where, "Iz", allow_zero=True)
-            Jt = _prop(b.J, xq, where, "J", allow_zero=True) if b.J is not None else Iy + Iz
-            Gm = _prop(b.G, xq, where, "G")
-            EA, EIy, EIz, GJ = E * A, E * Iy, E * Iz, Gm * Jt
-            ay, az = np.sqrt(2 * Iz / A), np.sqrt(2 * Iy / A)
+        _warn_many_shapes(b)
+        xq, wq, sec = b._sections(where)
+        EA, EIy, EIz, GJ = sec["EA"], sec["EIy"], sec["EIz"], sec["GJ"]
         c0 = b._centerline(xq, 0)  # [nq, 4, n]
         c1 = b._centerline(xq, 1)
         c2 = b._centerline(xq, 2)
-        # mass points: four per station
-        mq = rho * A * wq
-        offs = [(1, 0), (-1, 0), (0, 1), (0, -1)]
-        r, m, Phi = [], [], []
-        for sy, sz in offs:
-            y, z = sy * ay, sz * az
-            r.append(np.stack([xq, y, z], -1))
-            m.append(mq / 4)
-            ph = np.stack([c0[:, 0], c0[:, 1] - z[:, None] * c0[:, 3], c0[:, 2] + y[:, None] * c0[:, 3]], 1)
-            Phi.append(ph)
-        r, m, Phi = np.concatenate(r), np.concatenate(m), np.concatenate(Phi)
+        r, m, offs = b._mass_points(xq, wq, sec)
+        Phi = np.concatenate([np.stack([c0[:, 0], c0[:, 1] - z[:, None] * c0[:, 3],
+                                        c0[:, 2] + y[:, None] * c0[:, 3]], 1) for y, z in offs])
         # strain energy: linear stiffness and nonlinear quadrature
-        K = (np.einsum("q,qn,ql->nl", wq * EA, c1[:, 0], c1[:, 0])
-             + np.einsum("q,qn,ql->nl", wq * EIz, c2[:, 1], c2[:, 1])
-             + np.einsum("q,qn,ql->nl", wq * EIy, c2[:, 2], c2[:, 2])
-             + np.einsum("q,qn,ql->nl", wq * GJ, c1[:, 3], c1[:, 3]))
+        K = (np.einsum("q,qn,ql->nl", wq * EA, c1[:, 0], c1[:, 0], optimize=True)
+             + np.einsum("q,qn,ql->nl", wq * EIz, c2[:, 1], c2[:, 1], optimize=True)
+             + np.einsum("q,qn,ql->nl", wq * EIy, c2[:, 2], c2[:, 2], optimize=True)
+             + np.einsum("q,qn,ql->nl", wq * GJ, c1[:, 3], c1[:, 3], optimize=True))
         # the nonlinear strain's coupling needs axial freedom: without axial modes the quartic
         # term alone would lock the beam (it cannot foreshorten), so it is dropped there
         nonlinear = b.strain == "nonlinear" and b.axial > 0
@@ -429,6 +611,11 @@ class Plate:
         strain: ``"nonlinear"`` (default; von Karman) or ``"linear"``.
         damping_ratio / rayleigh, points, quadrature: as for :class:`Beam` (points are
             ``(x, y)`` or ``(x, y, z)`` on the mid-plane; quadrature: Gauss points per side).
+
+    Every mode has stiffness (``E, h > 0`` and ``-1 < nu < 1/2`` make both the bending and the
+    membrane energy positive definite on the products, rigid ones left out), so no zero-stiffness
+    check is needed. As for :class:`Beam`, :meth:`discretize` warns (:class:`PhysicsWarning`)
+    past 24 functions in a direction or 64 modes in all (``modes_x * modes_y`` products grow fast).
     """
 
     name: str
@@ -485,22 +672,33 @@ class Plate:
                     if not (free and (i, j) in rigid)]
         return out
 
-    def _functions(self, field, x, y, ox, oy):
-        """``X`` [Q, nx] and ``Y`` [Q, ny] of a field (``"w"`` or in-plane), derivatives ``ox, oy``."""
+    def _functions(self, field, x, y, ox, oy, cache):
+        """``X`` [Q, nx] and ``Y`` [Q, ny] of a field (``"w"`` or in-plane), derivatives ``ox, oy``.
+
+        ``cache`` (a dict, one per set of points ``(x, y)``) keeps each table of functions, so that
+        every family and derivative order is evaluated once: a table of beam functions costs one
+        eigenvalue search, the cost of discretising a plate. The transverse and in-plane fields
+        share their free-free tables (the first ``k`` functions of ``n`` are the family of ``k``)."""
         x, y = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float)) + self.b / 2
         nx, ny = (self.modes_x, self.modes_y) if field == "w" else (self.membrane_x, self.membrane_y)
         if self.boundary == "free":
-            X = _free_free_with_rigid(nx, self.a, x, ox)
+            kx, fx = "free", lambda: _free_free_with_rigid(max(self.modes_x, self.membrane_x), self.a, x, ox)
         elif field == "w":
-            X = bending_shapes("clamped-free", nx, self.a, x, ox) if nx else np.zeros((x.size, 0))
+            kx, fx = "clamped", lambda: (bending_shapes("clamped-free", nx, self.a, x, ox) if nx
+                                         else np.zeros((x.size, 0)))
         else:
-            X = _stretch_and_fixed_free(nx, self.a, x, ox)
-        return X, _free_free_with_rigid(ny, self.b, y, oy)
+            kx, fx = "stretch", lambda: _stretch_and_fixed_free(nx, self.a, x, ox)
+        if ("x", kx, ox) not in cache:
+            cache["x", kx, ox] = fx()
+        if ("y", oy) not in cache:
+            cache["y", oy] = _free_free_with_rigid(max(self.modes_y, self.membrane_y), self.b, y, oy)
+        return cache["x", kx, ox][:, :nx], cache["y", oy][:, :ny]
 
-    def _field(self, x, y, ox, oy):
+    def _field(self, x, y, ox, oy, cache=None):
         """``d^(ox+oy)/dx^ox dy^oy`` of ``(u, v, w)`` for every mode at points ``(x, y)``:
-        ``[Q, 3, n]``."""
-        funcs = {f: self._functions(f, x, y, ox, oy) for f in ("u", "v", "w")}
+        ``[Q, 3, n]`` (``cache``: see :meth:`_functions`)."""
+        cache = {} if cache is None else cache
+        funcs = {f: self._functions(f, x, y, ox, oy, cache) for f in ("u", "v", "w")}
         out = np.zeros((np.size(x), 3, len(self._products())))
         for k, (f, i, j) in enumerate(self._products()):
             X, Y = funcs[f]
@@ -508,42 +706,68 @@ class Plate:
         return out
 
     def shape_at(self, r):
-        x, y = float(r[0]), float(r[1])
-        Phi = self._field(x, y, 0, 0)[0]
-        dx, dy = self._field(x, y, 1, 0)[0], self._field(x, y, 0, 1)[0]
+        x, y, cache = float(r[0]), float(r[1]), {}
+        Phi = self._field(x, y, 0, 0, cache)[0]
+        dx, dy = self._field(x, y, 1, 0, cache)[0], self._field(x, y, 0, 1, cache)[0]
         Psi = np.stack([dy[2], -dx[2], 0.5 * (dx[1] - dy[0])])
         return Phi, Psi
 
     def strain_shapes(self, xy):
         """At mid-plane point ``(x, y)``: first derivatives ``u_x, u_y, v_x, v_y, w_x, w_y`` and
         second ``w_xx, w_yy, w_xy`` of every mode (``[n]`` each)."""
-        x, y = float(xy[0]), float(xy[1])
-        dx, dy = self._field(x, y, 1, 0)[0], self._field(x, y, 0, 1)[0]
+        x, y, cache = float(xy[0]), float(xy[1]), {}
+        dx, dy = self._field(x, y, 1, 0, cache)[0], self._field(x, y, 0, 1, cache)[0]
         return {"u_x": dx[0], "u_y": dy[0], "v_x": dx[1], "v_y": dy[1], "w_x": dx[2], "w_y": dy[2],
-                "w_xx": self._field(x, y, 2, 0)[0, 2], "w_yy": self._field(x, y, 0, 2)[0, 2],
-                "w_xy": self._field(x, y, 1, 1)[0, 2]}
+                "w_xx": self._field(x, y, 2, 0, cache)[0, 2], "w_yy": self._field(x, y, 0, 2, cache)[0, 2],
+                "w_xy": self._field(x, y, 1, 1, cache)[0, 2]}
+
+    def _grid(self):
+        """Gauss points of the mid-plane (``nq x nq``, raveled) ``x, y`` and weights ``w``."""
+        nq = self.quadrature or max(16, 2 * max(self.modes_x, self.modes_y, self.membrane_x, self.membrane_y) + 10)
+        g, wg = np.polynomial.legendre.leggauss(int(nq))
+        xq, wx = 0.5 * self.a * (g + 1), 0.5 * self.a * wg
+        yq, wy = 0.5 * self.b * g, 0.5 * self.b * wg
+        X, Y = np.meshgrid(xq, yq, indexing="ij")
+        return X.ravel(), Y.ravel(), np.outer(wx, wy).ravel()
+
+    def mass_properties(self):
+        """Mass, centre of mass (body frame) and inertia about it of the undeformed plate: those
+        of the mass points of :meth:`discretize`, without computing any mode."""
+        p = self.validated()
+        x, y, w = p._grid()
+        return _rigid_properties(np.stack([x, y, 0 * x], -1), p.rho * p.h * w)
+
+    def _shape_counts(self):
+        """Number of functions per direction and field, ``{"modes_x": n, ...}`` (those with
+        functions), and ``"modes"``: the number of modal coordinates (products)."""
+        out = {f: getattr(self, f) for f in ("modes_x", "modes_y", "membrane_x", "membrane_y") if getattr(self, f)}
+        return {**out, "modes": len(self._products())}
+
+    def _discretize_seconds(self):
+        """Estimated seconds of :meth:`discretize` and of one :meth:`shape_at` by the measured
+        cost model (``_TABLE_SECONDS``): three (two) derivative orders of the ``x`` beam functions
+        (clamped-free, or free-free less the two rigid ones) and of the ``y`` ones (free-free)."""
+        nx = max(self.modes_x, self.membrane_x) - 2 if self.boundary == "free" else self.modes_x
+        ny = max(self.modes_y, self.membrane_y) - 2
+        return _table_seconds(3 * [nx, ny]), _table_seconds(2 * [nx, ny])
 
     def discretize(self) -> FlexData:
         p = self.validated()
         modes = p._products()
         n = len(modes)
-        nq = p.quadrature or max(16, 2 * max(p.modes_x, p.modes_y, p.membrane_x, p.membrane_y) + 10)
-        g, wg = np.polynomial.legendre.leggauss(int(nq))
-        xq, wx = 0.5 * p.a * (g + 1), 0.5 * p.a * wg
-        yq, wy = 0.5 * p.b * g, 0.5 * p.b * wg
-        X, Y = np.meshgrid(xq, yq, indexing="ij")
-        x, y = X.ravel(), Y.ravel()
-        w = np.outer(wx, wy).ravel()
-        F0, Fx, Fy = p._field(x, y, 0, 0), p._field(x, y, 1, 0), p._field(x, y, 0, 1)
-        Wxx, Wyy, Wxy = p._field(x, y, 2, 0)[:, 2], p._field(x, y, 0, 2)[:, 2], p._field(x, y, 1, 1)[:, 2]
+        _warn_many_shapes(p)
+        x, y, w = p._grid()
+        c = {}  # one table per family and derivative order (see _functions)
+        F0, Fx, Fy = p._field(x, y, 0, 0, c), p._field(x, y, 1, 0, c), p._field(x, y, 0, 1, c)
+        Wxx, Wyy, Wxy = p._field(x, y, 2, 0, c)[:, 2], p._field(x, y, 0, 2, c)[:, 2], p._field(x, y, 1, 1, c)[:, 2]
         Dm = p.E * p.h**3 / (12 * (1 - p.nu**2))
-        quad = lambda a_, b_: np.einsum("q,qn,ql->nl", w, a_, b_)  # noqa: E731
+        quad = lambda a_, b_: np.einsum("q,qn,ql->nl", w, a_, b_, optimize=True)  # noqa: E731
         K = Dm * (quad(Wxx, Wxx) + quad(Wyy, Wyy) + p.nu * (quad(Wxx, Wyy) + quad(Wyy, Wxx))
                   + 2 * (1 - p.nu) * quad(Wxy, Wxy))
         # membrane: linear strains (u_x, v_y, u_y + v_x), slopes (w_x, w_y), stiffness A_m
         lin = np.stack([Fx[:, 0], Fy[:, 1], Fy[:, 0] + Fx[:, 1]], 1)
         Am = p.E * p.h / (1 - p.nu**2) * np.array([[1, p.nu, 0], [p.nu, 1, 0], [0, 0, (1 - p.nu) / 2]])
-        K = K + np.einsum("q,qcn,cd,qdl->nl", w, lin, Am, lin)
+        K = K + np.einsum("q,qcn,cd,qdl->nl", w, lin, Am, lin, optimize=True)
         has_membrane = any(f != "w" for f, _, _ in modes)
         names = tuple(f"{f}{i + 1}_{j + 1}" for f, i, j in modes)
         nqs = x.size if has_membrane else 0
@@ -577,6 +801,10 @@ class ModalBody:
         mode_names: names of the modal coordinates (default ``mode1, mode2, ...``).
         damping_ratio / rayleigh: as for :class:`Beam`.
         points: named points; each must coincide with a sample point.
+
+    Modes of zero stiffness are accepted: they may be rigid-body modes of the exported model
+    (then the body's joint must not free the same motion, or the mass matrix is singular; that
+    combination is not checked).
     """
 
     name: str
@@ -604,7 +832,7 @@ class ModalBody:
             raise SceneError(f"{where}: field 'shapes' must have shape [{Q}, 3, n], got {Phi.shape}")
         n = Phi.shape[2]
         K = finite_array(self.stiffness, (n, n), f"{where}: field 'stiffness'")
-        if not np.allclose(K, K.T, atol=1e-10 * max(1.0, np.abs(K).max())):
+        if not np.allclose(K, K.T, atol=1e-10 * max(1.0, np.abs(K).max(initial=0.0))):
             raise SceneError(f"{where}: field 'stiffness' is not symmetric")
         if n and np.linalg.eigvalsh(0.5 * (K + K.T))[0] < -1e-9 * max(1.0, np.abs(K).max()):
             raise SceneError(f"{where}: field 'stiffness' is not positive semi-definite")
@@ -631,6 +859,12 @@ class ModalBody:
             raise SceneError(f"body '{self.name}': {what} at {list(p)} is not one of the sample points "
                              "(the modes are only known there)")
         return i
+
+    def mass_properties(self):
+        """Mass, centre of mass (body frame) and inertia about it of the undeformed body (its
+        sample points)."""
+        b = self.validated()
+        return _rigid_properties(b.positions, b.masses)
 
     def shape_at(self, r):
         i = self._sample(np.asarray(r, float), "a joint or point")

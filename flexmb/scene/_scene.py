@@ -68,6 +68,11 @@ class Body:
             pts[pname] = finite_array(p, (3,), f"{where}: point '{pname}'")
         return dataclasses.replace(self, mass=m, com=com, inertia=0.5 * (J + J.T), points=pts)
 
+    def mass_properties(self):
+        """Mass, centre of mass (body frame) and inertia about it (as for the flexible bodies)."""
+        b = self.validated()
+        return b.mass, b.com, b.inertia
+
 
 
 # --------------------------------------------------------------------------------------------
@@ -113,7 +118,19 @@ class Scene:
     cuts: Sequence[Cut] = ()
 
     def validated(self) -> "Scene":
-        """Check everything and return a normalised copy; raise :class:`SceneError` otherwise."""
+        """Check everything and return a normalised copy; raise :class:`SceneError` otherwise.
+
+        Besides the fields, names and tree structure this refuses a joint whose free (neither
+        locked nor prescribed) coordinates can move the bodies it carries without moving any
+        mass: at the rest configuration (all joint coordinates zero) the inertia of the body and
+        everything below it (masses, inertias and parallel-axis terms about the joint point;
+        flexible bodies with the mass and rigid inertia of their undeformed mass points) must be
+        positive definite in the joint's free directions, or the mass matrix is singular and the
+        accelerations NaN. "Zero" is relative: the smallest eigenvalue of that inertia, scaled by
+        the subtree's own mass and largest moment of inertia about the joint, at most 1e-12.
+        A light body is no error (a massless-looking cross between two revolutes is fine as long
+        as the body it carries has inertia); a body that is a line or a point to twelve digits,
+        free to turn about that line or point, is."""
         for field, items, cls, what in (("joints", self.joints, Joint, "Joint"),
                                         ("bodies", self.bodies, (Body,) + FLEXIBLE_TYPES,
                                          "Body (or a flexible Beam, Tether or ModalBody)")):
@@ -192,6 +209,7 @@ class Scene:
                         f"duplicate point name '{p}' (bodies '{pnames[p]}' and '{b.name}')"
                     )
                 pnames[p] = b.name
+        _check_free_inertia(bodies, parent_of)
         g = self.gravity
         if isinstance(g, UniformGravity):
             g = UniformGravity(finite_array(g.g, (3,), "gravity: field 'g'"))
@@ -203,3 +221,93 @@ class Scene:
         elif not isinstance(g, NoGravity):
             raise SceneError(f"gravity: unknown model {g!r}")
         return Scene(bodies, joints, g, tuple(cuts))
+
+
+#: A joint's free directions need the subtree's inertia there above this fraction of its scale.
+FREE_INERTIA_RTOL = 1e-12
+
+
+def _check_free_inertia(bodies, parent_of):
+    """Refuse a joint whose free coordinates meet no inertia (see :meth:`Scene.validated`)."""
+    children = {b.name: [] for b in bodies}
+    for b in bodies:
+        if parent_of[b.name].parent is not None:
+            children[parent_of[b.name].parent].append(b.name)
+    order = [b.name for b in bodies if parent_of[b.name].parent is None]
+    for name in order:  # breadth first: parents before children
+        order.extend(children[name])
+    by_name = {b.name: b for b in bodies}
+    R, p, mass, first, second = {}, {}, {}, {}, {}
+    for name in order:  # rest pose (inertial frame) and the body's own mass moments there
+        j = parent_of[name]
+        Rp, pp = (np.eye(3), np.zeros(3)) if j.parent is None else (R[j.parent], p[j.parent])
+        R[name], p[name] = Rp @ j.orientation, pp + Rp @ j.position
+        b = by_name[name]  # validated: a rigid body's fields are its mass properties
+        m, c, Ic = (b.mass, b.com, b.inertia) if isinstance(b, Body) else b.mass_properties()
+        c = p[name] + R[name] @ c
+        Ec = 0.5 * np.trace(Ic) * np.eye(3) - Ic  # sum m d d^T about the centre of mass
+        mass[name], first[name], second[name] = m, m * c, R[name] @ Ec @ R[name].T + m * np.outer(c, c)
+    for name in reversed(order):  # subtree sums, children into parents
+        par = parent_of[name].parent
+        if par is not None:
+            mass[par] += mass[name]
+            first[par] = first[par] + first[name]
+            second[par] = second[par] + second[name]
+    for name in order:
+        j = parent_of[name]
+        presc = set(j.prescribed)
+        axes = [np.asarray(j.trans_axes, float), np.asarray(j.rot_axes, float)]
+        cols, labels, rot = [], [], []
+        for k in range(6):
+            if j.free[k] and j.names[k] not in presc:
+                v = np.zeros(6)
+                v[3 * (k // 3):3 * (k // 3) + 3] = R[name] @ axes[k // 3][:, k % 3]
+                cols.append(v)
+                labels.append(j.names[k])
+                rot.append(k >= 3)
+        if not cols:
+            continue
+        # spatial inertia of the subtree about the joint point: kinetic energy 1/2 V^T M6 V of
+        # V = (velocity of the joint point, angular velocity), inertial-frame axes
+        m, x0 = mass[name], p[name]
+        h = first[name] - m * x0
+        E = second[name] - np.outer(first[name], x0) - np.outer(x0, first[name]) + m * np.outer(x0, x0)
+        Ip = np.trace(E) * np.eye(3) - E
+        M6 = np.zeros((6, 6))
+        M6[:3, :3], M6[3:, 3:] = m * np.eye(3), Ip
+        M6[3:, :3] = [[0.0, -h[2], h[1]], [h[2], 0.0, -h[0]], [-h[1], h[0], 0.0]]  # [h]x
+        M6[:3, 3:] = -M6[3:, :3]
+        S = np.stack(cols, 1)
+        i_max = np.linalg.eigvalsh(0.5 * (Ip + Ip.T))[-1]
+        scale = np.sqrt(np.where(rot, i_max if i_max > 0 else 1.0, m))
+        lam, vec = np.linalg.eigh((S.T @ M6 @ S) / np.outer(scale, scale))
+        if lam[0] > FREE_INERTIA_RTOL:
+            continue
+        rate = vec[:, 0] / scale
+        rate = rate / np.abs(rate).max()
+        omega, vel = R[name].T @ (S[3:] @ rate), R[name].T @ (S[:3] @ rate)  # joint frame
+        share = np.sum(vec[np.array(rot), 0] ** 2)
+        fmt = lambda a: "[" + ", ".join(f"{v:.3g}" for v in a / np.linalg.norm(a)) + "]"  # noqa: E731
+        if share > 1 - 1e-9:
+            motion = f"rotation about the axis {fmt(omega)}"
+        elif share < 1e-9:
+            motion = f"translation along {fmt(vel)}"
+        else:
+            motion = f"translation along {fmt(vel)} combined with rotation about {fmt(omega)}"
+        moving = [(c, r) for c, r in zip(labels, rate) if abs(r) > 1e-9]
+        coords = ", ".join([f"{c}: {r:.3g}" for c, r in moving if c != "rotation"]
+                           + (["rotation"] if any(c == "rotation" for c, _ in moving) else []))
+        below = [name]
+        for c in below:
+            below.extend(children[c])
+        below = below[1:]
+        bodies_txt = (f"body '{name}' (which carries no other body)" if not below else
+                      f"body '{name}' and the {'body' if len(below) == 1 else f'{len(below)} bodies'} it "
+                      "carries (" + ", ".join(f"'{c}'" for c in below[:5]) + (", ..." if len(below) > 5 else "") + ")")
+        raise SceneError(
+            f"joint '{j.name}': {bodies_txt} {'have' if below else 'has'} no inertia "
+            f"resisting {motion} (joint frame), a motion the joint leaves free (rates of its coordinates "
+            f"{{{coords}}}): at the rest configuration the smallest eigenvalue of the inertia in the "
+            f"joint's free directions is {max(lam[0], 0.0):.2g} relative to its scale, so the mass matrix is "
+            "singular and the accelerations would be NaN. Give the bodies inertia in that direction (a "
+            "beam's Iy and Iz, a ModalBody's mass points off the axis), or lock or prescribe the coordinate")
