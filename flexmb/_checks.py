@@ -1,8 +1,9 @@
 """Run-time checks of the dynamics: which input or result went non-finite, by name.
 
-One evaluation of the forward dynamics computes, next to its result, a **check code**: 0 when
-all is well, else ``1 + i`` for the first of these flags that is set (:func:`check_table` names
-each):
+One evaluation of the forward dynamics computes, next to its result, whether anything is NaN,
+inf or singular (:func:`any_bad`: one sum, a few comparisons), and only then the **check
+code**: ``1 + i`` for the first of these flags that is set (:func:`check_code`;
+:func:`check_table` names each):
 
 1. an entry of ``state.q`` or ``state.u`` is NaN or inf (joint and coordinate named);
 2. a quaternion's norm is off 1 by more than :data:`flexmb.model.QUAT_NORM_TOL`;
@@ -14,10 +15,10 @@ each):
    non-physical parameter or a singular mass matrix: :func:`flexmb.check_model` names the
    parameter).
 
-The code is one more output of the kernel (cheap: a few comparisons and one ``argmax``). A
-call from Python reads it and raises (:func:`raise_for_code`: a :class:`SceneError` for a bad
-input, a :class:`flexmb.SimulationError` for a singular result, the time in the message);
-inside ``jit``/``vmap``/``grad`` it becomes ``equinox.branched_error_if`` (:func:`error_if_code`),
+A call from Python reads the flag and, if set, computes the code and raises
+(:func:`raise_for_code`: a :class:`SceneError` for a bad input, a
+:class:`flexmb.SimulationError` for a singular result, the time in the message); inside
+``jit``/``vmap``/``grad`` it becomes ``equinox.branched_error_if`` (:func:`error_if_bad`),
 whose message names the input but cannot carry the time. :class:`runtime_checks` turns the
 checks off (``with flexmb.runtime_checks(False): ...``).
 """
@@ -28,10 +29,12 @@ import functools
 import inspect
 
 import equinox as eqx
+import equinox.internal as eqxi
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .core import joint_coordinates
 from .model import QUAT_NORM_TOL, Loads, Model, State, check_model
 from .perf import is_traced
 from .scene import SceneError
@@ -159,8 +162,10 @@ def input_flags(model: Model, state: State, t, loads: Loads | None, coords, gimb
 
 
 def result_flags(udot, multipliers):
-    """The result flags: each acceleration, then the reactions (multipliers) as one."""
-    return jnp.concatenate([~jnp.isfinite(udot), jnp.reshape(_not_finite_rows(jnp.ravel(multipliers)), (1,))])
+    """The result flags: each acceleration, then the reactions (multipliers) as one (``None``:
+    not checked, see :func:`any_bad`)."""
+    lam = jnp.zeros(1, bool) if multipliers is None else jnp.reshape(_not_finite_rows(jnp.ravel(multipliers)), (1,))
+    return jnp.concatenate([~jnp.isfinite(udot), lam])
 
 
 def first_code(*flags):
@@ -169,10 +174,49 @@ def first_code(*flags):
     return jnp.where(jnp.any(f), jnp.argmax(f) + 1, 0).astype(jnp.int32)
 
 
-def error_if_code(x, code, table: CheckTable, where: str):
-    """``x``, raising at run time (``equinox.branched_error_if``) if ``code`` is not 0."""
+def result_multipliers(model: Model, multipliers):
+    """The multipliers the result check reads: only where no coordinate is free (a singular
+    mass matrix shows in ``udot``, and a batch that uses only ``udot`` then never computes
+    the multipliers for the check)."""
+    return None if model.topo.state.nv else multipliers
+
+
+def any_bad(model: Model, state: State, t, loads: Loads | None, coords, udot, multipliers, gimbal_tol):
+    """Whether any check of :func:`check_table` fails, cheaply: NaN and inf propagate through
+    one sum of every input and result (the flags and their order are only worked out when
+    this is set, :func:`check_code`); ``multipliers``: :func:`result_multipliers`."""
+    st = model.topo.state
+    parts = [state.q, state.u, jnp.asarray(t), udot] + ([] if multipliers is None else [multipliers])
+    if loads is not None:
+        parts += [x for x in (loads.effort, loads.point_force, loads.body_torque) if x is not None]
+    if st.prescribed:
+        parts += [coords.q, coords.qd, coords.qdd_prescribed]
+    total = sum(jnp.sum(x) for x in parts)
+    bad = ~jnp.isfinite(total)
+    if len(st.quat_q):
+        bad |= ~jnp.all(jnp.abs(jnp.linalg.norm(state.q[st.quat_q], axis=-1) - 1) <= QUAT_NORM_TOL)
+    if st.euler_joints:
+        bad |= jnp.any(jnp.abs(jnp.cos(coords.q[np.array([p[0] for p in st.euler_joints]), 4])) < gimbal_tol)
+    return bad
+
+
+def check_code(model: Model, state: State, t, loads: Loads | None, udot, multipliers, gimbal_tol):
+    """The check code (:func:`check_table`): 0, or ``1 +`` the first failing check."""
+    coords = joint_coordinates(model, state, t)
+    return first_code(input_flags(model, state, t, loads, coords, gimbal_tol), result_flags(udot, multipliers))
+
+
+def error_if_bad(x, bad, operands, table: CheckTable, where: str):
+    """``x``, raising at run time (``equinox.branched_error_if``) with the message of the
+    check code of ``operands`` (the arguments of :func:`check_code`) if ``bad`` is set. The
+    code is only computed when some ``bad`` of a batch is set, and the error is threaded
+    through one scalar added to ``x``'s leaves (not through ``x``: a batch's outputs would be
+    copied through the conditional)."""
+    code = jax.lax.cond(eqxi.unvmap_any(bad), lambda ops: check_code(*ops),
+                        lambda ops: jnp.zeros(jnp.shape(bad), jnp.int32), operands)
     msgs = tuple(f"{where}: {m}" for m in table.messages)
-    return eqx.branched_error_if(x, code != 0, code, msgs)
+    token = eqx.branched_error_if(jnp.zeros((), jnp.int32), code != 0, code, msgs)
+    return jax.tree.map(lambda a: a + token.astype(a.dtype) if eqx.is_inexact_array(a) else a, x)
 
 
 def raise_for_code(code: int, table: CheckTable, where: str, model: Model, t) -> None:

@@ -34,7 +34,9 @@ from .core import (
     free_part, joint_coordinates, kinematics, linear_sweep, reactions, tree_solve, with_free,
 )
 from .model import NDOF, Loads, Model, State
-from ._checks import check_table, checked, error_if_code, first_code, input_flags, raise_for_code, result_flags, runtime_checks
+from ._checks import (
+    any_bad, check_code, check_table, checked, error_if_bad, raise_for_code, result_multipliers, runtime_checks,
+)
 from .perf import chunk_size, chunked, is_traced, single_kernel
 from .scene import SceneError
 
@@ -151,24 +153,31 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
     model.check_state(state, values=False)
     loads = model.loads(loads, state.u.dtype)
     checks = runtime_checks.enabled()
-    if is_traced(state, t, loads):  # inside the caller's trace: a model it closes over stays constant
-        d, code = _forward_dynamics(model, state, t, loads, gimbal_tol, checks)
-        return error_if_code(d, code, check_table(model, loads), "forward_dynamics") if checks else d
-    t = jnp.asarray(t, state.u.dtype)  # a traced time: a new value never recompiles
-    d, code = _forward_dynamics_jit(model, state, t, loads, gimbal_tol, checks)
-    if checks and is_traced(code):  # concrete inputs inside an outer trace (jax.eval_shape)
-        return error_if_code(d, code, check_table(model, loads), "forward_dynamics")
-    if checks:
+    traced = is_traced(state, t, loads)  # inside the caller's trace: a model it closes over stays constant
+    if not traced:
+        t = jnp.asarray(t, state.u.dtype)  # a traced time: a new value never recompiles
+    d, bad = (_forward_dynamics if traced else _forward_dynamics_jit)(model, state, t, loads, gimbal_tol, checks)
+    if not checks:
+        return d
+    if traced or is_traced(bad):  # (concrete inputs inside an outer trace: jax.eval_shape)
+        ops = (model, state, t, loads, d.udot, result_multipliers(model, d.multipliers), gimbal_tol)
+        return error_if_bad(d, bad, ops, check_table(model, loads), "forward_dynamics")
+    if bool(bad):
+        code = _check_code_jit(model, state, t, loads, d.udot, result_multipliers(model, d.multipliers), gimbal_tol)
         raise_for_code(int(code), check_table(model, loads), "forward_dynamics", model, t)
     return d
 
 
-def dynamics_with_code(model: Model, state: State, t, loads: Loads | None, gimbal_tol: float = 1e-6,
-                       checks: bool = True):
-    """``(Dynamics, check code)`` of a state inside traced code, no error raised (for
+@eqx.filter_jit
+def _check_code_jit(model, state, t, loads, udot, multipliers, gimbal_tol):
+    return check_code(model, state, t, loads, udot, multipliers, gimbal_tol)
+
+
+def forward_dynamics_unchecked(model: Model, state: State, t, loads: Loads | None) -> Dynamics:
+    """:func:`forward_dynamics` inside traced code with the run-time checks off (for
     :func:`flexmb.simulate`, which reports failures itself); ``loads`` as arrays
     (:meth:`Model.loads`)."""
-    return _forward_dynamics(model, state, t, loads, gimbal_tol, checks)
+    return _forward_dynamics(model, state, t, loads, 1e-6, False)[0]
 
 
 def _one_kernel(model, *args) -> bool:
@@ -178,8 +187,8 @@ def _one_kernel(model, *args) -> bool:
 
 @single_kernel(when=_one_kernel)
 def _forward_dynamics(model: Model, state: State, t, loads, gimbal_tol, checks=True):
-    """The forward dynamics and their check code (:mod:`flexmb._checks`; 0 with ``checks``
-    off)."""
+    """The forward dynamics and whether a run-time check fails (:func:`flexmb._checks.any_bad`;
+    False with ``checks`` off)."""
     topo = model.topo
     coords = joint_coordinates(model, state, t)
     dtype = coords.q.dtype
@@ -197,9 +206,8 @@ def _forward_dynamics(model: Model, state: State, t, loads, gimbal_tol, checks=T
     sb = topo.names.slot_of_body
     d = Dynamics(udot, qdd[sb], lam[sb], f, tau, eff, cut_f, cut_t)
     if not checks:
-        return d, jnp.zeros((), jnp.int32)
-    code = first_code(input_flags(model, state, t, loads, coords, gimbal_tol), result_flags(udot, lam))
-    return d, code
+        return d, jnp.zeros((), bool)
+    return d, any_bad(model, state, t, loads, coords, udot, result_multipliers(model, lam), gimbal_tol)
 
 
 _forward_dynamics_jit = eqx.filter_jit(_forward_dynamics)

@@ -49,7 +49,7 @@ import numpy as np
 
 from ._checks import SimulationError, check_table, first_code, input_flags, runtime_checks
 from ._constraints import project
-from ._dynamics import dynamics_with_code, forward_dynamics
+from ._dynamics import forward_dynamics, forward_dynamics_unchecked
 from ._outputs import beam_strain, energy
 from .core import (
     body_velocities, joint_coordinates, kinematics, loop_residual_from_poses, point_kinematics,
@@ -263,7 +263,7 @@ def vector_field(model: Model, controls: Controls | None = None, audit: bool = T
         q, u = y[0], y[1]
         s = State(q, u)
         loads = _controls_loads(model, controls, t, s, args, u.dtype)
-        d, _ = dynamics_with_code(model, s, t, loads, checks=False)
+        d = forward_dynamics_unchecked(model, s, t, loads)
         coords = joint_coordinates(model, s, t)
         udot = d.udot
         for slot, joint in model.topo.state.euler_joints if gimbal else ():
@@ -290,7 +290,7 @@ def _outputs(model: Model, ts, q, u, controls, args):
     def one(t, q, u):
         s = State(q, u)
         loads = _controls_loads(model, controls, t, s, args, u.dtype)
-        d, _ = dynamics_with_code(model, s, t, loads, checks=False)
+        d = forward_dynamics_unchecked(model, s, t, loads)
         e = energy(model, s, t)
         kin = kinematics(model, s, t)
         pp, pv = point_kinematics(model, kin)
