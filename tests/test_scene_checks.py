@@ -71,8 +71,8 @@ def test_many_beam_shapes_warn_with_counts_time_and_costs():
     msg = _warning_of(fm.Beam("blade", 1.0, bending_y=200, axial=2))
     assert msg.startswith("body 'blade': bending_y=200, axial=2 (202 modal coordinates)")
     assert "more than 24 shapes in bending_y" in msg
-    seconds = float(msg.split("Discretising it takes about ")[1].split(" s")[0])
-    assert 1 < seconds < 100
+    # the beam functions are cached: 200 shapes discretise in about 0.3 s, not worth a number
+    assert "Discretising it is quick (under a second" in msg and "takes about" not in msg
     assert "compile and run time of every simulation" in msg
     assert "stiffest frequency an explicit solver must resolve" in msg
     assert "shape 200 of bending_y vibrates about 1.1e+05 times faster than the first" in msg
@@ -85,6 +85,12 @@ def test_many_plate_functions_or_products_warn():
     # every direction within the limit, but more than 64 products
     msg = _warning_of(fm.Plate("panel2", 1.0, 1.0, 0.01, modes_x=9, modes_y=8))
     assert "(72 modal coordinates)" in msg and "more than 64 modal coordinates" in msg
+    # only past several hundred modes does discretising take seconds (1200 modes: about 3 s)
+    msg = _warning_of(fm.Plate("panel3", 1.0, 1.0, 0.01, modes_x=20, modes_y=20, membrane_x=20, membrane_y=20))
+    assert msg.startswith("body 'panel3': modes_x=20, modes_y=20, membrane_x=20, membrane_y=20 (1200 modal coordinates)")
+    seconds = float(msg.split("Discretising it takes about ")[1].split(" s")[0])
+    assert 1 < seconds < 10
+    assert "compile and run time of every simulation" in msg
 
 
 def test_many_shapes_warning_points_at_the_callers_line():

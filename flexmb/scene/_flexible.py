@@ -158,25 +158,31 @@ MANY_SHAPES = 24
 #: O(n^3) solve, which already shows at 32 modes: docs/performance.md, "Cost of flexibility").
 MANY_MODES = 64
 
-# Cost model of ``discretize`` (for the warning). Nearly all of a beam's or plate's
-# discretisation is the search for the eigenvalues of the beam functions, which
-# _shapes.bending_shapes repeats on every call (a Python loop over a grid of 0.01 in beta L up
-# to past the n-th root, then 80 bisections per root): one table of n bending (or free-free)
-# functions costs about a + b n seconds; a beam evaluates three (derivative orders 0, 1, 2; both
-# bending families share them), a plate three per direction, and each shape_at (a point or child
-# joint on the body, in compile_scene) two (a plate's: four). Measured with time.process_time
-# (one BLAS thread, least of 3) on a 2-core AMD EPYC (family 25 model 1, KVM guest; `lscpu`),
-# Python 3.11, NumPy 2: a beam with bending_y = n took 0.55, 0.92, 1.65, 3.19, 6.11, 20.7 s for
-# n = 4, 8, 16, 32, 64, 200 (the same with both bending families and axial and torsion shapes;
-# before the tables were shared: 0.57, 0.92, 1.72, 3.33, 6.61 s, and twice that with two bending
-# families); a cantilever plate of 8 x 8 functions 1.66 s. Hence, per table,
-_TABLE_SECONDS = (0.06, 0.033)
+# Cost model of ``discretize`` (for the warning). The beam functions are cheap since
+# _shapes caches their eigenvalues and coefficients per (boundary, n, L) (a vectorised grid
+# search and bisection; before, every table repeated a Python loop over the grid and cost
+# 0.06 + 0.033 n s, 6.5 s for a beam with bending_y = 64): what remains grows with the mode count
+# n, the mass points Q and the Gauss points G of the rule (beam: G = quadrature, Q = 4 G; plate:
+# G per side, Q = G^2), as a + b f + c n + d Q n^2 + e G^3 seconds, f the beam functions
+# evaluated (beam: max(bending_y, bending_z), none for a tether; plate: those of x and y).
+# The Q n^2 term is Phi and the einsums of stiffness and mass matrix, the G^3 one the eigenvalue
+# solve inside np.polynomial.legendre.leggauss (done by validation and again by discretize).
+# Fitted to 45 beams and plates (n = 1 to 768; within a third wherever it exceeds 1 s, a factor
+# 2 below 0.1 s), measured with time.process_time (one BLAS thread, least of 3, cold cache) on a
+# 2-core AMD EPYC (family 25 model 1, KVM guest; `lscpu`), Python 3.11, NumPy 2.4: a beam with
+# bending_y = 8, 32, 64, 128, 200 took 0.014, 0.030, 0.065, 0.16, 0.30 s (0.97, 3.3, 6.5, 13.5,
+# 19.2 s before), with 4 families of 64 shapes (256 modes) 0.39 s (6.5 s), of 128 (512) 2.9 s;
+# cantilever plates of 4 x 4 and 8 x 8 functions 0.019 and 0.031 s (0.93, 1.67 s), 8 x 8 with
+# 8 x 8 membrane functions 0.061 s (1.71 s), 20 x 20 with 20 x 20 (1200 modes) 3.1 s. So at the
+# warning's thresholds discretising is negligible (0.03 s at 25 bending shapes, 0.03 s at 64
+# plate modes); it takes seconds only past about 350 modes on a beam, 800 on a plate.
+_COST_SECONDS = (2.1e-3, 7.1e-4, 2.1e-4, 7.1e-10, 1.3e-10)
 
 
-def _table_seconds(tables):
-    """Estimated seconds to evaluate tables of ``n`` beam functions each (``n <= 0``: none)."""
-    a, b = _TABLE_SECONDS
-    return sum(a + b * n for n in tables if n > 0)
+def _cost_seconds(functions, modes, mass_points, gauss_points):
+    """Estimated seconds of ``discretize`` by the cost model ``_COST_SECONDS``."""
+    a, b, c, d, e = _COST_SECONDS
+    return a + b * functions + c * modes + d * mass_points * modes ** 2 + e * gauss_points ** 3
 
 
 _PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.sep
@@ -219,18 +225,20 @@ def _warn_many_shapes(body):
     why = (f"more than {MANY_SHAPES} shapes in " + ", ".join(over) if over else
            f"more than {MANY_MODES} modal coordinates")
     ratios = [(r, f, k) for f, k in counts.items() if (r := _frequency_ratio(body, f, k)) is not None]
-    t_body, t_point = body._discretize_seconds()
+    seconds = body._discretize_seconds()
+    took = ("Discretising it is quick (under a second by a cost model measured on a 2-core AMD EPYC)"
+            if seconds < 1 else
+            f"Discretising it takes about {seconds:.{1 if seconds < 10 else 0}f} s (a cost model measured "
+            "on a 2-core AMD EPYC; it grows like the cube of the mode count)")
     stiff = ("" if not ratios else
              " (shape {2} of {1} vibrates about {0:.2g} times faster than the first)".format(*max(ratios)))
     warnings.warn(
         f"body '{body.name}': {asked} ({total} modal coordinates) is far more shapes than a simulation "
         f"needs ({why}): past the {MANY_SHAPES}th, a bending shape adds less than 4e-7 of the first "
-        f"one's static deflection. Discretising it takes about {t_body:.1f} s, and {t_point:.1f} s more "
-        "for each point or joint on it (a cost model measured on a 2-core AMD EPYC); every mode also "
-        "adds to the compile and run time of every simulation (every flexible body of the scene is "
-        "padded to the largest mode count), and the highest shapes raise the stiffest frequency an "
-        f"explicit solver must resolve{stiff}. Ask for fewer shapes (convergence is usually reached "
-        "with 4 to 8 per family).",
+        f"one's static deflection. {took}, but every mode adds to the compile and run time of every "
+        "simulation (every flexible body of the scene is padded to the largest mode count), and the "
+        f"highest shapes raise the stiffest frequency an explicit solver must resolve{stiff}. Ask for "
+        "fewer shapes (convergence is usually reached with 4 to 8 per family).",
         PhysicsWarning, stacklevel=_user_stacklevel())
 
 
@@ -303,8 +311,9 @@ class Beam:
     3e-6), below the tolerances of typical use, while the highest shape's frequency (about
     ``((k - 1/2) / 0.6)^2`` times the first's for a cantilever) bounds an explicit solver's step,
     every mode adds to the compile and run time of every simulation (all flexible bodies of a
-    scene are padded to the largest count), and discretising takes seconds (about 0.1 s per
-    bending shape on a 2-core machine, and 0.07 s per shape for each point or child joint).
+    scene are padded to the largest count). Discretising itself is quick (the beam functions are
+    cached): well under a second up to a few hundred modes, seconds only past about 350, as the
+    warning says.
     """
 
     name: str
@@ -386,10 +395,8 @@ class Beam:
         """Gauss stations ``xq``, weights ``wq`` and the section properties there (finite;
         ``E, G, rho, A`` positive; ``Iy, Iz, J`` non-negative): a dict of ``rho, A, EA, EIy,
         EIz, GJ`` and the mass points' offsets ``ay, az``."""
-        names, _ = self._mode_layout()
         L = self.length
-        nq = self.quadrature or max(24, 4 * len(names) + 12)
-        xq, wq = np.polynomial.legendre.leggauss(int(nq))
+        xq, wq = np.polynomial.legendre.leggauss(self._quadrature_points())
         xq, wq = 0.5 * L * (xq + 1), 0.5 * L * wq
         rho, A = _prop(self.rho, xq, where, "rho"), _prop(self.A, xq, where, "A")
         E = _prop(self.E, xq, where, "E")
@@ -427,11 +434,15 @@ class Beam:
         return {f: getattr(self, f) for f in fams if getattr(self, f)}
 
     def _discretize_seconds(self):
-        """Estimated seconds of :meth:`discretize` and of one :meth:`shape_at` (one per point
-        or child joint on the beam) by the measured cost model (``_TABLE_SECONDS``): three tables
-        of bending shapes, and two; string, axial and torsion shapes cost next to nothing."""
+        """Estimated seconds of :meth:`discretize` by the measured cost model (``_COST_SECONDS``;
+        a :meth:`shape_at` reuses the cached beam functions and costs milliseconds)."""
         nb = 0 if self._string else max(self.bending_y, self.bending_z)
-        return _table_seconds(3 * [nb]), _table_seconds(2 * [nb])
+        nq = self._quadrature_points()
+        return _cost_seconds(nb, len(self._mode_layout()[0]), 4 * nq, nq)
+
+    def _quadrature_points(self):
+        """Gauss points along the beam: ``quadrature``, by default ``max(24, 4 n + 12)``."""
+        return int(self.quadrature or max(24, 4 * len(self._mode_layout()[0]) + 12))
 
     # -- modal data ----------------------------------------------------------------------------
     def _fields(self, x, order):
@@ -439,8 +450,8 @@ class Beam:
         L, bc = self.length, self.boundary
         fam = axial_family(bc) if not self._string else bc
         # one table serves both bending families: the first k shapes of a family of n are the
-        # family of k (neither the eigenvalue search nor the normalisation depends on n), and
-        # each table of bending shapes costs one eigenvalue search, the cost of discretising
+        # family of k (neither the eigenvalue search nor the normalisation depends on n); the
+        # eigenvalue search itself is cached by _shapes, once per (boundary, n, L)
         nb = max(self.bending_y, self.bending_z)
         bend = None if not nb else harmonic_shapes(fam, nb, L, x, order) if self._string else \
             bending_shapes(bc, nb, L, x, order)
@@ -676,9 +687,10 @@ class Plate:
         """``X`` [Q, nx] and ``Y`` [Q, ny] of a field (``"w"`` or in-plane), derivatives ``ox, oy``.
 
         ``cache`` (a dict, one per set of points ``(x, y)``) keeps each table of functions, so that
-        every family and derivative order is evaluated once: a table of beam functions costs one
-        eigenvalue search, the cost of discretising a plate. The transverse and in-plane fields
-        share their free-free tables (the first ``k`` functions of ``n`` are the family of ``k``)."""
+        every family and derivative order is evaluated once (the eigenvalue search behind a
+        table of beam functions is cached by _shapes, once per boundary, count and length). The
+        transverse and in-plane fields share their free-free tables (the first ``k`` functions of
+        ``n`` are the family of ``k``)."""
         x, y = np.atleast_1d(np.asarray(x, float)), np.atleast_1d(np.asarray(y, float)) + self.b / 2
         nx, ny = (self.modes_x, self.modes_y) if field == "w" else (self.membrane_x, self.membrane_y)
         if self.boundary == "free":
@@ -721,10 +733,15 @@ class Plate:
                 "w_xx": self._field(x, y, 2, 0, cache)[0, 2], "w_yy": self._field(x, y, 0, 2, cache)[0, 2],
                 "w_xy": self._field(x, y, 1, 1, cache)[0, 2]}
 
+    def _quadrature_points(self):
+        """Gauss points per side: ``quadrature``, by default ``max(16, 2 n + 10)`` with ``n`` the
+        largest function count of a direction."""
+        n = max(self.modes_x, self.modes_y, self.membrane_x, self.membrane_y)
+        return int(self.quadrature or max(16, 2 * n + 10))
+
     def _grid(self):
         """Gauss points of the mid-plane (``nq x nq``, raveled) ``x, y`` and weights ``w``."""
-        nq = self.quadrature or max(16, 2 * max(self.modes_x, self.modes_y, self.membrane_x, self.membrane_y) + 10)
-        g, wg = np.polynomial.legendre.leggauss(int(nq))
+        g, wg = np.polynomial.legendre.leggauss(self._quadrature_points())
         xq, wx = 0.5 * self.a * (g + 1), 0.5 * self.a * wg
         yq, wy = 0.5 * self.b * g, 0.5 * self.b * wg
         X, Y = np.meshgrid(xq, yq, indexing="ij")
@@ -744,12 +761,13 @@ class Plate:
         return {**out, "modes": len(self._products())}
 
     def _discretize_seconds(self):
-        """Estimated seconds of :meth:`discretize` and of one :meth:`shape_at` by the measured
-        cost model (``_TABLE_SECONDS``): three (two) derivative orders of the ``x`` beam functions
-        (clamped-free, or free-free less the two rigid ones) and of the ``y`` ones (free-free)."""
+        """Estimated seconds of :meth:`discretize` by the measured cost model (``_COST_SECONDS``):
+        the ``x`` beam functions (clamped-free, or free-free less the two rigid ones) and the ``y``
+        ones (free-free) on the ``nq x nq`` grid of :meth:`_grid`."""
         nx = max(self.modes_x, self.membrane_x) - 2 if self.boundary == "free" else self.modes_x
         ny = max(self.modes_y, self.membrane_y) - 2
-        return _table_seconds(3 * [nx, ny]), _table_seconds(2 * [nx, ny])
+        nq = self._quadrature_points()
+        return _cost_seconds(max(nx, 0) + max(ny, 0), len(self._products()), nq * nq, nq)
 
     def discretize(self) -> FlexData:
         p = self.validated()

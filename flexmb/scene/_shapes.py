@@ -9,9 +9,12 @@ Bending (Euler-Bernoulli) modes are the eigenfunctions of the uniform beam,
 They are written in the basis ``{e^{-beta x}, e^{-beta (L - x)}, cos beta x, sin beta x}``, whose
 entries stay O(1) for any ``beta L`` (the textbook ``cosh - cos - sigma (sinh - sin)`` form loses
 all digits by the tenth mode). The eigenvalues are the roots of the 4x4 boundary determinant in
-that basis (found by bracketing and bisection), the shapes its null vectors. Rigid-body modes
-(``beta = 0`` of the pinned-free and free-free families) are not included: the body's joint
-supplies them.
+that basis (bracketed on a grid of 0.01 in ``beta L`` and refined by 80 bisections, both
+vectorised over the roots), the shapes its null vectors. Rigid-body modes (``beta = 0`` of the
+pinned-free and free-free families) are not included: the body's joint supplies them. The
+eigenvalues, null vectors and normalisations are computed once per ``(boundary, n, L)`` and
+cached (read-only), so that the tables of several derivative orders and every ``shape_at`` of a
+body reuse them; a table then costs the evaluation of the basis at its stations only.
 
 Axial, torsional and string modes solve ``phi'' = -k^2 phi``: ``sin((2n-1) pi x / 2L)``
 (fixed-free), ``sin(n pi x / L)`` (fixed-fixed) and ``cos(n pi x / L)`` (free-free, elastic).
@@ -22,6 +25,8 @@ far end (or its largest value) is positive.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 BOUNDARY = ("clamped-free", "pinned-free", "clamped-clamped", "free-free")
@@ -31,45 +36,58 @@ _AXIAL_FAMILY = {"clamped-free": "fixed-free", "pinned-free": "fixed-free",
 
 
 def _basis(beta, L, x, k):
-    """k-th derivative of the scaled basis divided by ``beta^k``, shape ``[len(x), 4]``."""
+    """k-th derivative of the scaled basis divided by ``beta^k``, shape ``[*broadcast(beta, x), 4]``."""
     x = np.asarray(x, float)
     return np.stack([(-1.0) ** k * np.exp(-beta * x), np.exp(-beta * (L - x)),
                      np.cos(beta * x + k * np.pi / 2), np.sin(beta * x + k * np.pi / 2)], -1)
 
 
 def _boundary_matrix(beta, L, boundary):
+    """The 4x4 boundary matrix at ``beta`` (a number, or an array of them: ``[..., 4, 4]``)."""
     left, right = boundary.split("-")
-    rows = [_basis(beta, L, [0.0], k)[0] for k in _END_ORDERS[left]]
-    rows += [_basis(beta, L, [L], k)[0] for k in _END_ORDERS[right]]
-    return np.array(rows)
+    beta = np.asarray(beta, float)
+    rows = [_basis(beta, L, 0.0, k) for k in _END_ORDERS[left]]
+    rows += [_basis(beta, L, L, k) for k in _END_ORDERS[right]]
+    return np.stack(rows, -2)
+
+
+def _read_only(a):
+    a = np.asarray(a)
+    a.setflags(write=False)
+    return a
+
+
+@functools.lru_cache(maxsize=64)
+def _eigenvalues(boundary, n, L):
+    """First ``n`` roots ``beta`` (read-only ``[<= n]``): the sign changes of the determinant on a
+    grid of 0.01 in ``beta L`` (or its exact zeros there), each refined by 80 bisections."""
+    det = lambda b: np.linalg.det(_boundary_matrix(b / L, L, boundary))  # noqa: E731
+    grid = np.arange(0.3, (n + 3) * np.pi, 0.01)
+    vals = det(grid)
+    hit = (vals[:-1] == 0.0) | (vals[:-1] * vals[1:] < 0)
+    a, b, fa = grid[:-1][hit][:n], grid[1:][hit][:n], vals[:-1][hit][:n]
+    exact = fa == 0.0  # a grid point is the root: a stays (fa * fm <= 0 always moves b)
+    for _ in range(80):
+        m = 0.5 * (a + b)
+        fm = det(m)
+        left = fa * fm <= 0
+        b = np.where(left, m, b)
+        a, fa = np.where(left, a, m), np.where(left, fa, fm)
+    return _read_only(np.where(exact, a, 0.5 * (a + b)) / L)
 
 
 def bending_eigenvalues(boundary: str, n: int, L: float = 1.0) -> np.ndarray:
     """First ``n`` elastic ``beta_k`` (so ``beta_k L`` = 1.8751, 4.6941, ... for clamped-free)."""
     if boundary not in BOUNDARY:
         raise ValueError(f"unknown boundary '{boundary}' (one of {BOUNDARY})")
-    det = lambda b: np.linalg.det(_boundary_matrix(b / L, L, boundary))  # noqa: E731
-    roots, grid = [], np.arange(0.3, (n + 3) * np.pi, 0.01)
-    vals = [det(b) for b in grid]
-    for a, b, fa, fb in zip(grid[:-1], grid[1:], vals[:-1], vals[1:]):
-        if fa == 0.0:
-            roots.append(a)
-        elif fa * fb < 0:
-            for _ in range(80):
-                m = 0.5 * (a + b)
-                fm = det(m)
-                if fa * fm <= 0:
-                    b, fb = m, fm
-                else:
-                    a, fa = m, fm
-            roots.append(0.5 * (a + b))
-        if len(roots) == n:
-            break
-    return np.array(roots) / L
+    return _eigenvalues(boundary, int(n), float(L)).copy()
+
+
+_GAUSS_200 = tuple(_read_only(a) for a in np.polynomial.legendre.leggauss(200))
 
 
 def _normalise(values_fn, L):
-    xq, wq = np.polynomial.legendre.leggauss(200)
+    xq, wq = _GAUSS_200
     xq, wq = 0.5 * L * (xq + 1), 0.5 * L * wq
     v = values_fn(xq)
     scale = np.sqrt(L / np.sum(wq * v ** 2))
@@ -78,15 +96,27 @@ def _normalise(values_fn, L):
     return scale * np.sign(ref)
 
 
-def bending_shapes(boundary: str, n: int, L: float, x, order: int = 0) -> np.ndarray:
-    """``d^order phi_k / dx^order`` at stations ``x``: array ``[len(x), n]``."""
-    x = np.atleast_1d(np.asarray(x, float))
-    out = np.zeros((x.size, n))
-    for k, beta in enumerate(bending_eigenvalues(boundary, n, L)):
+@functools.lru_cache(maxsize=64)
+def _modes(boundary, n, L):
+    """``(beta [n], c [n, 4], scale [n])`` (read-only): mode k is ``scale_k * basis(beta_k) @ c_k``."""
+    betas = _eigenvalues(boundary, n, L)
+    coef, scale = np.zeros((betas.size, 4)), np.zeros(betas.size)
+    for k, beta in enumerate(betas):
         _, _, vt = np.linalg.svd(_boundary_matrix(beta, L, boundary))
         c = vt[-1]
         f = lambda xx, d=0: beta ** d * _basis(beta, L, xx, d) @ c  # noqa: E731
-        out[:, k] = _normalise(f, L) * f(x, order)
+        coef[k], scale[k] = c, _normalise(f, L)
+    return betas, _read_only(coef), _read_only(scale)
+
+
+def bending_shapes(boundary: str, n: int, L: float, x, order: int = 0) -> np.ndarray:
+    """``d^order phi_k / dx^order`` at stations ``x``: array ``[len(x), n]``."""
+    if boundary not in BOUNDARY:
+        raise ValueError(f"unknown boundary '{boundary}' (one of {BOUNDARY})")
+    x = np.atleast_1d(np.asarray(x, float))
+    out = np.zeros((x.size, n))
+    for k, (beta, c, s) in enumerate(zip(*_modes(boundary, int(n), float(L)))):
+        out[:, k] = s * (beta ** order * _basis(beta, L, x, order) @ c)
     return out
 
 
