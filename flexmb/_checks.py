@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .core import joint_coordinates
-from .model import QUAT_NORM_TOL, Loads, Model, State, check_model
+from .model import QUAT_NORM_TOL, Loads, Model, State, check_model, check_state, resolve_loads
 from .perf import is_traced
 from .scene import SceneError
 
@@ -250,12 +250,12 @@ def checked(fn):
         bound.apply_defaults()
         a = bound.arguments
         model, state = a["model"], a["state"]
-        model.check_state(state)
+        check_state(model, state)
         dtype = state.u.dtype
         if isinstance(a.get("t"), (int, float)):
-            a["t"] = jnp.asarray(a["t"], dtype)
+            a["t"] = np.asarray(a["t"], dtype)  # an array, so a new value never recompiles
         if "loads" in a:
-            a["loads"] = model.loads(a["loads"], dtype)
+            a["loads"] = resolve_loads(model, a["loads"], dtype)
         out = jitted(*bound.args, **bound.kwargs)
         if runtime_checks.enabled() and not is_traced(out):
             leaves = [x for x in jax.tree.leaves(out) if eqx.is_inexact_array(x)]

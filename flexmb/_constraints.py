@@ -11,7 +11,7 @@ import numpy as np
 from .core import cut_terms, joint_coordinates, kinematics, loop_residual_from_poses, poses
 from .core._rotation import quat_multiply
 from ._checks import checked
-from .model import NDOF, Model, State
+from .model import NDOF, Model, State, check_state
 from .scene import SceneError
 
 
@@ -114,7 +114,7 @@ def assemble(model: Model, state: State, t=0.0, hold=(), tol: float = 1e-10,
     Raises :class:`SceneError` naming the cut joint when the loop cannot close (residual above
     ``tol`` after ``max_iter`` steps) and naming the rows when the cut constraints are redundant.
     """
-    model.check_state(state)
+    check_state(model, state)
     topo = model.topo
     if not topo.cuts.n_rows:
         return state

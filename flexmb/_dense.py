@@ -25,7 +25,7 @@ from .core import (
 )
 from .core._rotation import vee
 from ._checks import checked
-from .model import NDOF, Loads, Model, State
+from .model import NDOF, Loads, Model, State, check_state
 from .scene import SceneError
 
 
@@ -154,7 +154,7 @@ def _solve(M, F, Q, a_c, cons, Gx, gamma, method):
 def dense_forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = None,
                            method: str = "cholesky") -> Dynamics:
     """Reference forward dynamics by assembling ``M`` and ``F`` and solving densely."""
-    model.check_state(state)
+    check_state(model, state)
     topo = model.topo
     M, F, Q, V, cons, a_c, eff, poses_b, cut = _system(model, state, t, loads)
     if method not in ("cholesky", "kkt"):

@@ -28,12 +28,13 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .core import (
     Terms, apply_J_inv_T, apply_J_T, cut_solve, cut_wrench, dynamics_terms, effort_slots,
     free_part, joint_coordinates, kinematics, linear_sweep, reactions, tree_solve, with_free,
 )
-from .model import NDOF, Loads, Model, State
+from .model import NDOF, Loads, Model, State, check_state, resolve_loads
 from ._checks import (
     any_bad, check_code, check_table, checked, error_if_bad, raise_for_code, result_multipliers, runtime_checks,
 )
@@ -150,12 +151,12 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
     joint and a non-finite result raise an error that names the input (from Python: a
     :class:`SceneError` or :class:`flexmb.SimulationError` with the time; inside ``jit``: an
     ``equinox`` run-time error)."""
-    model.check_state(state, values=False)
-    loads = model.loads(loads, state.u.dtype)
+    check_state(model, state, values=False)
+    loads = resolve_loads(model, loads, state.u.dtype)
     checks = runtime_checks.enabled()
     traced = is_traced(state, t, loads)  # inside the caller's trace: a model it closes over stays constant
     if not traced:
-        t = jnp.asarray(t, state.u.dtype)  # a traced time: a new value never recompiles
+        t = np.asarray(t, state.u.dtype)  # an array, so a new value never recompiles
     d, bad = (_forward_dynamics if traced else _forward_dynamics_jit)(model, state, t, loads, gimbal_tol, checks)
     if not checks:
         return d
@@ -226,7 +227,7 @@ def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | Non
     """Order-N inverse dynamics: joint efforts on the free coordinates for given accelerations,
     and the reactions. ``tau = J^T (M^t J qddot + y - Q^t) - Q_q`` per coordinate; on free
     coordinates it is the effort to apply, on constrained ones the multiplier."""
-    model.check_state(state)
+    check_state(model, state)
     topo = model.topo
     if topo.cuts.n_rows:
         raise SceneError("inverse_dynamics: scenes with cut joints (closed loops) are not supported: "
@@ -248,7 +249,7 @@ def inverse_dynamics(model: Model, state: State, udot, t=0.0, loads: Loads | Non
 @checked
 def mass_matrix_t(model: Model, state: State, t=0.0):
     """Per-body ``M^t_j`` (Eq. 16) in the local chart, scene body order ``[N, n, n]``."""
-    model.check_state(state)
+    check_state(model, state)
     tm = dynamics_terms(model, state, t, None)
     n = model.topo.state.ndof
     return tm.Mt.full(n, n, fill=1.0)[model.topo.names.slot_of_body]
@@ -258,7 +259,7 @@ def mass_matrix_t(model: Model, state: State, t=0.0):
 def transformation_matrix(model: Model, state: State, t=0.0):
     """``J = dq^t/dq = (U - R^n)^{-1} R`` assembled densely ``[nN, nN]`` (``n = topo.state.ndof``) (scene body order) from
     the per-body blocks, for inspection and tests — the dynamics never forms it."""
-    model.check_state(state)
+    check_state(model, state)
     topo = model.topo
     kin = kinematics(model, state, t)
     n = topo.state.ndof

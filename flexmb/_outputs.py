@@ -25,7 +25,7 @@ import numpy as np
 
 from .core import joint_coordinates, kinematics, point_kinematics, slot_energy_terms, spring_energy, strain_energy
 from ._checks import checked
-from .model import NDOF, Model, State
+from .model import NDOF, Model, State, check_state
 from .scene import SceneError
 
 
@@ -43,7 +43,7 @@ class Energy(eqx.Module):
 @checked
 def energy(model: Model, state: State, t=0.0) -> Energy:
     """Kinetic and potential (gravity + joint springs) energy of the system."""
-    model.check_state(state)
+    check_state(model, state)
     topo = model.topo
     kin = kinematics(model, state, t)
     _, _, K, P = slot_energy_terms(model, kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
@@ -55,7 +55,7 @@ def energy(model: Model, state: State, t=0.0) -> Energy:
 @checked
 def points(model: Model, state: State, t=0.0):
     """Inertial positions and velocities of the named points, ``([P,3], [P,3])``."""
-    model.check_state(state)
+    check_state(model, state)
     return point_kinematics(model, kinematics(model, state, t))
 
 
@@ -63,7 +63,7 @@ def points(model: Model, state: State, t=0.0):
 def deflections(model: Model, state: State, t=0.0):
     """Deflection ``Phi(r) delta`` of every named point in its body's (undeformed) frame, and the
     same in inertial axes: ``([P, 3], [P, 3])``. Zero on rigid bodies."""
-    model.check_state(state)
+    check_state(model, state)
     topo = model.topo
     if not topo.flex.n_modes:
         z = jnp.zeros((len(topo.names.point_names), 3), state.q.dtype)
@@ -78,7 +78,7 @@ def deflections(model: Model, state: State, t=0.0):
 def modal_energies(model: Model, state: State, t=0.0) -> dict:
     """``{body: (kinetic, strain)}`` of every flexible body: ``1/2 deltadot^T M deltadot``
     (the deformation rate alone) and the strain energy."""
-    model.check_state(state)
+    check_state(model, state)
     topo = model.topo
     c = joint_coordinates(model, state, t)
     out = {}
@@ -103,7 +103,7 @@ def beam_strain(model: Model, state: State, body: str, x: float, fibre=(0.0, 0.0
                          + (" (use plate_strain)" if fd.kind == "plate" else ""))
     if not (0.0 <= float(x) <= fd.length):
         raise SceneError(f"beam_strain: station x = {x} is off body '{body}' [0, {fd.length}]")
-    model.check_state(state)
+    check_state(model, state)
     sh = {k: jnp.asarray(v, state.q.dtype) for k, v in fd.strain_shapes(float(x)).items()}
     s = int(topo.names.slot_of_body[model.body_index(body)])
     n = fd.n_modes
@@ -131,7 +131,7 @@ def plate_strain(model: Model, state: State, body: str, point, z: float = 0.0, t
         raise SceneError(f"plate_strain: point must be (x, y), got {point!r}")
     if not (0.0 <= xy[0] <= fd.length and abs(xy[1]) <= fd.width / 2):
         raise SceneError(f"plate_strain: point {xy.tolist()} is off plate '{body}'")
-    model.check_state(state)
+    check_state(model, state)
     sh = {k: jnp.asarray(v, state.q.dtype) for k, v in fd.strain_shapes(xy).items()}
     s = int(topo.names.slot_of_body[model.body_index(body)])
     d = joint_coordinates(model, state, t).q[s, NDOF:NDOF + fd.n_modes]

@@ -55,7 +55,7 @@ from .core import (
     body_velocities, joint_coordinates, kinematics, loop_residual_from_poses, point_kinematics,
     position_derivative, rayleigh_power,
 )
-from .model import Loads, Model, State
+from .model import Loads, Model, State, check_state, resolve_loads
 from .perf import is_traced
 from .scene import AccuracyWarning, PhysicsWarning, SceneError
 from .scene._errors import traced_call
@@ -231,7 +231,7 @@ def _controls_loads(model: Model, controls, t, s, args, dtype):
     if not isinstance(loads, Loads):
         raise SceneError(f"controls must return a flexmb.Loads, got {type(loads).__name__} "
                          "(e.g. return flexmb.Loads(effort=...))")
-    return model.loads(loads, dtype)
+    return resolve_loads(model, loads, dtype)
 
 
 def _input_power(model: Model, s: State, t, loads, coords, d):
@@ -388,7 +388,7 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
             the differences as ``q_error``, ``u_error`` (warns if a coordinate's ``|q_error|``
             exceeds :data:`ERROR_ESTIMATE_WARN` of its largest value).
     """
-    model.check_state(state)
+    check_state(model, state)
     dtype = state.u.dtype
     if solver == "auto":
         solver = diffrax.Tsit5()

@@ -8,7 +8,7 @@ from ._cuts import ROW_NAMES
 from ._params import BODY_FIELDS, body_param, check_model, replace_body_param
 from ._layout import MAX_RUNS, MIN_NARROW, Run, chunk_width, level_runs, width_weight
 from ._types import (
-    NDOF, QUAT_NORM_TOL, CutData, CutLayout, FlexLayout, Gravity, Loads, Model, Names, State, StateIndex,
+    NDOF, QUAT_NORM_TOL, check_state, resolve_loads, CutData, CutLayout, FlexLayout, Gravity, Loads, Model, Names, State, StateIndex,
     Topology, TreeLayout,
 )
 
@@ -16,5 +16,5 @@ __all__ = [
     "compile_scene", "Model", "State", "Loads", "body_values", "replace_body_param",
     "body_param", "check_model", "BODY_FIELDS",
     "Topology", "TreeLayout", "Names", "StateIndex", "FlexLayout", "CutLayout", "CutData", "Gravity",
-    "NDOF", "QUAT_NORM_TOL", "ROW_NAMES", "Run", "chunk_width", "level_runs", "width_weight", "MAX_RUNS", "MIN_NARROW",
+    "check_state", "resolve_loads", "NDOF", "QUAT_NORM_TOL", "ROW_NAMES", "Run", "chunk_width", "level_runs", "width_weight", "MAX_RUNS", "MIN_NARROW",
 ]

@@ -391,7 +391,7 @@ class Model(eqx.Module):
     def state_dict(self, state: State) -> dict:
         """``{"q": {joint: {coordinate: value}}, "u": {...}}`` of a state (NumPy values; a
         quaternion as ``(w, x, y, z)``), the inverse of ``model.state(**d)``."""
-        self.check_state(state)
+        check_state(self, state)
         out = {}
         for field, index in (("q", self.topo.state.q_index), ("u", self.topo.state.v_index)):
             x = np.asarray(getattr(state, field))
@@ -468,6 +468,9 @@ class Model(eqx.Module):
         return State(jnp.asarray(qv, dtype), jnp.asarray(uv, dtype))
 
     def check_state(self, state: State, values: bool = True) -> State:
+        return check_state(self, state, values)
+
+    def _check_state(self, state: State, values: bool = True) -> State:
         """``state`` if it fits the model, else a :class:`SceneError` naming the field (shape,
         dtype) and, with ``values`` and concrete arrays, the joint and coordinate of a NaN or
         inf entry or of a quaternion whose norm is not 1 (within :data:`QUAT_NORM_TOL`)."""
@@ -489,7 +492,7 @@ class Model(eqx.Module):
         if state.q.dtype != state.u.dtype:
             raise SceneError(f"state: fields 'q' and 'u' have different dtypes {state.q.dtype} / {state.u.dtype}")
         if values and not isinstance(state.q, jax.core.Tracer) and not isinstance(state.u, jax.core.Tracer):
-            self._check_state_values(np.asarray(state.q), np.asarray(state.u))
+            Model._check_state_values(self, np.asarray(state.q), np.asarray(state.u))
         return state
 
     def _check_state_values(self, q, u):
@@ -508,6 +511,9 @@ class Model(eqx.Module):
                                  "normalise it, or build the state with model.state(...)")
 
     def loads(self, loads: Loads | None, dtype=None) -> Loads | None:
+        return resolve_loads(self, loads, dtype)
+
+    def _loads(self, loads: Loads | None, dtype=None) -> Loads | None:
         """``loads`` with every field an array of the model's shapes (``effort [nv]``,
         ``point_force [P, 3]``, ``body_torque [N, 3]``): names resolved, lists converted,
         shapes checked (a :class:`SceneError` naming the field, joint, point or body)."""
@@ -618,3 +624,17 @@ class Model(eqx.Module):
             return self.topo.names.body_names.index(name)
         except ValueError:
             raise SceneError(f"unknown body '{name}' (bodies: {list(self.topo.names.body_names)})") from None
+
+
+# Module-level forms of the checks the public functions run on every call: a bound method of an
+# equinox Module costs tens of microseconds to look up (it is a pytree of the model).
+def check_state(model: Model, state: State, values: bool = True) -> State:
+    """:meth:`Model.check_state` as a function."""
+    return Model._check_state(model, state, values)
+
+
+def resolve_loads(model: Model, loads: Loads | None, dtype=None) -> Loads | None:
+    """:meth:`Model.loads` as a function."""
+    if loads is None:
+        return None
+    return Model._loads(model, loads, dtype)
