@@ -84,7 +84,7 @@ def main() -> None:
             for a in (True, False)]
     for f in sims:
         f()
-    b = common.interleaved(sims, max(2, args.rounds // 3), 1)
+    b = common.interleaved(sims, args.rounds, 3)
     best["simulate"] = {"audit_on_s": b[0], "audit_off_s": b[1], "overhead": b[0] / b[1] - 1}
 
     doc = {"config": common.config(args), "machine": common.machine_info(), "results": best}

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import inspect
+import logging
 
 import equinox as eqx
 import equinox.internal as eqxi
@@ -71,6 +72,19 @@ class runtime_checks:
     def enabled() -> bool:
         """Whether the run-time checks are on."""
         return runtime_checks._enabled
+
+
+class _OurErrors(logging.Filter):
+    """Drops JAX's log record of a callback that raised one of flexmb's check errors (the
+    caller turns the error into a clean :class:`SceneError`/:class:`SimulationError`)."""
+
+    def filter(self, record):
+        exc = record.exc_info[1] if record.exc_info else None
+        return not (exc is not None and any(w in str(exc) for w in ("forward_dynamics: ", "simulate: joint")))
+
+
+# installed once: it only drops records of flexmb's own check errors (docs/checks.md)
+logging.getLogger("jax._src.callback").addFilter(_OurErrors())
 
 
 class CheckTable(eqx.Module):

@@ -36,7 +36,7 @@ from .core import (
 )
 from .model import NDOF, Loads, Model, State, check_state, resolve_loads
 from ._checks import (
-    any_bad, check_code, check_table, checked, error_if_bad, raise_for_code, result_multipliers, runtime_checks,
+    any_bad, check_table, checked, error_if_bad, raise_for_code, result_multipliers, runtime_checks,
 )
 from .perf import chunk_size, chunked, is_traced, single_kernel
 from .scene import SceneError
@@ -154,24 +154,33 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
     check_state(model, state, values=False)
     loads = resolve_loads(model, loads, state.u.dtype)
     checks = runtime_checks.enabled()
-    traced = is_traced(state, t, loads)  # inside the caller's trace: a model it closes over stays constant
-    if not traced:
-        t = np.asarray(t, state.u.dtype)  # an array, so a new value never recompiles
-    d, bad = (_forward_dynamics if traced else _forward_dynamics_jit)(model, state, t, loads, gimbal_tol, checks)
+    if is_traced(state, t, loads):  # inside the caller's trace: a model it closes over stays constant
+        return _checked_dynamics(model, state, t, loads, gimbal_tol, checks)
+    t = np.asarray(t, state.u.dtype)  # an array, so a new value never recompiles
+    if not checks:
+        return _checked_dynamics_jit(model, state, t, loads, gimbal_tol, False)
+    try:  # (the check raises inside the call; reading a flag back would cost a device sync)
+        return _checked_dynamics_jit(model, state, t, loads, gimbal_tol, True)
+    except eqx.EquinoxRuntimeError as exc:
+        table = check_table(model, loads)
+        text = str(exc)
+        code = next((i for i, m in enumerate(table.messages) if i and f"forward_dynamics: {m}" in text), 0)
+        if not code:
+            raise
+        raise_for_code(code, table, "forward_dynamics", model, t)
+
+
+def _checked_dynamics(model, state, t, loads, gimbal_tol, checks):
+    """The forward dynamics with the run-time checks as ``equinox`` errors (none with
+    ``checks`` off)."""
+    d, bad = _forward_dynamics(model, state, t, loads, gimbal_tol, checks)
     if not checks:
         return d
-    if traced or is_traced(bad):  # (concrete inputs inside an outer trace: jax.eval_shape)
-        ops = (model, state, t, loads, d.udot, result_multipliers(model, d.multipliers), gimbal_tol)
-        return error_if_bad(d, bad, ops, check_table(model, loads), "forward_dynamics")
-    if bool(bad):
-        code = _check_code_jit(model, state, t, loads, d.udot, result_multipliers(model, d.multipliers), gimbal_tol)
-        raise_for_code(int(code), check_table(model, loads), "forward_dynamics", model, t)
-    return d
+    ops = (model, state, t, loads, d.udot, result_multipliers(model, d.multipliers), gimbal_tol)
+    return error_if_bad(d, bad, ops, check_table(model, loads), "forward_dynamics")
 
 
-@eqx.filter_jit
-def _check_code_jit(model, state, t, loads, udot, multipliers, gimbal_tol):
-    return check_code(model, state, t, loads, udot, multipliers, gimbal_tol)
+_checked_dynamics_jit = eqx.filter_jit(_checked_dynamics)
 
 
 def forward_dynamics_unchecked(model: Model, state: State, t, loads: Loads | None) -> Dynamics:
@@ -211,7 +220,6 @@ def _forward_dynamics(model: Model, state: State, t, loads, gimbal_tol, checks=T
     return d, any_bad(model, state, t, loads, coords, udot, result_multipliers(model, lam), gimbal_tol)
 
 
-_forward_dynamics_jit = eqx.filter_jit(_forward_dynamics)
 
 
 def _inverse_tau(model: Model, state: State, udot, t, loads):
