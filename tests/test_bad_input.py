@@ -351,6 +351,9 @@ def test_steel_beam_warns_when_loose_not_when_tight():
     beam = fm.Beam("beam", 2.0, E=2e11, rho=7850, A=4e-4, Iy=2e-7, Iz=2e-7, bending_y=2, axial=2, points={"tip": 2.0})
     hub = fm.Revolute("hub", None, "beam", axis=(0, 0, 1), prescribed={"angle": lambda t: 3 * t**2})
     model = fm.compile_scene(fm.Scene([beam], [hub]))
+    with pytest.warns(fm.AccuracyWarning, match="loose tolerances"):  # (this one also runs out of steps)
+        fm.simulate(model, model.state(), 1.0, rtol=1e-2, atol=1e-2, n_save=11, outputs=False, max_steps=2000,
+                    throw=False)
     with pytest.warns(fm.AccuracyWarning, match="energy balance is off"):
         tr = fm.simulate(model, model.state(), 1.0, rtol=1e-3, atol=1e-3, n_save=11, outputs=False)
     assert int(tr.status) == 0
