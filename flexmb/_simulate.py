@@ -12,9 +12,8 @@ done on the system by joint efforts, applied loads and prescribed motions. Its v
 
 (``Lambda_p`` the multipliers, i.e. the actuator efforts, of the prescribed coordinates).
 
-Accuracy audit (docs/checks.md): with ``E = K + P`` the energy, the balance ``E(t) + w(t) -
-W(t) = E(t0)`` holds for the exact solution, so ``energy_residual = (E + w - W - E(t0)) /
-scale`` (``scale``: the range of the energies and works over the run) measures the integration
+Accuracy audit (docs/checks.md): with ``E = K + P`` the energy, the balance ``B = E + w - W``
+is constant along the exact solution, so ``energy_residual = (B - B(ts[0])) / scale`` (``scale``: the range of the energies and works over the run) measures the integration
 error of every run at no extra cost; ``error_estimate=True`` also runs the solve at tolerances
 100 times tighter (the same compiled program) and keeps the differences ``q_error``,
 ``u_error``. :func:`simulate` warns (:class:`flexmb.AccuracyWarning`) when either says the
@@ -102,8 +101,8 @@ class Trajectory(eqx.Module):
         dissipated: work dissipated by joint dampers and structural damping since ``t0`` ``[T]``.
         work: work done on the system by joint efforts, applied loads and prescribed motions
             since ``t0`` ``[T]`` (``audit=True``).
-        energy_residual: the energy balance ``(E + dissipated - work - E(t0)) / scale`` ``[T]``
-            (zero for the exact solution; ``audit=True``).
+        energy_residual: the energy balance ``(E + dissipated - work)`` minus its value at
+            ``ts[0]``, over ``scale`` ``[T]`` (zero for the exact solution; ``audit=True``).
         q_error, u_error: ``q``, ``u`` minus a solve at 100 times tighter tolerances ``[T, nq]``,
             ``[T, nv]`` (``error_estimate=True``; else ``[T, 0]``).
         kinetic, potential: energies ``[T]`` (``total`` = their sum).
@@ -581,12 +580,11 @@ def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, control
         Dpos = T = pp = pv = udot = rf = rt = eff = cf = ct = g = e0
     if audit:
         W = ys[3]
-        E = K + P
-        E0 = jnp.where(finite[0], E[0], jnp.nan)
+        balance = K + P + w - W  # constant along the exact solution (from t0 on, so from ts[0] on)
         fin = lambda x: jnp.where(finite, x, 0.0)  # noqa: E731
         scale = (jnp.max(fin(K)) + jnp.max(fin(P)) - jnp.min(fin(P)) + jnp.max(jnp.abs(fin(W)))
                  + jnp.max(fin(w)))
-        residual = (E + w - W - E0) / jnp.maximum(scale, jnp.finfo(dtype).tiny)
+        residual = (balance - jnp.where(finite[0], balance[0], jnp.nan)) / jnp.maximum(scale, jnp.finfo(dtype).tiny)
     else:
         W = residual = jnp.full(ts.shape, jnp.nan, dtype)
     topo = model.topo

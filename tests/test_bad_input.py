@@ -337,6 +337,14 @@ def test_loose_tolerance_warns_and_audit_flags_it(m, s):
     assert "loose tolerances" in text and "energy balance is off" in text
 
 
+def test_energy_audit_from_a_later_first_saved_time(m, s):
+    """Saved times that start after t0: the balance is compared with its value at ts[0]."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tr = fm.simulate(m, s, 2.0, ts=jnp.array([0.5, 1.0, 2.0]), controls=lambda t, st, a: fm.Loads(effort={"hinge0": 0.5}))
+    assert float(np.abs(tr.work).max()) > 0.1 and tr.audit()["energy_residual"] < 1e-6
+
+
 def test_error_estimate(m, s):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -351,16 +359,20 @@ def test_steel_beam_warns_when_loose_not_when_tight():
     beam = fm.Beam("beam", 2.0, E=2e11, rho=7850, A=4e-4, Iy=2e-7, Iz=2e-7, bending_y=2, axial=2, points={"tip": 2.0})
     hub = fm.Revolute("hub", None, "beam", axis=(0, 0, 1), prescribed={"angle": lambda t: 3 * t**2})
     model = fm.compile_scene(fm.Scene([beam], [hub]))
-    with pytest.warns(fm.AccuracyWarning, match="loose tolerances"):  # (this one also runs out of steps)
-        fm.simulate(model, model.state(), 1.0, rtol=1e-2, atol=1e-2, n_save=11, outputs=False, max_steps=2000,
-                    throw=False)
+
+    def run(tol):  # one compiled program for every tolerance (they are traced values)
+        return fm.simulate(model, model.state(), 1.0, rtol=tol, atol=tol, n_save=11, outputs=False,
+                           max_steps=30_000, throw=False)
+
+    with pytest.warns(fm.AccuracyWarning, match="loose tolerances"):
+        run(1e-2)  # (it also runs out of steps)
     with pytest.warns(fm.AccuracyWarning, match="energy balance is off"):
-        tr = fm.simulate(model, model.state(), 1.0, rtol=1e-3, atol=1e-3, n_save=11, outputs=False)
+        tr = run(1e-3)
     assert int(tr.status) == 0
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        tr = fm.simulate(model, model.state(), 1.0, rtol=1e-6, atol=1e-6, n_save=11, outputs=False)
-    assert tr.audit()["energy_residual"] < 1e-6
+        tr = run(1e-6)
+    assert int(tr.status) == 0 and tr.audit()["energy_residual"] < 1e-6
 
 
 def test_float32_warns_once(m):
