@@ -72,6 +72,38 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+#: the CPU features XLA:CPU's code generation depends on (vector width, fused multiply-add)
+SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512dq", "avx512bw", "avx512vl",
+              "avx512_bf16", "avx512_vnni", "amx_tile")
+
+
+def cpu_details() -> dict:
+    """The CPU's SIMD features (of :data:`SIMD_FLAGS`), cache sizes and clock, from
+    ``/proc/cpuinfo`` and ``lscpu`` where available (empty where not)."""
+    out = {}
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                key, _, value = line.partition(":")
+                key = key.strip().lower()
+                if key == "flags" and "simd_flags" not in out:
+                    flags = set(value.split())
+                    out["simd_flags"] = [f for f in SIMD_FLAGS if f in flags]
+                elif key in ("cpu mhz", "cache size") and key.replace(" ", "_") not in out:
+                    out[key.replace(" ", "_")] = value.strip()
+    except OSError:
+        pass
+    try:
+        text = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
+        for line in text.splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() in ("L1d cache", "L2 cache", "L3 cache", "Vendor ID", "Hypervisor vendor"):
+                out[key.strip().lower().replace(" ", "_")] = value.strip()
+    except (OSError, subprocess.SubprocessError):
+        pass
+    return out
+
+
 def _version(module: str) -> str | None:
     try:
         from importlib.metadata import version
@@ -105,7 +137,8 @@ def git_info() -> dict:
 
 
 def machine_info(**extra) -> dict:
-    """What the timings depend on: CPU model and count, the CPUs this process may use, Python,
+    """What the timings depend on: CPU model, SIMD features, caches and count, the CPUs this
+    process may use, Python,
     JAX / jaxlib / NumPy (and ``extra``) versions, backend, float64, XLA flags and flexmb's
     CPU settings in effect, the git commit, and the load average (other jobs on the machine
     skew timings). ``cpus`` and ``load`` are the names the smaller scripts always used for
@@ -114,7 +147,7 @@ def machine_info(**extra) -> dict:
 
     load = list(os.getloadavg())
     info = {"platform": platform.platform(), "processor": platform.processor(),
-            "machine": platform.machine(), "cpu_model": cpu_model(),
+            "machine": platform.machine(), "cpu_model": cpu_model(), "cpu": cpu_details(),
             "python": sys.version.split()[0], "cpu_count": os.cpu_count(), "cpus": os.cpu_count(),
             "jax": jax.__version__, "jaxlib": _version("jaxlib"), "numpy": np.__version__,
             **{k: v for k, v in extra.items()},

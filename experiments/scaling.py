@@ -330,6 +330,17 @@ def compare_libraries(args, sweep_rows: dict, check: dict) -> dict:
     res["ours"] = {"single_s": ours["single"]["best_s"],
                    "vmap_per_state_s": ours["vmap"]["per_state_best_s"],
                    "vmap_batch": ours["vmap"]["batch"]}
+    # the public call as a user makes it, beside the jitted closures, in interleaved rounds
+    jit_udot = jax.jit(udot_fn("order_n", model))
+    jit_full = jax.jit(lambda q, u: fm.forward_dynamics(model, fm.State(q, u)))
+    calls = [lambda: fm.forward_dynamics(model, st).udot.block_until_ready(),
+             common.blocking(jit_udot, st.q, st.u), common.blocking(jit_full, st.q, st.u)]
+    for c in calls:
+        c()
+    public, closure_udot, closure_full = common.interleaved(calls, rounds=max(3, args.repeats), number=200)
+    res["public_call"] = {"public_s": public, "jitted_udot_s": closure_udot, "jitted_full_s": closure_full,
+                          "public_over_jitted_udot": public / closure_udot,
+                          "public_over_jitted_full": public / closure_full}
     rng = np.random.default_rng(2)
     qb, ub = rng.normal(size=(batch, n)), rng.normal(size=(batch, n))
 
@@ -485,6 +496,11 @@ def summary(doc: dict) -> str:
         lines.append(f"\nside by side{where}, {c['N']}-link chain (per call / per state) [s]:")
         lines.append(f"  ours      single {fmt(c['ours']['single_s'])}  vmap/state "
                      f"{fmt(c['ours']['vmap_per_state_s'])} (B={c['ours']['vmap_batch']})")
+        pc = c.get("public_call")
+        if pc:
+            lines.append(f"  public fm.forward_dynamics(model, state) {fmt(pc['public_s'])}: "
+                         f"{pc['public_over_jitted_udot']:.2f}x the jitted udot closure, "
+                         f"{pc['public_over_jitted_full']:.2f}x the jitted closure returning all of Dynamics")
         for lib in ("pinocchio", "mujoco"):
             d = c.get(lib, {})
             if "skipped" in d:
@@ -502,6 +518,29 @@ def summary(doc: dict) -> str:
             lines.append(f"  agreement {k}: max rel diff {v['max_rel_normwise']:.2e} "
                          f"(elementwise {v['max_rel_elementwise']:.2e})")
     return "\n".join(lines)
+
+
+def plot_compare(c: dict, path) -> None:
+    """Bars of the side-by-side: the public call, the jitted closures, the batched state and the
+    libraries' single calls (microseconds)."""
+    bars = []
+    pc = c.get("public_call", {})
+    for label, key in (("fm.forward_dynamics\n(public call)", "public_s"),
+                       ("jitted closure\n(all of Dynamics)", "jitted_full_s"),
+                       ("jitted closure\n(udot)", "jitted_udot_s")):
+        if key in pc:
+            bars.append((label, pc[key]))
+    if "vmap_per_state_s" in c.get("ours", {}):
+        bars.append(("vmapped batch,\nper state", c["ours"]["vmap_per_state_s"]))
+    for lib in ("pinocchio", "mujoco"):
+        if "single_s" in c.get(lib, {}):
+            bars.append((f"{lib}\nsingle", c[lib]["single_s"]))
+    fig, ax = common.figure(1, 1, (8, 3.6))
+    ax.bar(range(len(bars)), [b[1] * 1e6 for b in bars], color=["C0"] * 3 + ["C1"] + ["C2"] * 2)
+    ax.set_xticks(range(len(bars)), [b[0] for b in bars], fontsize=7)
+    ax.set_ylabel("µs per call")
+    ax.set_title(f"{c['N']}-link chain: one forward-dynamics call", fontsize=9)
+    common.save_figure(fig, path)
 
 
 def parse_args(argv=None):
@@ -525,7 +564,8 @@ def parse_args(argv=None):
     p.add_argument("--no-compare", action="store_true", help="skip MuJoCo/Pinocchio")
     p.add_argument("--no-one-core", action="store_true",
                    help="skip the side-by-side repeated in a process pinned to one CPU")
-    p.add_argument("--compare-only", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--compare-only", action="store_true",
+                   help="only the side-by-side (writes scaling_compare.json and .png)")
     p.add_argument("--one-core", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     defaults = (dict(sizes=[8, 16, 32], repeats=3, min_time=0.05, batch=128, dense_batch=32,
@@ -561,7 +601,10 @@ def main(argv=None):
     args = parse_args(argv)
     if args.one_core and hasattr(os, "sched_setaffinity"):  # before JAX creates its CPU client
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    jpath, ppath = args.out / "scaling.json", args.out / "scaling.png"
+    # the side-by-side alone (by hand: ``--compare-only``) has its own files; the one-CPU
+    # child of a full run writes scaling.json into a temporary folder
+    name = "scaling_compare" if args.compare_only and not args.one_core else "scaling"
+    jpath, ppath = args.out / f"{name}.json", args.out / f"{name}.png"
     doc = {"config": common.config(args), "machine": common.machine_info(), "results": {}}
     print(f"flexmb scaling benchmark ({'quick' if args.quick else 'full'}), "
           f"{doc['machine']['jax_backend']}, {doc['machine']['cpu_count']} CPUs, "
@@ -576,6 +619,9 @@ def main(argv=None):
     if args.compare_only:
         doc["compare"] = compare_libraries(args, {}, check)
         save({})
+        if not args.one_core:
+            common.finish(doc, t0, lambda: save({}), lambda: plot_compare(doc["compare"], ppath),
+                          summary, (jpath, ppath))
         return doc
     results = sweep(args, save, check)
     doc["analysis"] = analyse(results, args)

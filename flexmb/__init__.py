@@ -10,7 +10,8 @@ The package is laid out as its pipeline (docs/architecture.md):
 
 with the performance machinery apart in :mod:`flexmb.perf` (:func:`cpu_defaults`). Importing
 flexmb changes no global JAX or XLA state: call :func:`cpu_defaults` before the first JAX
-computation for the XLA:CPU settings flexmb's speed is measured with.
+computation for the XLA:CPU settings flexmb's speed is measured with, and
+:func:`compile_cache` to keep compiled programs on disk for the next process.
 """
 
 # 1. scene description
@@ -20,7 +21,8 @@ from .scene import (
     FlexmbWarning, PhysicsWarning, AccuracyWarning,
 )
 # 2. compiled model
-from .model import compile_scene, Model, State, Loads, body_values, replace_body_param, body_param, check_model
+from .model import (compile_scene, Model, State, Loads, body_values, replace_body_param, body_param,
+                    replace_prescribed_args, check_model)
 # 3. kinematics
 from .core import kinematics, body_velocities, position_derivative
 # 4. run-time checks, dynamics, outputs, constraints, dense reference
@@ -32,7 +34,7 @@ from ._dense import dense_forward_dynamics, dense_mass_matrix, dense_bias
 # 5. integration
 from ._simulate import simulate, vector_field, Trajectory
 # performance settings
-from .perf import cpu_defaults, cpu_settings
+from .perf import cpu_defaults, cpu_settings, compile_cache
 
 __all__ = [
     # 1. scene description
@@ -41,7 +43,7 @@ __all__ = [
     "ModalBody", "FlexData", "SceneError", "FlexmbWarning", "PhysicsWarning", "AccuracyWarning",
     # 2. compiled model
     "compile_scene", "Model", "State", "Loads", "body_values", "replace_body_param",
-    "body_param", "check_model",
+    "body_param", "replace_prescribed_args", "check_model",
     # 3. kinematics
     "kinematics", "body_velocities", "position_derivative",
     # 4. run-time checks, dynamics, outputs, constraints, dense reference
@@ -52,6 +54,6 @@ __all__ = [
     # 5. integration
     "simulate", "vector_field", "Trajectory",
     # performance settings
-    "cpu_defaults", "cpu_settings",
+    "cpu_defaults", "cpu_settings", "compile_cache",
 ]
 __version__ = "0.1.0"

@@ -28,6 +28,7 @@ def main(argv=None):
     from flexmb import scenes
 
     fm.cpu_defaults()  # XLA:CPU settings, before the first computation
+    fm.compile_cache()  # compiled programs kept for the next run (~/.cache/flexmb/xla; FLEXMB_COMPILE_CACHE=off)
     model = fm.compile_scene(scenes.chain(args.links))
     state = model.state(q={f"hinge{i}": {"angle": 0.4} for i in range(args.links)})
     L, W = model.levels

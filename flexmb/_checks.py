@@ -248,15 +248,23 @@ def raise_for_code(code: int, table: CheckTable, where: str, model: Model, t) ->
     raise SimulationError(f"{where}{at}: {msg}")
 
 
+#: arguments of a :func:`checked` function that are traced (arrays or pytrees of arrays);
+#: the others are static (hashable Python values: iteration counts, names)
+TRACED_ARGS = frozenset(("model", "state", "t", "loads", "udot"))
+
+
 def checked(fn):
-    """``fn(model, state, ...)`` compiled with ``equinox.filter_jit`` and called as a user calls
-    it: before the trace the state is checked (:meth:`Model.check_state`: its values too when
-    concrete), the loads resolved (:meth:`Model.loads`) and a Python-number time made an array
-    (a new time never recompiles); after a call from Python a NaN or inf result raises (after
+    """``fn(model, state, ...)`` compiled with ``jax.jit`` (the arguments in
+    :data:`TRACED_ARGS` traced, the others static) and called as a user calls it: before the
+    trace the state is checked (:func:`flexmb.model.check_state`: its values too when
+    concrete), the loads resolved and a Python-number time made an array (a new time never
+    recompiles); after a call from Python a NaN or inf result raises (after
     :func:`flexmb.check_model`, which names a non-physical parameter) while the run-time
-    checks are on."""
-    jitted = eqx.filter_jit(fn)
+    checks are on. ``jax.jit`` rather than ``equinox.filter_jit``: a model's leaves are all
+    arrays, and partitioning it on every call costs more than a small call."""
     signature = inspect.signature(fn)
+    static = tuple(i for i, name in enumerate(signature.parameters) if name not in TRACED_ARGS)
+    jitted = jax.jit(fn, static_argnums=static)
 
     @functools.wraps(fn)
     def call(*args, **kwargs):
@@ -270,10 +278,10 @@ def checked(fn):
             a["t"] = np.asarray(a["t"], dtype)  # an array, so a new value never recompiles
         if "loads" in a:
             a["loads"] = resolve_loads(model, a["loads"], dtype)
-        out = jitted(*bound.args, **bound.kwargs)
+        out = jitted(*bound.args)
         if runtime_checks.enabled() and not is_traced(out):
             leaves = [x for x in jax.tree.leaves(out) if eqx.is_inexact_array(x)]
-            if not all(bool(np.all(np.isfinite(np.asarray(x)))) for x in leaves):
+            if not all(np.isfinite(np.asarray(x)).all() for x in leaves):
                 check_model(model)
                 raise SimulationError(
                     f"{fn.__name__}: the result is NaN or inf from a finite state (a prescribed "

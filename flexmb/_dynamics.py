@@ -36,7 +36,8 @@ from .core import (
 )
 from .model import NDOF, Loads, Model, State, check_state, resolve_loads
 from ._checks import (
-    any_bad, check_table, checked, error_if_bad, raise_for_code, result_multipliers, runtime_checks,
+    any_bad, check_code, check_table, checked, error_if_bad, raise_for_code, result_multipliers,
+    runtime_checks,
 )
 from .perf import chunk_size, chunked, is_traced, single_kernel
 from .scene import SceneError
@@ -156,18 +157,18 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
     checks = runtime_checks.enabled()
     if is_traced(state, t, loads):  # inside the caller's trace: a model it closes over stays constant
         return _checked_dynamics(model, state, t, loads, gimbal_tol, checks)
-    t = np.asarray(t, state.u.dtype)  # an array, so a new value never recompiles
+    t = np.asarray(t, state.u.dtype)  # arrays, so a new value never recompiles
+    tol = np.asarray(gimbal_tol, state.u.dtype)
+    d, bad = _dynamics_jit(model, state, t, loads, tol, checks)
     if not checks:
-        return _checked_dynamics_jit(model, state, t, loads, gimbal_tol, False)
-    try:  # (the check raises inside the call; reading a flag back would cost a device sync)
-        return _checked_dynamics_jit(model, state, t, loads, gimbal_tol, True)
-    except eqx.EquinoxRuntimeError as exc:
-        table = check_table(model, loads)
-        text = str(exc)
-        code = next((i for i, m in enumerate(table.messages) if i and f"forward_dynamics: {m}" in text), 0)
-        if not code:
-            raise
-        raise_for_code(code, table, "forward_dynamics", model, t)
+        return d
+    if isinstance(bad, jax.core.Tracer):  # a traced model (e.g. a parameter being differentiated)
+        ops = (model, state, t, loads, d.udot, result_multipliers(model, d.multipliers), tol)
+        return error_if_bad(d, bad, ops, check_table(model, loads), "forward_dynamics")
+    if np.asarray(bad):  # (a host read of the flag: cheaper than a check in the program)
+        code = int(_check_code_jit(model, state, t, loads, d.udot, result_multipliers(model, d.multipliers), tol))
+        raise_for_code(code, check_table(model, loads), "forward_dynamics", model, t)
+    return d
 
 
 def _checked_dynamics(model, state, t, loads, gimbal_tol, checks):
@@ -180,7 +181,15 @@ def _checked_dynamics(model, state, t, loads, gimbal_tol, checks):
     return error_if_bad(d, bad, ops, check_table(model, loads), "forward_dynamics")
 
 
-_checked_dynamics_jit = eqx.filter_jit(_checked_dynamics)
+def _dynamics_and_flag(model, state, t, loads, gimbal_tol, checks):
+    return _forward_dynamics(model, state, t, loads, gimbal_tol, checks)
+
+
+#: ``jax.jit``, not ``equinox.filter_jit``: a model's leaves are all arrays (its structure is
+#: static pytree metadata), and partitioning it on every call would cost more than the call
+#: (docs/performance.md, "Per-call overhead").
+_dynamics_jit = jax.jit(_dynamics_and_flag, static_argnums=(5,))
+_check_code_jit = jax.jit(check_code)
 
 
 def forward_dynamics_unchecked(model: Model, state: State, t, loads: Loads | None) -> Dynamics:

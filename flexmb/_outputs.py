@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .core import joint_coordinates, kinematics, point_kinematics, slot_energy_terms, spring_energy, strain_energy
+from .core import joint_coordinates, kinematics, point_kinematics, poses, slot_energies, spring_energy, strain_energy
 from ._checks import checked
 from .model import NDOF, Model, State, check_state
 from .scene import SceneError
@@ -44,9 +44,13 @@ class Energy(eqx.Module):
 def energy(model: Model, state: State, t=0.0) -> Energy:
     """Kinetic and potential (gravity + joint springs) energy of the system."""
     check_state(model, state)
+    return energy_from_kinematics(model, kinematics(model, state, t, accelerations=False))
+
+
+def energy_from_kinematics(model: Model, kin) -> Energy:
+    """:func:`energy` from the kinematics (``kin.a`` unused)."""
     topo = model.topo
-    kin = kinematics(model, state, t)
-    _, _, K, P = slot_energy_terms(model, kin.T, kin.D, kin.v, kin.a, kin.coords.q[:, NDOF:])
+    K, P = slot_energies(model, kin)
     mask = jnp.asarray(topo.tree.mask)
     return Energy(jnp.sum(jnp.where(mask, K, 0.0)),
                   jnp.sum(jnp.where(mask, P, 0.0)) + spring_energy(model, kin.coords))
@@ -56,7 +60,7 @@ def energy(model: Model, state: State, t=0.0) -> Energy:
 def points(model: Model, state: State, t=0.0):
     """Inertial positions and velocities of the named points, ``([P,3], [P,3])``."""
     check_state(model, state)
-    return point_kinematics(model, kinematics(model, state, t))
+    return point_kinematics(model, kinematics(model, state, t, accelerations=False))
 
 
 @checked
@@ -68,10 +72,11 @@ def deflections(model: Model, state: State, t=0.0):
     if not topo.flex.n_modes:
         z = jnp.zeros((len(topo.names.point_names), 3), state.q.dtype)
         return z, z
-    kin = kinematics(model, state, t)
+    c = joint_coordinates(model, state, t)
+    T, _ = poses(model, c.q, c.quat)
     s = topo.names.point_slot
-    local = jnp.einsum("pin,pn->pi", model.point_modes, kin.coords.q[s, NDOF:])
-    return local, jnp.einsum("pij,pj->pi", kin.T[s], local)
+    local = jnp.einsum("pin,pn->pi", model.point_modes, c.q[s, NDOF:])
+    return local, jnp.einsum("pij,pj->pi", T[s], local)
 
 
 @checked

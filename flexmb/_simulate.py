@@ -37,6 +37,7 @@ says it in words). Inside ``jit``/``vmap`` an error is raised through ``equinox.
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 from collections.abc import Callable
 
@@ -49,7 +50,7 @@ import numpy as np
 from ._checks import SimulationError, check_table, first_code, input_flags, runtime_checks
 from ._constraints import project
 from ._dynamics import forward_dynamics, forward_dynamics_unchecked
-from ._outputs import beam_strain, energy
+from ._outputs import beam_strain, energy, energy_from_kinematics
 from .core import (
     body_velocities, joint_coordinates, kinematics, loop_residual_from_poses, point_kinematics,
     position_derivative, rayleigh_power,
@@ -74,6 +75,8 @@ LOOSE_TOLERANCE = 1e-3
 ENERGY_RESIDUAL_WARN = 1e-3
 ERROR_ESTIMATE_WARN = 1e-2  # relative to the coordinate's largest value over the run
 TETHER_COMPRESSION_TOL = 1e-9
+#: the fewest saved times :func:`simulate` compiles for (:func:`save_bucket`)
+MIN_SAVE_BUCKET = 16
 GIMBAL_TOL = 1e-6  # |cos(middle angle)| of an Euler joint below which simulate stops
 PROBE_STEP = 1e-9  # relative to the time span: where a failed solve's rejected steps are probed
 _warned_float32 = []
@@ -243,7 +246,7 @@ def _input_power(model: Model, s: State, t, loads, coords, d):
     if loads.effort is not None:
         p = p + jnp.dot(loads.effort, s.u)
     if loads.point_force is not None or loads.body_torque is not None:
-        kin = kinematics(model, s, t)
+        kin = kinematics(model, s, t, accelerations=False)
         if loads.point_force is not None:
             p = p + jnp.sum(loads.point_force * point_kinematics(model, kin)[1])
         if loads.body_torque is not None:
@@ -252,11 +255,14 @@ def _input_power(model: Model, s: State, t, loads, coords, d):
 
 
 def vector_field(model: Model, controls: Controls | None = None, audit: bool = True,
-                 gimbal: bool = False):
+                 gimbal: bool = False, lock_stop: bool = False):
     """The ODE right-hand side ``f(t, (q, u, w, W), args)`` used by :func:`simulate` (``W``, the
     input work, only with ``audit``). The run-time checks are :func:`simulate`'s own, except
     gimbal lock of Euler-angle joints (a modelling error, not a failed sample), raised here
-    with ``gimbal``."""
+    with ``gimbal`` (an ``equinox.error_if``). ``lock_stop`` (what :func:`simulate` uses)
+    instead returns zero accelerations within :data:`GIMBAL_TOL` of gimbal lock, where the
+    accelerations are singular, so that the step ends finite and :func:`_gimbal_event` stops
+    the solve and names the joint."""
 
     def f(t, y, args):
         q, u = y[0], y[1]
@@ -265,6 +271,9 @@ def vector_field(model: Model, controls: Controls | None = None, audit: bool = T
         d = forward_dynamics_unchecked(model, s, t, loads)
         coords = joint_coordinates(model, s, t)
         udot = d.udot
+        if lock_stop and model.topo.state.euler_joints:  # (the event of _gimbal_event stops the solve there)
+            slots = np.array([sl for sl, _ in model.topo.state.euler_joints], int)
+            udot = jnp.where(jnp.any(jnp.abs(jnp.cos(coords.q[slots, 4])) < GIMBAL_TOL), 0.0, udot)
         for slot, joint in model.topo.state.euler_joints if gimbal else ():
             udot = eqx.error_if(udot, jnp.abs(jnp.cos(coords.q[slot, 4])) < GIMBAL_TOL,
                                 f"simulate: joint '{joint}': the Euler-angle attitude is singular (middle "
@@ -290,8 +299,8 @@ def _outputs(model: Model, ts, q, u, controls, args):
         s = State(q, u)
         loads = _controls_loads(model, controls, t, s, args, u.dtype)
         d = forward_dynamics_unchecked(model, s, t, loads)
-        e = energy(model, s, t)
-        kin = kinematics(model, s, t)
+        kin = kinematics(model, s, t, accelerations=False)
+        e = energy_from_kinematics(model, kin)
         pp, pv = point_kinematics(model, kin)
         sb = topo.names.slot_of_body
         g = loop_residual_from_poses(model, kin.T, kin.D, kin.coords.q[:, 6:]) if topo.cuts.n_rows \
@@ -418,18 +427,20 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
     _check_tolerances(rtol, atol, dtype, adaptive)
     # times and tolerances as arrays: new values never recompile (filter_jit keeps Python
     # floats static)
+    span = (float(t0), float(t1)) if concrete_span else None
     t0, t1 = jnp.asarray(t0, dtype), jnp.asarray(t1, dtype)
     dt0 = None if dt0 is None else jnp.asarray(dt0, dtype)
     rtol, atol = jnp.asarray(rtol, dtype), jnp.asarray(atol, dtype)
     dtmin = None if dtmin is None else jnp.asarray(dtmin, dtype)
     if ts is None:
         n_save = _number(n_save, "n_save", integer=True, minimum=2)
-        ts = jnp.linspace(t0, t1, n_save, dtype=dtype)
-    ts = jnp.asarray(ts, dtype)
+        ts = (np.linspace(*span, n_save) if concrete_span
+              else jnp.linspace(t0, t1, n_save, dtype=dtype))
+    ts = np.asarray(ts, dtype) if not is_traced(ts) else jnp.asarray(ts, dtype)
     if ts.ndim != 1 or ts.shape[0] < 1:
         raise SceneError(f"simulate: argument 'ts' must be a non-empty 1-D array of times, got shape {ts.shape}")
     if concrete_span and not is_traced(ts):
-        tsn, a, b = np.asarray(ts), float(t0), float(t1)
+        (a, b), tsn = span, np.asarray(ts)
         step = np.diff(tsn) * (-1 if backwards else 1)
         lo, hi = min(a, b), max(a, b)
         if not np.all(np.isfinite(tsn)):
@@ -444,9 +455,12 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
         raise SceneError("simulate: a fixed-step run (adaptive=False) needs dt0")
     if projection and not model.topo.cuts.n_rows:
         raise SceneError("simulate: projection=True needs cut joints (the scene has no closed loop)")
-    if projection and not is_traced(ts, t0) and float(ts[0]) != float(t0):
+    if projection and concrete_span and not is_traced(ts) and float(ts[0]) != span[0]:
         raise SceneError("simulate: projection=True needs ts[0] == t0 (the segments start at saved times)")
     traced = is_traced(state, model, ts, t0, t1, args)
+    n_keep = ts.shape[0]
+    if not traced and not projection:  # saved times padded to a bucket: a new count in it never recompiles
+        ts = np.concatenate([ts, np.full(save_bucket(n_keep) - n_keep, ts[-1], ts.dtype)])
     meter = diffrax.TqdmProgressMeter() if (progress and not traced) else diffrax.NoProgressMeter()
 
     def run(rtol, atol):
@@ -457,7 +471,7 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
             controller = diffrax.ConstantStepSize()
         return _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args,
                       adjoint, meter, throw and traced, outputs, projection, audit,
-                      throw and runtime_checks.enabled())
+                      throw and runtime_checks.enabled(), not traced)
 
     def checked_run(rtol, atol):
         if traced:
@@ -469,8 +483,9 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
             raise SimulationError(msg[msg.find("simulate: joint"):].strip()) from None
 
     traj, last = checked_run(rtol, atol)
+    traj = _first_samples(traj, n_keep)
     if error_estimate:
-        ref, _ = checked_run(rtol / 100, atol / 100)
+        ref = _first_samples(checked_run(rtol / 100, atol / 100)[0], n_keep)
         traj = eqx.tree_at(lambda tr: (tr.q_error, tr.u_error), traj, (traj.q - ref.q, traj.u - ref.u))
     if not traced and not is_traced(traj.status):
         if throw:
@@ -478,6 +493,22 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
         if bool(np.all(np.asarray(traj.status) == 0)):
             _warn_accuracy(model, traj, atol, audit, error_estimate)
     return traj
+
+
+def save_bucket(n: int) -> int:
+    """The number of saved times :func:`simulate` compiles for ``n`` requested ones: the next
+    power of two, at least :data:`MIN_SAVE_BUCKET` (the extra entries repeat the last time and
+    are dropped), so ``n_save`` (or ``len(ts)``) can change within a bucket without a new
+    compile."""
+    return max(MIN_SAVE_BUCKET, 1 << max(0, int(n) - 1).bit_length())
+
+
+def _first_samples(traj: Trajectory, n: int) -> Trajectory:
+    """``traj`` with its first ``n`` samples (copied on the host: slicing on the device would
+    compile a program per count)."""
+    if traj.ts.shape[0] == n or is_traced(traj.ts):
+        return traj
+    return jax.tree.map(lambda a: jax.device_put(np.asarray(a)[:n]) if getattr(a, "ndim", 0) >= 1 else a, traj)
 
 
 def _tether_compression(model: Model, traj: Trajectory):
@@ -524,20 +555,23 @@ def _warn_accuracy(model, traj, atol, audit, error_estimate):
 
 @eqx.filter_jit
 def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args, adjoint,
-           meter, throw_traced, outputs, projection=False, audit=True, gimbal=False):
+           meter, throw_traced, outputs, projection=False, audit=True, gimbal=False,
+           inputs_checked=False):
     dtype = state.u.dtype
     zero = jnp.zeros((), dtype)
     y0 = (state.q, state.u, zero) + ((zero,) if audit else ())
-    term = diffrax.ODETerm(vector_field(model, controls, audit, gimbal))
+    term = diffrax.ODETerm(vector_field(model, controls, audit, lock_stop=gimbal))
+    event = _gimbal_event(model) if gimbal else None
     if projection:
         sol_ts, ys, t_reached, result_code, num_steps, y_last = _solve_projected(
             model, term, solver, y0, ts, dt0, controller, max_steps, adjoint, args)
     else:
-        sol = diffrax.diffeqsolve(
-            term, solver, t0, t1, dt0, y0, args=args,
-            saveat=diffrax.SaveAt(ts=ts, t1=True), stepsize_controller=controller,
-            max_steps=max_steps, adjoint=adjoint, throw=False, progress_meter=meter,
-        )
+        with _diffrax_input_errors_off(inputs_checked):
+            sol = diffrax.diffeqsolve(
+                term, solver, t0, t1, dt0, y0, args=args,
+                saveat=diffrax.SaveAt(ts=ts, t1=True), stepsize_controller=controller,
+                max_steps=max_steps, adjoint=adjoint, throw=False, progress_meter=meter, event=event,
+            )
         # the t1 save lands in the first unused entry: on failure that is not the last one
         k = jnp.max(jnp.where(jnp.isfinite(sol.ts), jnp.arange(sol.ts.shape[0]), 0))
         t_reached = sol.ts[k]
@@ -558,8 +592,8 @@ def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, control
     # why: which input is NaN or inf at the last state reached (the check codes of the dynamics)
     # (at the time reached and just beyond it, where the rejected steps went)
     beyond = reached + jnp.sign(t1 - t0) * PROBE_STEP * jnp.maximum(jnp.abs(t1 - t0), 1.0)
-    probe = jnp.maximum(*(_probe(model, controls, args, tp, y_last[0], y_last[1], state)
-                          for tp in (beyond, reached)))
+    probe = jnp.max(jax.vmap(lambda tp: _probe(model, controls, args, tp, y_last[0], y_last[1], state))(
+        jnp.stack([beyond, reached])))
     reason = jnp.where(status == 0, 0, jnp.where(probe > 0, _NONFINITE + probe, status)).astype(jnp.int32)
     q = _normalise_quaternions(model, jnp.where(finite[:, None], q, jnp.nan))
     u = jnp.where(finite[:, None], u, jnp.nan)
@@ -604,6 +638,47 @@ def _loads_structure(model, controls, args, state, t0):
         return None
     out = jax.eval_shape(lambda: _controls_loads(model, controls, t0, state, args, state.u.dtype))
     return out
+
+
+@contextlib.contextmanager
+def _diffrax_input_errors_off(off: bool):
+    """Within the block (while ``off``), ``equinox`` run-time errors are traced as no-ops.
+    For the one call to ``diffrax.diffeqsolve`` whose inputs :func:`simulate` has already
+    checked in Python (``ts`` monotonic and within ``[t0, t1]``, ``dt0``'s sign): Diffrax
+    checks them again at run time through host callbacks, and a program holding a host
+    callback is never written to JAX's persistent compilation cache
+    (:func:`flexmb.compile_cache`). Equinox reads the mode from a module global
+    (``EQX_ON_ERROR``, private); if that moves, the block changes nothing (the checks stay,
+    the solve is just not cached). Never used for traced inputs."""
+    try:
+        from equinox import _errors
+    except ImportError:  # pragma: no cover - equinox moved its module
+        _errors = None
+    if not off or _errors is None or not hasattr(_errors, "EQX_ON_ERROR"):
+        yield
+        return
+    previous, _errors.EQX_ON_ERROR = _errors.EQX_ON_ERROR, "off"
+    try:
+        yield
+    finally:
+        _errors.EQX_ON_ERROR = previous
+
+
+def _gimbal_event(model: Model):
+    """A Diffrax event that stops the solve where an Euler-angle joint is within
+    :data:`GIMBAL_TOL` of gimbal lock (``|cos(middle angle)|``), checked at every step; the
+    failure probe then names the joint. An event, not an ``equinox.error_if`` in the vector
+    field: a host callback would keep the compiled solve out of JAX's persistent cache. None
+    for a scene without Euler joints."""
+    slots = np.array([s for s, _ in model.topo.state.euler_joints], int)
+    if not slots.size:
+        return None
+
+    def locked(t, y, args, **kwargs):
+        coords = joint_coordinates(model, State(y[0], y[1]), t)
+        return jnp.any(jnp.abs(jnp.cos(coords.q[slots, 4])) < GIMBAL_TOL)
+
+    return diffrax.Event(locked)
 
 
 def _probe(model: Model, controls, args, t, q, u, state0):
@@ -668,6 +743,9 @@ def _raise_if_failed(model, traj, last, controls, args, max_steps):
                 forward_dynamics(model, State(_normalise_quaternions(model, s.q), s.u), jnp.asarray(t), loads)
             except (SceneError, SimulationError) as exc:
                 why += f"; there: {exc}"
+    if "gimbal lock" in why:  # a modelling error, not a failed solve
+        raise SimulationError(f"simulate: {why.replace(' (where the solver stopped)', '')} "
+                              f"(at t = {t_fail:.6g})")
     raise SimulationError(
         f"simulate failed at t = {t_fail:.6g} after {steps} steps: {why} (max_steps={max_steps}); "
         "pass throw=False to get the partial trajectory"

@@ -1,5 +1,6 @@
-"""Ready-made scenes: chains, balanced binary trees, stars, random trees and a four-bar loop,
-and :func:`forest` to set several scenes side by side as one.
+"""Ready-made scenes: chains, balanced binary trees, stars, random trees, a four-bar loop, a
+beam on a spinning hub and a chain with two beams, and :func:`forest` to set several scenes
+side by side as one.
 
 Used by the demo, the benchmarks and the tests; each returns a :class:`flexmb.Scene`.
 """
@@ -13,7 +14,7 @@ import numpy as np
 
 from .model import State
 from .scene import (
-    Body, Cut, Fixed, Free, General, NoGravity, Prismatic, Revolute, Scene, SceneError, Spherical,
+    Beam, Body, Cut, Fixed, Free, General, NoGravity, Prismatic, Revolute, Scene, SceneError, Spherical,
     UniformGravity, Universal,
 )
 
@@ -171,6 +172,48 @@ def four_bar(a=1.0, b=3.0, c=2.5, d=3.0, crank_speed=None, gravity=9.81, mass=1.
     g = UniformGravity((0.0, -gravity, 0.0)) if gravity else NoGravity()
     return Scene([rod("crank", a), coupler, rod("rocker", c)], joints, g,
                  cuts=[Cut(cj, position=(c, 0.0, 0.0), baumgarte=baumgarte)])
+
+
+#: aluminium (Young's modulus Pa, density kg/m^3) and the section of the ready-made beams
+#: (a 2 cm square bar: area m^2, second moments m^4)
+ALUMINIUM = {"E": 7.0e10, "rho": 2700.0}
+BAR = {"A": 4.0e-4, "Iy": 1.33e-8, "Iz": 1.33e-8}
+
+
+def hub_beam(bending=3, axial=3, length=2.0, spin_acceleration=1.0, hub_inertia=None) -> Scene:
+    """A ``length`` m aluminium cantilever (2 cm square bar; ``bending`` shapes bending along
+    ``y``, ``axial`` axial shapes) clamped to a hub that turns about ``z``: the hub angle is
+    prescribed, ``0.5 * spin_acceleration * t**2`` (a constant spin-up), unless
+    ``hub_inertia`` is given, in which case the hub is a free rigid body of that polar inertia
+    on a free hinge. Point ``"tip"`` at the free end. No gravity."""
+    beam = Beam("beam", length, **ALUMINIUM, **BAR, bending_y=bending, bending_z=0, axial=axial,
+                points={"tip": length})
+    if hub_inertia is None:
+        hub = Revolute("hub", None, "beam", (0.0, 0.0, 1.0),
+                       prescribed={"angle": lambda t: 0.5 * spin_acceleration * t**2})
+        return Scene([beam], [hub], NoGravity())
+    disc = Body("disc", 10.0, inertia=np.diag([hub_inertia / 2, hub_inertia / 2, hub_inertia]))
+    return Scene([disc, beam], [Revolute("hub", None, "disc", (0.0, 0.0, 1.0)), Fixed("clamp", "disc", "beam")],
+                 NoGravity())
+
+
+def beam_chain(bending=2, axial=1, length=1.0, gravity=9.81) -> Scene:
+    """A chain of four links along ``x`` on hinges about ``y``, alternately rigid rods and
+    aluminium beams (``bending`` shapes along ``z``, in the swing plane, and ``axial``
+    shapes): rod, beam, rod, beam, each ``length`` m, starting horizontal and falling under
+    gravity ``-z``. Point ``"tip"`` at the last beam's end."""
+    bodies, joints = [], []
+    for i in range(4):
+        name = f"link{i}"
+        if i % 2 == 0:
+            bodies.append(Body(name, 1.0, com=(length / 2, 0.0, 0.0),
+                               inertia=np.diag([1e-4, length**2 / 12, length**2 / 12])))
+        else:
+            bodies.append(Beam(name, length, **ALUMINIUM, **BAR, bending_y=0, bending_z=bending, axial=axial,
+                               points={"tip": length} if i == 3 else {}))
+        joints.append(Revolute(f"hinge{i}", None if i == 0 else f"link{i-1}", name, (0.0, 1.0, 0.0),
+                               position=(0.0 if i == 0 else length, 0.0, 0.0)))
+    return Scene(bodies, joints, UniformGravity((0.0, 0.0, -gravity)) if gravity else NoGravity())
 
 
 def random_state(model, seed=0, scale=1.0):

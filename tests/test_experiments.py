@@ -30,6 +30,7 @@ SCRIPTS = sorted(glob.glob(os.path.join(EXPERIMENTS, "*.py")))
     ("onekernel.py", ["--quick"]),
     ("cpu_defaults.py", ["--quick"]),
     ("runtime_checks.py", ["--quick"]),
+    ("compile_time.py", ["--quick"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]

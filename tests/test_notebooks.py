@@ -11,8 +11,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.mark.parametrize("path", sorted(glob.glob(os.path.join(ROOT, "notebooks", "*.ipynb"))))
-def test_notebook_runs(path):
+def test_notebook_runs(path, monkeypatch):
     matplotlib.use("Agg")
+    # the notebooks turn on the persistent compile cache: not in the test process (it would
+    # change JAX's settings for the tests after this one and write to the user's cache folder)
+    monkeypatch.setenv("FLEXMB_COMPILE_CACHE", "off")
     with open(path) as fh:
         nb = json.load(fh)
     scope = {"__name__": "__notebook__"}

@@ -11,7 +11,7 @@ from ._elimination import Factors, cut_solve, factor, free_basis, sweep, tree_so
 from ._energy import (
     autodiff_energy_terms, body_kinetic_energy, body_potential_energy, chart_mass_matrix,
     deformed_mass_properties, flexible_kinetic_energy, gravity_potential, joint_generalized_forces,
-    nonlinear_strain_energy, rayleigh_power, rigid_energy_terms, slot_energy_terms, spring_energy,
+    nonlinear_strain_energy, rayleigh_power, rigid_energy_terms, slot_energies, slot_energy_terms, spring_energy,
     spring_potential, strain_energy,
 )
 from ._forces import (
@@ -28,7 +28,7 @@ from ._tree import Blocks
 __all__ = [
     "JointCoordinates", "Kinematics", "joint_coordinates", "poses", "kinematics", "linear_sweep",
     "point_kinematics", "body_velocities", "position_derivative",
-    "slot_energy_terms", "rigid_energy_terms", "autodiff_energy_terms", "chart_mass_matrix",
+    "slot_energy_terms", "slot_energies", "rigid_energy_terms", "autodiff_energy_terms", "chart_mass_matrix",
     "body_kinetic_energy", "body_potential_energy", "flexible_kinetic_energy", "gravity_potential",
     "deformed_mass_properties", "strain_energy", "nonlinear_strain_energy", "spring_potential",
     "spring_energy", "joint_generalized_forces", "rayleigh_power",

@@ -192,12 +192,32 @@ def slot_energy_terms(model: Model, T, D, v, a, delta):
     fs, rs = topo.flex.flexible_slots, topo.flex.rigid_slots
     nd = topo.state.ndof
     Mt_f, y_f, K_f, P_f = terms(fs, T[fs], D[fs], v[fs], a[fs], delta[fs])
-    Mt6, y6, K_r, P_r = jax.vmap(lambda s, T, D, v, a: rigid_energy_terms(model, s, T, D, v, a))(
-        rs, T[rs], D[rs], v[rs], a[rs])
+    if len(rs):
+        Mt6, y6, K_r, P_r = jax.vmap(lambda s, T, D, v, a: rigid_energy_terms(model, s, T, D, v, a))(
+            rs, T[rs], D[rs], v[rs], a[rs])
+    else:  # no rigid body: nothing to trace for them
+        z = jnp.zeros((0,), T.dtype)
+        Mt6, y6, K_r, P_r = jnp.zeros((0, 6, 6), T.dtype), jnp.zeros((0, 6), T.dtype), z, z
     join = lambda r, f: interleave([r, f], [rs, fs])  # noqa: E731
     # padded modal coordinates of a rigid body: unit mass, no force
     Mt = _tree.assemble(topo.tree, [(fs, Mt_f), (rs, Mt6)], "w", "w", fill=1.0)
     return Mt, join(embed_block(y6, nd), y_f), join(K_r, K_f), join(P_r, P_f)
+
+
+def slot_energies(model: Model, kin):
+    """Kinetic and potential energy (gravity and strain) of every slot's body ``[S]`` from the
+    kinematics (``kin.a`` is not used: :func:`flexmb.core.kinematics` with
+    ``accelerations=False`` will do). The same energies :func:`slot_energy_terms` returns, with
+    ``Tdot = T [omega]x`` in place of the chart's derivative, and none of its derivatives."""
+    topo = model.topo
+    n = topo.flex.n_modes
+    delta = kin.coords.q[:, NDOF:]
+
+    def one(s, T, D, v, d):
+        K = body_kinetic_energy(model, s, D, T, d, v[:3], mm(T, skew(v[3:6])), v[NDOF:NDOF + n])
+        return K, body_potential_energy(model, s, D, T, d)
+
+    return jax.vmap(one)(jnp.arange(topo.tree.S), kin.T, kin.D, kin.v, delta)
 
 
 def rigid_energy_terms(model: Model, s, T0, D0, qtd, a):

@@ -42,7 +42,9 @@ class JointCoordinates(eqx.Module):
 
 
 def joint_coordinates(model: Model, state: State, t=0.0) -> JointCoordinates:
-    """Scatter the free state into per-slot six-vectors; evaluate prescribed motions at ``t``."""
+    """Scatter the free state into per-slot six-vectors; evaluate prescribed motions at ``t``
+    (``fn(t)``, or ``fn(t, model.prescribed_args[joint])`` for a joint with parameters; rates
+    and accelerations are derivatives with respect to ``t`` alone)."""
     topo = model.topo
     dtype = state.u.dtype
     qx = jnp.concatenate([state.q, jnp.zeros(1, dtype)])
@@ -63,7 +65,9 @@ def joint_coordinates(model: Model, state: State, t=0.0) -> JointCoordinates:
         vals = []
         for s, k, fn, jname, cname in topo.state.prescribed:
             what = f"the prescribed motion of joint '{jname}' coordinate '{cname}'"
-            val = lambda tt, fn=fn, what=what: jnp.asarray(traced_call(fn, what, tt), dtype)  # noqa: E731
+            extra = (model.prescribed_args[jname],) if jname in model.prescribed_args else ()
+            val = lambda tt, fn=fn, what=what, extra=extra: jnp.asarray(  # noqa: E731
+                traced_call(fn, what, tt, *extra), dtype)
             rate = lambda tt, val=val: jax.jvp(val, (tt,), (jnp.ones_like(tt),))[1]  # noqa: E731
             v, r = jax.jvp(val, (t,), (jnp.ones_like(t),))
             vals.append((v, r, jax.jvp(rate, (t,), (jnp.ones_like(t),))[1]))
@@ -243,8 +247,11 @@ def _joint_blocks(model: Model, s, Tp0, qj, qd, quat, vp):
     return Rn, R, G, jnp.concatenate([bD, bpsi])
 
 
-def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
-    """Poses, ``R^n``, ``R``, ``q^t``-dot ``= J qdot`` and ``J-dot qdot`` for every slot."""
+def kinematics(model: Model, state: State, t=0.0, accelerations: bool = True) -> Kinematics:
+    """Poses, ``R^n``, ``R``, ``q^t``-dot ``= J qdot`` and ``J-dot qdot`` for every slot.
+    ``accelerations=False`` leaves out ``J-dot qdot`` (``a`` is zero): what energies and point
+    velocities need, at a fraction of the traced program (for a flexible body it is a second
+    derivative of the coordinate map)."""
     topo = model.topo
     c = joint_coordinates(model, state, t)
     T, D = poses(model, c.q, c.quat)
@@ -252,14 +259,17 @@ def kinematics(model: Model, state: State, t=0.0) -> Kinematics:
     Tp = _tree.gather_parent(topo.tree, T, jnp.eye(3, dtype=dtype))
     Dp = _tree.gather_parent(topo.tree, D, jnp.zeros(3, dtype))
     if topo.flex.n_modes:
-        return _flexible_kinematics(model, c, T, D, Tp, Dp)
+        return _flexible_kinematics(model, c, T, D, Tp, Dp, accelerations)
     zero6 = jnp.zeros(6, dtype)
     S = jnp.arange(topo.tree.S)
     root = jnp.asarray(topo.tree.parent >= topo.tree.S)
-    blocks = jax.vmap(lambda s, Tp0, qj, qd, qu: _joint_blocks(model, s, Tp0, qj, qd, qu, zero6)[:2])
-    Rn, R = blocks(S, Tp, c.q, c.qd, c.quat)
+    blocks = jax.vmap(lambda s, Tp0, qj, qd, qu: _joint_blocks(model, s, Tp0, qj, qd, qu, zero6))
+    Rn, R, G, _ = blocks(S, Tp, c.q, c.qd, c.quat)
     Rn = _tree.split(topo.tree, jnp.where(root[:, None, None], 0.0, Rn), "w", "wp")
     v = linear_sweep(topo, Rn, mv(R, c.qd))
+    if not accelerations:
+        return Kinematics(T, D, Tp, Dp, Rn, _tree.split(topo.tree, R, "w", "w"), _tree.split(topo.tree, G, "w", "w"),
+                          v, jnp.zeros_like(v), c)
     vp = _tree.gather_parent(topo.tree, v, zero6)
     _, _, G, b = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))(
         S, Tp, c.q, c.qd, c.quat, vp)
@@ -279,7 +289,7 @@ def _phi(model, s, T0, Tp0, qtp, qj, quat):
     return jnp.concatenate([D, psi, qj[6:]])
 
 
-def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kinematics:
+def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp, accelerations=True) -> Kinematics:
     """Kinematics of a model with flexible bodies: ``R^n``, ``R`` by ``jax.jacfwd`` of ``phi_j``
     and ``J-dot qdot`` by its second directional derivative (docs/formulation.md §2), for the slots
     whose map involves modal coordinates (a flexible body or a flexible parent); the others
@@ -303,6 +313,9 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
     rigid_blocks = jax.vmap(lambda s, Tp0, qj, qd, qu, vp: _joint_blocks(model, s, Tp0, qj, qd, qu, vp))
     root = np.asarray(topo.tree.parent >= topo.tree.S)
 
+    if not len(rs):  # every slot on the modal path: nothing to trace for the rigid ones
+        z = jnp.zeros((0, 6, 6), dtype)
+        rigid_blocks = lambda s, *a: (z, z, z, jnp.zeros((0, 6), dtype))  # noqa: E731
     Rn_f, R_f = jax.vmap(blocks)(fs, T[fs], Tp[fs], Dp[fs], dp[fs], c.q[fs], c.quat[fs])
     Rn6, R6, G6, _ = rigid_blocks(rs, Tp[rs], c.q[rs], c.qd[rs], c.quat[rs], jnp.zeros((len(rs), 6), dtype))
     Rn_f = jnp.where(root[fs, None, None], 0.0, Rn_f)
@@ -317,6 +330,8 @@ def _flexible_kinematics(model: Model, c: JointCoordinates, T, D, Tp, Dp) -> Kin
     R = _tree.assemble(topo.tree, [(fs, R_f), (rs, R6)], "w", "w", fill=1.0)
     G = _tree.assemble(topo.tree, [(fs, G_f), (rs, G6)], "w", "w", fill=1.0)
     v = linear_sweep(topo, Rn, R.mv(c.qd))
+    if not accelerations:
+        return Kinematics(T, D, Tp, Dp, Rn, R, G, v, jnp.zeros_like(v), c)
     vp = _tree.gather_parent(topo.tree, v, jnp.zeros(nd, dtype))
 
     def second(s, T0, Tp0, Dp0, dp0, qj, quat, vp, qd):

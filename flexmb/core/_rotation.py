@@ -19,24 +19,28 @@ Conventions
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 from ._linalg import mm, transpose
 
 
+#: the Levi-Civita symbol ``eps[i, j, k]``: ``[v]x = -eps . v`` and ``vee(S)_k = -eps_ijk S_ij / 2``
+LEVI_CIVITA = np.zeros((3, 3, 3))
+LEVI_CIVITA[0, 1, 2] = LEVI_CIVITA[1, 2, 0] = LEVI_CIVITA[2, 0, 1] = 1.0
+LEVI_CIVITA[0, 2, 1] = LEVI_CIVITA[2, 1, 0] = LEVI_CIVITA[1, 0, 2] = -1.0
+
+
 def skew(v):
-    """Cross-product matrix ``[v]x`` with ``[v]x w = v x w``."""
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    o = jnp.zeros_like(x)
-    return jnp.stack(
-        [jnp.stack([o, -z, y], -1), jnp.stack([z, o, -x], -1), jnp.stack([-y, x, o], -1)], -2
-    )
+    """Cross-product matrix ``[v]x`` with ``[v]x w = v x w``: ``[v]x_ij = -eps_ijk v_k``, one
+    multiply-reduce with the constant symbol (a few traced operations, also differentiated,
+    instead of nine scalars stacked: the kinematics of flexible bodies differentiates it twice)."""
+    return -jnp.sum(jnp.asarray(LEVI_CIVITA, v.dtype) * v[..., None, None, :], -1)
 
 
 def vee(S):
-    """Inverse of :func:`skew` applied to the skew-symmetric part of ``S``."""
-    return 0.5 * jnp.stack(
-        [S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0], S[..., 1, 0] - S[..., 0, 1]], -1
-    )
+    """Inverse of :func:`skew` applied to the skew-symmetric part of ``S``:
+    ``vee(S)_k = -eps_ijk S_ij / 2`` (one multiply-reduce)."""
+    return -0.5 * jnp.sum(jnp.asarray(LEVI_CIVITA, S.dtype) * S[..., :, :, None], (-3, -2))
 
 
 def expm2(psi):

@@ -6,7 +6,8 @@
    quadrature (:mod:`flexmb.scene` discretises them);
 3. :func:`_joint_arrays` — joint frames, axes, springs, dampers and the coordinates' kinds;
 4. :func:`_state_index` — how ``(q, u)`` maps onto the slots' coordinates;
-5. :func:`_point_arrays`, :func:`_gravity` and :func:`compile_cuts` (:mod:`._cuts`);
+5. :func:`_point_arrays`, :func:`_gravity` and :func:`compile_cuts` (:mod:`._cuts`), and the
+   joints' ``prescribed_args`` as arrays (``Model.prescribed_args``);
 6. the runs of steps of one block width (:func:`._layout.level_runs`) and the records of
    :class:`Topology`.
 
@@ -15,6 +16,7 @@ Nothing here is traced: it is NumPy, run once per scene.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -274,8 +276,10 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     )
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     arrays = {k: f(v) for k, v in {**bodies, **joints}.items()}
+    prescribed_args = {j.name: jax.tree.map(f, j.prescribed_args) for j in scene.joints
+                       if j.prescribed_args is not None}
     return Model(**arrays, points=f(point_pos), point_modes=f(point_modes), gravity=_gravity(scene.gravity, dtype),
-                 cut=cut_data, topo=topo)
+                 cut=cut_data, prescribed_args=prescribed_args, topo=topo)
 
 
 def body_values(model: Model, slot_values):

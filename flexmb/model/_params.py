@@ -8,6 +8,9 @@ value with a :class:`SceneError` naming the body and field; inside ``jit``/``gra
 optimiser's step) the same conditions are a run-time error (``equinox.error_if``). To keep an
 optimiser inside the physical set, optimise an unconstrained variable and map it there, e.g.
 ``mass = exp(log_mass)``, ``modal_stiffness = L L^T``.
+
+The parameters of prescribed motions (``Model.prescribed_args``, by joint name) are set with
+:func:`replace_prescribed_args` the same way: no recompile, differentiable.
 """
 
 from __future__ import annotations
@@ -142,6 +145,68 @@ def body_param(model: Model, field: str, body: str):
     return v
 
 
+def _structure_mismatch(old, new, new_def) -> str:
+    """How ``new`` differs from the compiled pytree ``old``: dict keys, else tree structures."""
+    keys = lambda tree: sorted(tree, key=str)  # noqa: E731
+    if isinstance(old, dict) and isinstance(new, dict) and keys(old) != keys(new):
+        return f"args must have the compiled keys {keys(old)}, got keys {keys(new)}"
+    expected = f"keys {keys(old)}, structure " if isinstance(old, dict) else ""
+    return (f"args must have the compiled {expected}{jax.tree_util.tree_structure(old)} "
+            f"(an array leaf for each number), got {new_def}")
+
+
+def replace_prescribed_args(model: Model, joint: str, args) -> Model:
+    """``model`` with joint ``joint``'s prescribed-motion parameters replaced, e.g.
+    ``replace_prescribed_args(model, "hub", {"rate": 3.0})``; differentiable in ``args``.
+
+    The joint must have been given ``prescribed_args`` (:class:`flexmb.Joint`); ``args`` must
+    have the same pytree structure (the same dict keys) and leaf shapes as the compiled ones
+    (``model.prescribed_args[joint]``), else a :class:`SceneError` naming the joint. Its leaves
+    become arrays of the model's dtype, traced leaves of the model: the public functions, which
+    take the model as a traced argument, run the new values without recompiling. Concrete
+    leaves must be real and finite; traced ones (inside ``jit``/``grad``) are not checked here
+    (the run-time checks report a NaN or inf prescribed motion)."""
+    current = model.prescribed_args
+    if joint not in current:
+        if joint not in model.topo.names.joint_names:
+            raise SceneError(f"replace_prescribed_args: unknown joint '{joint}' "
+                             f"(joints with prescribed_args: {sorted(current)})")
+        raise SceneError(f"replace_prescribed_args: joint '{joint}' has no prescribed_args (give the "
+                         "joint prescribed_args=... in the scene; joints with them: "
+                         f"{sorted(current)})")
+    where = f"replace_prescribed_args: joint '{joint}'"
+    old = current[joint]
+    old_leaves, old_def = jax.tree_util.tree_flatten(old)
+    try:
+        new_paths, new_def = jax.tree_util.tree_flatten_with_path(args, is_leaf=lambda x: x is None)
+    except (TypeError, ValueError) as exc:
+        raise SceneError(f"{where}: args is not a pytree ({exc})") from None
+    if new_def != old_def:
+        raise SceneError(f"{where}: {_structure_mismatch(old, args, new_def)}")
+    leaves = []
+    for (path, leaf), ref in zip(new_paths, old_leaves):
+        what = f"{where} args{jax.tree_util.keystr(path)}"
+        if isinstance(leaf, jax.core.Tracer):
+            value = jnp.asarray(leaf, ref.dtype)
+        else:
+            try:
+                arr = np.asarray(leaf)
+            except (TypeError, ValueError):
+                raise SceneError(f"{what} must be numeric, got {leaf!r}") from None
+            if arr.dtype == bool or not (np.issubdtype(arr.dtype, np.integer)
+                                         or np.issubdtype(arr.dtype, np.floating)):
+                raise SceneError(f"{what} must be a real number or array, got {leaf!r}")
+            if not np.all(np.isfinite(arr)):
+                raise SceneError(f"{what} is NaN or inf ({arr.tolist()})")
+            value = jnp.asarray(leaf, ref.dtype)
+        if value.shape != ref.shape:
+            raise SceneError(f"{what} must have shape {ref.shape} (as compiled), got {value.shape}")
+        leaves.append(value)
+    new = dict(current)
+    new[joint] = jax.tree_util.tree_unflatten(old_def, leaves)
+    return eqx.tree_at(lambda m: m.prescribed_args, model, new)
+
+
 def check_model(model: Model) -> None:
     """Raise a :class:`SceneError` naming the body and field if a parameter of ``model`` is
     non-finite or non-physical (a model built by :func:`compile_scene` passes; this catches
@@ -158,6 +223,16 @@ def check_model(model: Model) -> None:
             why = _violation(kind, v)
             if why:
                 raise SceneError(f"model: body '{body}' field '{field}' {why}")
+    for joint, args in model.prescribed_args.items():
+        for path, leaf in jax.tree_util.tree_leaves_with_path(args):
+            try:
+                finite = np.all(np.isfinite(np.asarray(leaf, dtype=float)))
+            except (TypeError, ValueError):
+                raise SceneError(f"model: joint '{joint}' field 'prescribed_args'{jax.tree_util.keystr(path)} "
+                                 f"must be numeric, got {leaf!r}") from None
+            if not finite:
+                raise SceneError(f"model: joint '{joint}' field 'prescribed_args'{jax.tree_util.keystr(path)} "
+                                 "is NaN or inf")
     for path, leaf in jax.tree_util.tree_leaves_with_path(model):
         if not eqx.is_array(leaf) or np.all(np.isfinite(np.asarray(leaf))):
             continue

@@ -289,6 +289,13 @@ class Model(eqx.Module):
         Padded modes (rigid bodies, or bodies with fewer modes) carry zeros.
 
     Cut joints (closed loops): ``cut`` (:class:`CutData`, one entry per cut).
+
+    Parameters of prescribed motions: ``prescribed_args``, ``{joint: pytree}`` for each joint
+    given ``prescribed_args`` (:class:`flexmb.Joint`), the pytree's leaves as arrays of the
+    model's dtype (an empty dict when no joint has them). Each prescribed function of such a
+    joint is called as ``fn(t, model.prescribed_args[joint])``. They are traced leaves like the
+    physical parameters: a new value (:func:`flexmb.replace_prescribed_args`) does not
+    recompile, and ``jax.grad`` with respect to them works.
     """
 
     mass: jax.Array
@@ -318,6 +325,7 @@ class Model(eqx.Module):
     attach_rot: jax.Array
     point_modes: jax.Array
     cut: CutData
+    prescribed_args: dict
     topo: Topology = eqx.field(static=True)
 
     # ---- sizes and names -------------------------------------------------------------------

@@ -7,14 +7,18 @@ are zero. Each joint exposes the six rigid coordinates of docs/formulation.md §
 translations of the child frame along ``trans_axes`` (columns, in the joint frame) and three
 rotations about ``rot_axes``; the joint type says which are free (integrated), locked (held at
 zero; their Lagrange multipliers are the reactions) or prescribed (given as a function of
-time; the multiplier is the actuator effort). A :class:`Cut` closes a loop.
+time, and of the joint's ``prescribed_args`` if it has them; the multiplier is the actuator
+effort). A :class:`Cut` closes a loop.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
+import jax
 import numpy as np
 
 from ._errors import SceneError, finite_array
@@ -53,6 +57,13 @@ class Joint:
             ``k``: ``P = 2 k |vec(q_rest^* q)|^2`` (``= k theta^2 / 2`` for small angles).
         prescribed: coordinate name -> function of time giving its value; the coordinate is
             then not integrated and its multiplier is the actuator effort.
+        prescribed_args: parameters of the prescribed motions, a pytree of real finite numbers
+            or arrays (e.g. ``{"rate": 2.0}``). When given, every prescribed function of the
+            joint is called as ``fn(t, args)``, else as ``fn(t)``. The compiled model holds them
+            as traced arrays (``model.prescribed_args[joint]``): change them with
+            :func:`flexmb.replace_prescribed_args` without recompiling, and differentiate with
+            respect to them. A Python number a ``fn(t)`` closes over is instead baked into the
+            compiled program (a new value is a new model and a recompile).
     """
 
     name: str
@@ -70,6 +81,7 @@ class Joint:
     rest: Mapping[str, float] = dataclasses.field(default_factory=dict)
     prescribed: Mapping[str, Callable] = dataclasses.field(default_factory=dict)
     kind: str = "general"
+    prescribed_args: Any = None
 
     @property
     def n_free_rot(self) -> int:
@@ -152,7 +164,61 @@ class Joint:
                             f"{where}: field '{field}' ['{key}']: a prescribed coordinate cannot carry a "
                             "spring or damper (its motion is given)"
                         )
-        return dataclasses.replace(self, position=pos, orientation=R)
+        args = self._validated_prescribed_args(where)
+        return dataclasses.replace(self, position=pos, orientation=R, prescribed_args=args)
+
+    def _validated_prescribed_args(self, where):
+        """``prescribed_args`` with its leaves as float arrays (None if not given), after
+        checking that the joint has prescribed coordinates, that every leaf is a real finite
+        number or array and that each prescribed function takes ``(t, args)``."""
+        args = self.prescribed_args
+        if args is None:
+            for key, fn in dict(self.prescribed).items():
+                if _takes(fn, 1) is False and _takes(fn, 2):
+                    raise SceneError(
+                        f"{where}: prescribed '{key}' takes (t, args) but field 'prescribed_args' is not "
+                        "given; give the joint prescribed_args=... or a function of t alone")
+            return None
+        if not self.prescribed:
+            raise SceneError(f"{where}: field 'prescribed_args' is given, but the joint has no prescribed "
+                             "coordinate (give 'prescribed' too, or drop 'prescribed_args')")
+        leaves, treedef = jax.tree_util.tree_flatten_with_path(args, is_leaf=lambda x: x is None)
+        out = []
+        for path, leaf in leaves:
+            what = f"{where}: field 'prescribed_args'{jax.tree_util.keystr(path)}"
+            if isinstance(leaf, jax.core.Tracer):
+                raise SceneError(f"{what} is a traced value: build the scene with numbers, then set "
+                                 "traced values with flexmb.replace_prescribed_args(model, joint, args)")
+            if leaf is None or isinstance(leaf, (str, bytes)):
+                raise SceneError(f"{what} must be a real number or array, got {leaf!r}")
+            try:
+                a = np.asarray(leaf)
+            except (TypeError, ValueError):
+                raise SceneError(f"{what} must be a real number or array, got {leaf!r}") from None
+            if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+                raise SceneError(f"{what} must be a real number or array, got {leaf!r} (dtype {a.dtype})")
+            a = a.astype(float)
+            if not np.all(np.isfinite(a)):
+                raise SceneError(f"{what} contains NaN or inf ({a.tolist()})")
+            out.append(a)
+        for key, fn in dict(self.prescribed).items():
+            if _takes(fn, 2) is False:
+                raise SceneError(f"{where}: prescribed '{key}' must take (t, args) when field "
+                                 "'prescribed_args' is given")
+        return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _takes(fn, n):
+    """Whether ``fn`` accepts ``n`` positional arguments (None: its signature is unknown)."""
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return None
+    try:
+        sig.bind(*([None] * n))
+    except TypeError:
+        return False
+    return True
 
 
 def _axis(a, what):
@@ -176,23 +242,25 @@ def Fixed(name, parent, child, *, position=None, orientation=None) -> Joint:
 
 
 def Revolute(name, parent, child, axis=(0.0, 0.0, 1.0), *, position=None, orientation=None,
-             stiffness=None, damping=None, rest=None, prescribed=None) -> Joint:
-    """Hinge about ``axis`` (joint frame); coordinate ``"angle"``."""
+             stiffness=None, damping=None, rest=None, prescribed=None, prescribed_args=None) -> Joint:
+    """Hinge about ``axis`` (joint frame); coordinate ``"angle"``. ``prescribed``: the angle
+    as ``fn(t)``, or ``fn(t, args)`` with ``prescribed_args=args`` (:class:`Joint`)."""
     A = complete_triad(_axis(axis, f"joint '{name}': field 'axis'"))
     return Joint(
         name, parent, child, rot_axes=A, free=(False,) * 3 + (True, False, False),
-        names=(None,) * 3 + ("angle", None, None), kind="revolute",
+        names=(None,) * 3 + ("angle", None, None), kind="revolute", prescribed_args=prescribed_args,
         **_frame_kw(position, orientation), **_effects("angle", stiffness, damping, rest, prescribed, name),
     )
 
 
 def Prismatic(name, parent, child, axis=(1.0, 0.0, 0.0), *, position=None, orientation=None,
-              stiffness=None, damping=None, rest=None, prescribed=None) -> Joint:
-    """Slider along ``axis`` (joint frame); coordinate ``"disp"``."""
+              stiffness=None, damping=None, rest=None, prescribed=None, prescribed_args=None) -> Joint:
+    """Slider along ``axis`` (joint frame); coordinate ``"disp"``. ``prescribed``: the
+    displacement as ``fn(t)``, or ``fn(t, args)`` with ``prescribed_args=args`` (:class:`Joint`)."""
     A = complete_triad(_axis(axis, f"joint '{name}': field 'axis'"))
     return Joint(
         name, parent, child, trans_axes=A, free=(True, False, False) + (False,) * 3,
-        names=("disp", None, None) + (None,) * 3, kind="prismatic",
+        names=("disp", None, None) + (None,) * 3, kind="prismatic", prescribed_args=prescribed_args,
         **_frame_kw(position, orientation), **_effects("disp", stiffness, damping, rest, prescribed, name),
     )
 
@@ -246,12 +314,14 @@ def Free(name, child, parent=None, *, position=None, orientation=None, euler=Fal
 
 def General(name, parent, child, *, translations: str = "", rotations: str = "",
             position=None, orientation=None, euler=False, stiffness=None, damping=None,
-            rest=None, prescribed=None) -> Joint:
+            rest=None, prescribed=None, prescribed_args=None) -> Joint:
     """The seed paper's general joint: any subset of translations along and rotations about the
     joint-frame axes, e.g. ``translations="xy", rotations="z"`` (planar joint). Coordinates are
     named ``"x", "y", "z"`` and ``"rx", "ry", "rz"``. With all three rotations free the default is
     a quaternion (``"rotation"``); ``euler=True`` gives x-y-z Euler angles. With two free
-    rotations the locked axis is placed in the middle of the sequence, so the chart is regular."""
+    rotations the locked axis is placed in the middle of the sequence, so the chart is regular.
+    ``prescribed``: coordinate name -> ``fn(t)``, or ``fn(t, args)`` with
+    ``prescribed_args=args`` (:class:`Joint`)."""
     for s, what in ((translations, "translations"), (rotations, "rotations")):
         if set(s) - set("xyz") or len(set(s)) != len(s):
             raise SceneError(f"joint '{name}': field '{what}' must be a subset of 'xyz', got {s!r}")
@@ -274,7 +344,7 @@ def General(name, parent, child, *, translations: str = "", rotations: str = "",
     tnames = tuple(c if f else None for c, f in zip("xyz", ft))
     return Joint(
         name, parent, child, rot_axes=rot_axes, free=ft + tuple(fr[i] for i in seq),
-        names=tnames + rnames, quaternion=quat, kind="general",
+        names=tnames + rnames, quaternion=quat, kind="general", prescribed_args=prescribed_args,
         **_frame_kw(position, orientation),
         **_effects(tuple(n for n in tnames + rnames if n is not None and n != "rotation")
                    + (("rotation",) if quat else ()), stiffness, damping, rest, prescribed, name),
