@@ -51,6 +51,7 @@ QUICK_SCENES = ("chain4",)
 CALLS = ("forward_dynamics", "simulate", "simulate_no_outputs", "gradient", "dense_forward_dynamics")
 QUICK_CALLS = ("forward_dynamics", "simulate_no_outputs")
 CHEAP_LLVM = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+XLA_DEFAULT_LLVM = "--xla_backend_optimization_level=3 --xla_llvm_disable_expensive_passes=false"
 FIRST_CASES = ("tree32_simulate", "hub_beam_simulate", "hub_beam_gradient")
 
 
@@ -256,10 +257,10 @@ def options_child(scene_name: str) -> dict:
 def run_options(scene_name: str, cheap: bool) -> dict:
     env = dict(os.environ)
     flags = env.get("XLA_FLAGS", "")
-    for f in CHEAP_LLVM.split():  # the test suite's conftest sets them: start from XLA's defaults
+    for f in CHEAP_LLVM.split() + XLA_DEFAULT_LLVM.split():  # (the test suite's conftest sets them)
         flags = flags.replace(f, "")
-    env["XLA_FLAGS"] = (flags + (" " + CHEAP_LLVM if cheap else "")).strip()
-    env["FLEXMB_XLA_DEFAULTS"] = "1"  # keep flexmb.cpu_defaults from adding the cheap options
+    # both spelled out: flexmb.cpu_defaults leaves an option already in XLA_FLAGS alone
+    env["XLA_FLAGS"] = (flags + " " + (CHEAP_LLVM if cheap else XLA_DEFAULT_LLVM)).strip()
     out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child-options", scene_name],
                          capture_output=True, text=True, env=env, timeout=3600)
     if out.returncode:
@@ -275,6 +276,7 @@ def main() -> None:
     p.add_argument("--calls", nargs="*", default=None)
     p.add_argument("--first", action="store_true", help="part 2: first result in fresh processes")
     p.add_argument("--options", action="store_true", help="part 3: XLA's LLVM options")
+    p.add_argument("--skip-programs", action="store_true", help="leave out part 1")
     p.add_argument("--child-first", default=None, help=argparse_hidden())
     p.add_argument("--child-cache", default=None, help=argparse_hidden())
     p.add_argument("--child-options", default=None, help=argparse_hidden())
@@ -300,7 +302,7 @@ def main() -> None:
     doc = {"config": common.config(args), "machine": common.machine_info(), "programs": []}
     path = args.out / "compile_time.json"
     save = lambda: common.write_json(path, doc)  # noqa: E731
-    for sc in scenes_:
+    for sc in () if args.skip_programs else scenes_:
         for call in calls:
             try:
                 rec = measure_program(sc, call)

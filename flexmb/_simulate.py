@@ -448,8 +448,8 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
         if np.any(step < 0):
             raise SceneError(f"simulate: argument 'ts' must run from t0 = {a:g} towards t1 = {b:g} "
                              f"(monotonic), got {tsn.tolist()[:6]}...")
-        span = max(abs(b - a), abs(a), abs(b), 1.0) * 1e-12
-        if tsn.min() < lo - span or tsn.max() > hi + span:
+        slack = max(abs(b - a), abs(a), abs(b), 1.0) * 1e-12
+        if tsn.min() < lo - slack or tsn.max() > hi + slack:
             raise SceneError(f"simulate: argument 'ts' has times outside [{lo:g}, {hi:g}]")
     if not adaptive and dt0 is None:
         raise SceneError("simulate: a fixed-step run (adaptive=False) needs dt0")
