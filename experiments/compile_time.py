@@ -76,8 +76,8 @@ def initial_state(model, sc):
     import flexmb as fm
     from flexmb import scenes
 
-    if sc.cuts:
-        return fm.assemble(model, model.state())
+    if sc.cuts:  # the four-bar of scenes.four_bar(), near its assembly at crank angle 0
+        return fm.assemble(model, model.state(q={"j_coupler": {"angle": 0.95}, "j_rocker": {"angle": 1.7}}))
     if flexible_bodies(sc):
         return model.state()
     return scenes.random_state(model, 0, scale=0.05)

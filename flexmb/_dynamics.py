@@ -195,8 +195,11 @@ _check_code_jit = jax.jit(check_code)
 def forward_dynamics_unchecked(model: Model, state: State, t, loads: Loads | None) -> Dynamics:
     """:func:`forward_dynamics` inside traced code with the run-time checks off (for
     :func:`flexmb.simulate`, which reports failures itself); ``loads`` as arrays
-    (:meth:`Model.loads`)."""
-    return _forward_dynamics(model, state, t, loads, 1e-6, False)[0]
+    (:meth:`Model.loads`). Not wrapped as one kernel (:func:`flexmb.perf.single_kernel`): the
+    solver's loop is compiled whole anyway, and the one-trip loop inside it cost a rigid
+    32-link chain's 1 s simulation about a quarter of its run time and a sixth of its XLA
+    compile (docs/performance.md, "Compile time")."""
+    return _forward_dynamics.__wrapped__(model, state, t, loads, 1e-6, False)[0]
 
 
 def _one_kernel(model, *args) -> bool:
