@@ -4,7 +4,10 @@ XLA:CPU runs every ``dot`` as its own kernel, and the blocks here are tiny, so t
 sweep step is the number of kernels it launches, not its arithmetic. The products below are
 written as broadcast-multiply-reduce, which XLA fuses with the elementwise work around them
 (and their derivatives are again multiply-reduce): fewer kernels forward and in reverse mode.
-``spd_inverse`` is unrolled Gauss-Jordan elimination with the derivative rule of the inverse.
+``spd_inverse`` is Gauss-Jordan elimination (unrolled for small blocks, a loop for larger ones)
+with the derivative rule of the inverse. Nothing here is a LAPACK call or a large ``dot``, so
+that a loop holding the dynamics (a simulation) can be one XLA:CPU kernel whatever the number
+of modes (``experiments/mode_cost.py``).
 """
 
 from __future__ import annotations
@@ -13,27 +16,40 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..perf import ONE_KERNEL_MAX_DOT
-
 
 def transpose(a):
     """Swap the last two axes (a batch of matrix transposes)."""
     return jnp.swapaxes(a, -1, -2)
 
 
-#: above this many multiply-adds per product :func:`mm` is a ``dot``: a multiply-reduce of
-#: large blocks (a body with tens of modes) is many times slower than ``jnp.matmul``, while
-#: small ones are as fast and fuse. The same bound above which a ``dot`` keeps a call from
-#: being one kernel (such blocks take LAPACK's Cholesky anyway).
-MM_DOT_FROM = ONE_KERNEL_MAX_DOT
+#: above this many multiply-adds :func:`mm` sums its product over pieces of :data:`MM_CHUNK`
+#: columns of ``a``. ``mm`` is never a ``dot``: one of more than
+#: :data:`flexmb.perf.ONE_KERNEL_MAX_DOT` (4096) multiply-adds keeps a loop holding it (a
+#: :func:`flexmb.simulate` run) from being one XLA:CPU kernel, which made a body with 11 modes
+#: or more cost three times as much per evaluation (issue 23, item 7). But one multiply-reduce
+#: of more than about 27k multiply-adds (38 x 38 x 33 is a body with 32 modes) is compiled by
+#: XLA:CPU into a loop many times slower than the same product in pieces (50x batched, 5x in a
+#: loop), while the pieces are as fast as ``jnp.matmul`` (``experiments/mode_cost.py``, the
+#: block kernels).
+MM_CHUNK_FROM = 4096
+MM_CHUNK = 8
+
+
+def _multiply_reduce(a, b):
+    return jnp.sum(a[..., :, None, :] * transpose(b)[..., None, :, :], axis=-1)
 
 
 def mm(a, b):
     """``a @ b`` for (batches of) small matrices, ``[..., i, j] x [..., j, k]``: broadcast-
-    multiply-reduce, which fuses, up to :data:`MM_DOT_FROM` multiply-adds, a ``dot`` above."""
-    if a.shape[-2] * a.shape[-1] * b.shape[-1] > MM_DOT_FROM:
-        return jnp.matmul(a, b)
-    return jnp.sum(a[..., :, None, :] * transpose(b)[..., None, :, :], axis=-1)
+    multiply-reduce, which fuses; above :data:`MM_CHUNK_FROM` multiply-adds a sum of such
+    products over :data:`MM_CHUNK` columns of ``a`` at a time. Never a ``dot``."""
+    k = a.shape[-1]
+    if a.shape[-2] * k * b.shape[-1] <= MM_CHUNK_FROM or k <= MM_CHUNK:
+        return _multiply_reduce(a, b)
+    out = _multiply_reduce(a[..., :MM_CHUNK], b[..., :MM_CHUNK, :])
+    for j in range(MM_CHUNK, k, MM_CHUNK):
+        out = out + _multiply_reduce(a[..., j:j + MM_CHUNK], b[..., j:j + MM_CHUNK, :])
+    return out
 
 
 def mv(a, x):
@@ -106,24 +122,56 @@ def interleave(parts, indices):
     return jnp.concatenate(parts)[order]
 
 
-CHOLESKY_FROM = 10
+#: rows from which :func:`spd_inverse` is the symmetric sweep in a loop (:func:`_sweep_inverse`)
+#: instead of the unrolled closed form (faster below, and its compile time grows with the
+#: rows; the sweep's does not). These blocks used to go to LAPACK's Cholesky: a custom call,
+#: and a loop holding one (a :func:`flexmb.simulate` run) is never one XLA:CPU kernel, which
+#: made a body with 9 modes or more on a hinge cost four times as much per evaluation (issue
+#: 23, item 7; ``experiments/mode_cost.py``).
+SWEEP_FROM = 10
 
 
 @jax.custom_jvp
 def spd_inverse(A):
-    """Inverse of a batch of small symmetric positive definite matrices in closed form
-    (adjugates up to 3x3, block Schur complements above: no pivoting is needed for SPD).
-    Plain elementwise ops that XLA fuses, instead of a LAPACK call per scan step. From
-    ``CHOLESKY_FROM`` rows on (flexible bodies' blocks) LAPACK's Cholesky is faster than the
-    unrolled elimination and is used instead.
+    """Inverse of a batch of small symmetric positive definite matrices ``[..., n, n]`` in XLA
+    (no pivoting is needed for SPD): below :data:`SWEEP_FROM` rows in closed form (adjugates up
+    to 3x3, block Schur complements above), plain elementwise ops that XLA fuses; from
+    :data:`SWEEP_FROM` rows on (flexible bodies' blocks) the symmetric sweep, ``n`` steps of a
+    ``fori_loop``. No LAPACK call, scatter or ``dot``: a loop around it (a simulation's) can be
+    one XLA:CPU kernel, and the cost grows smoothly with ``n``. ``A`` is taken as symmetric
+    (the sweep reads its columns only). Accuracy on ill-conditioned blocks: the sweep's error is
+    LAPACK's (about ``0.1 cond(A) eps``), the closed form's up to about ``2e3 cond(A) eps``
+    (tests/test_linalg.py).
 
     Derivative by its rule, ``d(A^{-1}) = -A^{-1} dA A^{-1}`` (two products, also when
     transposed for reverse mode), not by differentiating the elimination step by step."""
-    n = A.shape[-1]
-    eye = jnp.eye(n, dtype=A.dtype)
-    if n >= CHOLESKY_FROM:
-        return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A), jnp.broadcast_to(eye, A.shape))
+    if A.shape[-1] >= SWEEP_FROM:
+        return _sweep_inverse(A)
     return _block_inverse(A)
+
+
+def _sweep_inverse(A):
+    """Inverse of SPD blocks ``[..., n, n]`` by the symmetric sweep operator (Gauss-Jordan
+    elimination in place, pivots in order; Goodnight 1979): sweeping pivot ``k`` of ``A`` with
+    ``d = A_kk``, ``c = A[:, k]`` gives ``A_ij - c_i c_j / d`` off row and column ``k``,
+    ``c_i / d`` on them and ``-1 / d`` on the diagonal; sweeping every pivot gives ``-A^{-1}``.
+    The pivots are the diagonals of successive Schur complements, positive for SPD ``A``. One
+    ``fori_loop`` of ``n`` steps, each a rank-one update of the block (``n^3`` multiply-adds in
+    all), with the pivot's row and column read by dynamic index and written by ``where``: no
+    scatter, and the loop body is small enough for XLA:CPU to compile the loop as one kernel."""
+    n = A.shape[-1]
+    io = jnp.arange(n)
+
+    def sweep(k, A):
+        e = io == k
+        c = jax.lax.dynamic_index_in_dim(A, k, -1, keepdims=False)  # column k (= row k)
+        d = jax.lax.dynamic_index_in_dim(c, k, -1, keepdims=True)
+        g = c / d
+        h = jnp.where(e, -1.0 / d, g)  # the new row and column k
+        rest = A - c[..., :, None] * g[..., None, :]
+        return jnp.where(e[:, None], h[..., None, :], jnp.where(e[None, :], h[..., :, None], rest))
+
+    return -jax.lax.fori_loop(0, n, sweep, A)
 
 
 def _block_inverse(A):
