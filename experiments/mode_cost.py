@@ -23,11 +23,12 @@ process measures the current one (load drift between the two is what separates t
 ``max_ratio``: the largest ratio between neighbouring ``m`` of each curve.
 
 The block kernels alone (``kernels``): the inverse of the ``(m + 1)``-row block (the unrolled
-closed form, the symmetric sweep in a loop, LAPACK's Cholesky) and the body's largest product
+closed form, the symmetric sweep in a loop, LAPACK's Cholesky), the body's largest product
 ``(m + 6)^2 (m + 1)`` (one multiply-reduce, a sum of multiply-reduces over pieces of 8 columns,
-``jnp.matmul``), written out here as ``flexmb/core/_linalg.py`` has them, each per call in a
-``fori_loop`` (one XLA:CPU kernel where it holds no LAPACK call or large ``dot``) and per matrix
-in a jitted ``vmap`` over 256.
+``jnp.matmul``) and its second moments ``klij,k,l->ij`` (one reduce over both summed axes, or
+one axis at a time), written out here as ``flexmb/core/_linalg.py`` has them, each per call in
+a ``fori_loop`` (one XLA:CPU kernel where it holds no LAPACK call or large ``dot``) and per
+matrix in a jitted ``vmap`` over 256.
 
     python experiments/mode_cost.py --before      # full run, before and after
     python experiments/mode_cost.py --quick       # smoke run (m = 1..4, 9..11)
@@ -224,6 +225,17 @@ def cholesky(A):
     return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A), eye)
 
 
+def contract_one_reduce(B, d, e):
+    """``klij,k,l->ij`` (a body's second moments, ``m`` modes) as one product and one reduce
+    over both summed axes (``contract`` before)."""
+    return jnp.sum(jnp.transpose(B, (2, 3, 0, 1)) * d[:, None] * e, (-2, -1))
+
+
+def contract_pairwise(B, d, e):
+    """The same as ``contract`` has it now: ``sum_l (sum_k B_klij d_k) e_l``."""
+    return jnp.sum(jnp.sum(jnp.transpose(B, (2, 3, 1, 0)) * d, -1) * e, -1)
+
+
 def _in_loop(f, iters):
     """``f`` evaluated ``iters`` times in a ``fori_loop`` on inputs that change each trip (so
     nothing is hoisted): the loop of a simulation in small."""
@@ -241,10 +253,14 @@ def kernel_row(m, rounds, batch=256, iters=100) -> dict:
     A = jnp.asarray(a @ np.swapaxes(a, -1, -2) + n * np.eye(n))
     P = jnp.asarray(rng.normal(size=(batch, 1, w, w)))
     Q = jnp.asarray(rng.normal(size=(batch, 1, w, n)))
+    B = jnp.asarray(rng.normal(size=(batch, m, m, 3, 3)))
+    d, e = jnp.asarray(rng.normal(size=(batch, m))), jnp.asarray(rng.normal(size=(batch, m)))
     kernels = [("inverse", "closed_form", closed_form, (A,)), ("inverse", "sweep", sweep, (A,)),
                ("inverse", "cholesky", cholesky, (A,)),
                ("product", "multiply_reduce", multiply_reduce, (P, Q)),
-               ("product", "pieces", pieces, (P, Q)), ("product", "matmul", jnp.matmul, (P, Q))]
+               ("product", "pieces", pieces, (P, Q)), ("product", "matmul", jnp.matmul, (P, Q)),
+               ("contract", "one_reduce", contract_one_reduce, (B, d, e)),
+               ("contract", "pairwise", contract_pairwise, (B, d, e))]
     calls = []
     for _, _, f, args in kernels:
         loop, vm = _in_loop(f, iters), jax.jit(jax.vmap(f))
@@ -294,7 +310,12 @@ def main() -> None:
                           {"rows": rows, "linalg_sha1": _sha1(Path(fm.__file__).parent / "core" / "_linalg.py")})
         return
     t_start = time.perf_counter()
+    here = Path(fm.__file__).resolve().parent
+    if here != common.ROOT / "flexmb":  # (an editable install pointing elsewhere)
+        print(f"warning: flexmb imported from {here}, not from this checkout; set PYTHONPATH", flush=True)
     doc = {"config": common.config(args), "machine": common.machine_info(),
+           "linalg_sha1": {"after": _sha1(here / "core" / "_linalg.py"),
+                           "flexmb_from_checkout": here == common.ROOT / "flexmb"},
            "scene": "Beam('beam', 2.0, E=7e10, rho=2700, A=4e-4, Iy=Iz=1.33e-8, bending_y=m, "
                     "bending_z=0, axial=0) on a free Revolute hub about z; free block m + 1 rows, "
                     "body blocks m + 6",
@@ -312,6 +333,8 @@ def main() -> None:
                 for key in k if key.endswith("_loop_s")), flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         package = before_package(args.before_rev, Path(tmp)) if args.before else None
+        if package is not None:
+            doc["linalg_sha1"]["before"] = _sha1(package / LINALG)
         for m in args.modes:
             rows = {}
             if package is not None:
@@ -328,7 +351,7 @@ def main() -> None:
     jpath, ppath = args.out / "mode_cost.json", args.out / "mode_cost.png"
 
     def draw():
-        fig, ax = common.figure(1, 5, (26, 4.2))
+        fig, ax = common.figure(1, 6, (31, 4.2))
         for name, rows in doc["rows"].items():
             x = [r["modes"] for r in rows]
             st = "o-" if name == "after" else "s--"
@@ -346,7 +369,7 @@ def main() -> None:
         ks = doc["kernels"]
         if ks:
             x = [k["modes"] for k in ks]
-            for j, kind in ((3, "inverse"), (4, "product")):
+            for j, kind in ((3, "inverse"), (4, "product"), (5, "contract")):
                 names = [key[len(kind) + 1:-7] for key in ks[0] if key.startswith(kind) and key.endswith("_loop_s")]
                 for c, name in enumerate(names):
                     ax[j].semilogy(x, [k[f"{kind}_{name}_loop_s"] * 1e6 for k in ks], "o-", color=f"C{c}",
@@ -355,6 +378,7 @@ def main() -> None:
                                    label=f"{name}, batched (per matrix)")
             ax[3].set_ylabel("us / inverse of the (m+1)-row block")
             ax[4].set_ylabel("us / product (m+6)^2 (m+1) multiply-adds")
+            ax[5].set_ylabel("us / contract klij,k,l->ij (B: m x m x 3 x 3)")
         for a in ax:
             a.set_xlabel("modes m of the hub beam")
         m = doc["machine"]

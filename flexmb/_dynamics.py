@@ -195,10 +195,22 @@ _check_code_jit = jax.jit(check_code)
 def forward_dynamics_unchecked(model: Model, state: State, t, loads: Loads | None) -> Dynamics:
     """:func:`forward_dynamics` inside traced code with the run-time checks off (for
     :func:`flexmb.simulate`, which reports failures itself); ``loads`` as arrays
-    (:meth:`Model.loads`). Not wrapped as one kernel (:func:`flexmb.perf.single_kernel`): the
-    solver's loop is compiled whole anyway, and the one-trip loop inside it cost a rigid
-    32-link chain's 1 s simulation about a quarter of its run time and a sixth of its XLA
-    compile (docs/performance.md, "Compile time")."""
+    (:meth:`Model.loads`).
+
+    A ``jax.jit`` of its own (:func:`_unchecked_jit`), so that the dynamics is traced once per
+    program however often the caller's program uses it: Diffrax evaluates the vector field
+    in several places (the first stage, the step, the outputs at the saved times) and each
+    would otherwise trace the whole order-N sweep again in Python; the nested ``jit`` is one
+    equation that XLA inlines, so the compiled program is the same. Not wrapped as one kernel
+    (:func:`flexmb.perf.single_kernel`): the solver's loop is compiled whole anyway, and the
+    one-trip loop inside it cost a rigid 32-link chain's 1 s simulation about a quarter of its
+    run time and a sixth of its XLA compile (docs/performance.md, "Compile time")."""
+    return _unchecked_jit(model, state, jnp.asarray(t, state.u.dtype), loads)
+
+
+@jax.jit
+def _unchecked_jit(model, state, t, loads):
+    """:func:`_forward_dynamics` without checks, traced once per argument signature."""
     return _forward_dynamics.__wrapped__(model, state, t, loads, 1e-6, False)[0]
 
 

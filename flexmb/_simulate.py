@@ -293,6 +293,10 @@ def _normalise_quaternions(model: Model, q):
 
 
 def _outputs(model: Model, ts, q, u, controls, args):
+    """The outputs at the saved times, one time after another (``lax.map``, not ``vmap``: the
+    batching rule of the chunked dynamics, :func:`flexmb.perf.chunked`, would trace the whole
+    dynamics again in Python, seconds of a first result, for a few dozen evaluations that cost
+    microseconds each)."""
     topo = model.topo
 
     def one(t, q, u):
@@ -308,11 +312,12 @@ def _outputs(model: Model, ts, q, u, controls, args):
         return e.kinetic, e.potential, kin.D[sb], kin.T[sb], pp, pv, d.udot, d.reaction_force, \
             d.reaction_torque, d.effort, d.cut_force, d.cut_torque, g
 
-    return jax.vmap(one)(ts, q, u)
+    return jax.lax.map(lambda a: one(*a), (ts, q, u))
 
 
 def _energies(model: Model, ts, q, u):
-    return jax.vmap(lambda t, q, u: (lambda e: (e.kinetic, e.potential))(energy(model, State(q, u), t)))(ts, q, u)
+    return jax.lax.map(lambda a: (lambda e: (e.kinetic, e.potential))(energy(model, State(a[1], a[2]), a[0])),
+                       (ts, q, u))
 
 
 def _number(value, name, *, positive=False, nonnegative=False, integer=False, minimum=None):

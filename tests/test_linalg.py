@@ -28,13 +28,25 @@ def test_products_match_numpy():
 @pytest.mark.parametrize("spec, shapes", [
     ("ij,jk->ik", [(3, 4), (4, 5)]), ("klij,k,l->ij", [(4, 4, 3, 3), (4,), (4,)]),
     ("k,klij->ijl", [(4,), (4, 5, 3, 3)]), ("cij,qi,qj->qc", [(3, 2, 2), (7, 2), (7, 2)]),
-    ("qcn,n->qc", [(7, 3, 5), (5,)]), ("ii,i->i", [(3, 3), (3,)])])
+    ("qcn,n->qc", [(7, 3, 5), (5,)]), ("ii,i->i", [(3, 3), (3,)]), ("klij,k,l->ji", [(9, 9, 3, 3), (9,), (9,)]),
+    ("ab,bc,cd->da", [(2, 3), (3, 4), (4, 5)]), ("ij,k->i", [(3, 4), (5,)]), ("ij->ji", [(3, 4)]),
+    ("i,i->", [(5,), (5,)])])
 def test_contract_equals_einsum_and_holds_no_dot(spec, shapes):
+    """Values and (forward and reverse) derivatives equal einsum's; one index summed at a time
+    (no reduce over several axes at once), no ``dot``."""
     rng = np.random.default_rng(3)
     ops = [rng.normal(size=s) for s in shapes]
     np.testing.assert_allclose(_linalg.contract(spec, *ops), np.einsum(spec, *ops), rtol=1e-13, atol=1e-13)
     jaxpr = jax.make_jaxpr(lambda *o: _linalg.contract(spec, *o))(*ops)
     assert "dot_general" not in str(jaxpr)
+    assert all(len(e.params["axes"]) == 1 for e in jaxpr.jaxpr.eqns if e.primitive.name == "reduce_sum")
+    tangents = [rng.normal(size=s) for s in shapes]
+    _, t = jax.jvp(lambda *o: _linalg.contract(spec, *o), ops, tangents)
+    ref = sum(np.einsum(spec, *(tangents[i] if i == j else o for i, o in enumerate(ops))) for j in range(len(ops)))
+    np.testing.assert_allclose(t, ref, rtol=1e-12, atol=1e-12)
+    w = rng.normal(size=np.shape(ref))
+    g = jax.grad(lambda *o: jnp.sum(w * _linalg.contract(spec, *o)), argnums=tuple(range(len(ops))))(*ops)
+    np.testing.assert_allclose(sum(np.sum(gi * ti) for gi, ti in zip(g, tangents)), np.sum(w * ref), rtol=1e-11)
 
 
 @pytest.mark.parametrize("n", [6, 14])  # closed form, sweep

@@ -26,11 +26,11 @@ def transpose(a):
 #: columns of ``a``. ``mm`` is never a ``dot``: one of more than
 #: :data:`flexmb.perf.ONE_KERNEL_MAX_DOT` (4096) multiply-adds keeps a loop holding it (a
 #: :func:`flexmb.simulate` run) from being one XLA:CPU kernel, which made a body with 11 modes
-#: or more cost three times as much per evaluation (issue 23, item 7). But one multiply-reduce
-#: of more than about 27k multiply-adds (38 x 38 x 33 is a body with 32 modes) is compiled by
-#: XLA:CPU into a loop many times slower than the same product in pieces (50x batched, 5x in a
-#: loop), while the pieces are as fast as ``jnp.matmul`` (``experiments/mode_cost.py``, the
-#: block kernels).
+#: or more on a hinge cost two to three times as much per evaluation (issue 23, item 7). But one
+#: multiply-reduce of more than about 27k multiply-adds (38 x 38 x 33 is a body with 32 modes)
+#: is compiled by XLA:CPU into a loop many times slower than the same product in pieces (40-80x
+#: batched, 3-6x in a loop), while the pieces are about as fast as ``jnp.matmul``
+#: (``experiments/mode_cost.py``, the block kernels).
 MM_CHUNK_FROM = 4096
 MM_CHUNK = 8
 
@@ -63,29 +63,54 @@ def mtv(a, x):
 
 
 def contract(spec, *operands):
-    """``jnp.einsum(spec, *operands)`` as one broadcast product and a sum, for small operands
+    """``jnp.einsum(spec, *operands)`` as broadcast products and sums, for small operands
     (explicit ``->`` output, no ellipsis). XLA:CPU hands matrix-matrix ``dot``\\ s to YNNPACK,
     whose kernels a loop compiled whole cannot hold (:func:`flexmb.perf.single_kernel`), and
-    runs each ``dot`` as a kernel of its own; a multiply-reduce fuses with its neighbours."""
+    runs each ``dot`` as a kernel of its own; a multiply-reduce fuses with its neighbours.
+
+    The operands are taken left to right, each multiplied into the product so far, and an index
+    is summed (over the last axis, one index at a time) as soon as no later operand and not the
+    output holds it: ``klij,k,l->ij`` is ``sum_l (sum_k B_klij d_k) e_l``. One reduce over
+    several axes at once (``[3, 3, m, m]`` to ``[3, 3]``) is compiled by XLA:CPU into a loop
+    three to four times slower for odd ``m`` than for even, which made 9 modes cost 1.5 times 8
+    inside a simulation (``experiments/mode_cost.py``); the pairwise products are also smaller."""
     inputs, out = spec.replace(" ", "").split("->")
     inputs = inputs.split(",")
     if len(inputs) != len(operands):
         raise ValueError(f"contract: {spec!r} names {len(inputs)} operands, got {len(operands)}")
-    letters = sorted(set("".join(inputs)), key=lambda c: (c not in out, out.find(c), c))
-    prod = None
+    terms = []
     for sub, x in zip(inputs, operands):
         x = jnp.asarray(x)
         if len(set(sub)) != len(sub):  # a repeated index (a diagonal): leave it to einsum
             x, sub = jnp.einsum(f"{sub}->{''.join(dict.fromkeys(sub))}", x), "".join(dict.fromkeys(sub))
+        terms.append((x, sub))
+    prod, letters = terms[0]
+    for i in range(1, len(terms) + 1):
+        later = set(out).union(*(sub for _, sub in terms[i + 1:]))
+        prod, letters = _multiply_sum(prod, letters, *(terms[i] if i < len(terms) else (None, "")), later, out)
+    return prod
+
+
+def _multiply_sum(a, la, b, lb, keep, out):
+    """``a`` (indices ``la``) times ``b`` (``lb``; None: none) broadcast, summed over the
+    indices not in ``keep``, last axis first; returns the product and its indices (those of the
+    output first, in its order)."""
+    seen = list(dict.fromkeys(la + lb))
+    kept = sorted((c for c in seen if c in keep), key=lambda c: (c not in out, out.find(c), seen.index(c)))
+    letters = kept + [c for c in seen if c not in keep]
+
+    def spread(x, sub):
         order = sorted(range(len(sub)), key=lambda i: letters.index(sub[i]))
         x = jnp.transpose(x, order) if order != list(range(len(sub))) else x
         shape = [1] * len(letters)
         for c, n in zip(sorted(sub, key=letters.index), x.shape):
             shape[letters.index(c)] = n
-        x = x.reshape(shape)
-        prod = x if prod is None else prod * x
-    summed = tuple(range(len(out), len(letters)))
-    return jnp.sum(prod, axis=summed) if summed else prod
+        return x.reshape(shape)
+
+    prod = spread(a, la) if b is None else spread(a, la) * spread(b, lb)
+    for _ in range(len(letters) - len(kept)):
+        prod = jnp.sum(prod, -1)
+    return prod, "".join(kept)
 
 
 def embed_block(x, n, diag=0.0):
