@@ -93,7 +93,14 @@ def _tau_from_terms(topo, tm: Terms, udot):
 
 def _tree_primal(args):
     model, state, t, loads = args
-    return _tree_from_terms(model.topo, dynamics_terms(model, state, t, loads))[0]
+    return _tree_from_terms(model.topo, _terms(model, state, t, loads))[0]
+
+
+#: :func:`dynamics_terms` traced once per argument signature: the derivative rule below is
+#: traced once per pattern of non-zero tangents (a gradient through ``simulate`` has several),
+#: and each then differentiates this one jaxpr instead of tracing the kinematics and energies
+#: in Python again.
+_terms = jax.jit(dynamics_terms)
 
 
 @eqx.filter_custom_jvp
@@ -123,7 +130,7 @@ def _tree_dynamics_jvp(primals, tangents):
     of the inverse dynamics, which has no inverses or elimination in it."""
     model, state, t, loads = primals
     topo = model.topo
-    tm, dtm = eqx.filter_jvp(dynamics_terms, primals, tangents)
+    tm, dtm = eqx.filter_jvp(_terms, primals, tangents)
     out, fac = _tree_from_terms(topo, tm)
     udot = out[0]
     _, dtau = eqx.filter_jvp(lambda tm: _tau_from_terms(topo, tm, udot), (tm,), (dtm,))
