@@ -162,7 +162,7 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
     check_state(model, state, values=False)
     loads = resolve_loads(model, loads, state.u.dtype)
     checks = runtime_checks.enabled()
-    if is_traced(state, t, loads):  # inside the caller's trace: a model it closes over stays constant
+    if is_traced(state, t, loads):  # inside the caller's jit, grad, vmap...
         return _checked_dynamics(model, state, t, loads, gimbal_tol, checks)
     t = np.asarray(t, state.u.dtype)  # arrays, so a new value never recompiles
     tol = np.asarray(gimbal_tol, state.u.dtype)
@@ -179,9 +179,16 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
 
 
 def _checked_dynamics(model, state, t, loads, gimbal_tol, checks):
-    """The forward dynamics with the run-time checks as ``equinox`` errors (none with
-    ``checks`` off)."""
-    d, bad = _forward_dynamics(model, state, t, loads, gimbal_tol, checks)
+    """The forward dynamics inside a caller's transformation, with the run-time checks as
+    ``equinox`` errors (none with ``checks`` off). Through the same ``jax.jit`` as the public
+    call: inside the caller's ``jit`` it is one equation, traced once however often the caller
+    uses it, and under a transformation applied eagerly (``jax.jacfwd(f)(x)`` of a function
+    calling :func:`forward_dynamics`, a linearisation) the transformed dynamics still runs as
+    one compiled program instead of operation by operation (a flexible cantilever's
+    linearisation took twice as long that way)."""
+    dtype = state.u.dtype
+    t, gimbal_tol = jnp.asarray(t, dtype), jnp.asarray(gimbal_tol, dtype)
+    d, bad = _dynamics_jit(model, state, t, loads, gimbal_tol, checks)
     if not checks:
         return d
     ops = (model, state, t, loads, d.udot, result_multipliers(model, d.multipliers), gimbal_tol)
