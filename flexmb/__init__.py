@@ -24,7 +24,8 @@ from .scene import (
 from .model import (compile_scene, Model, State, Loads, body_values, replace_body_param, body_param,
                     replace_prescribed_args, check_model)
 # 3. kinematics
-from .core import kinematics, body_velocities, position_derivative
+from .core import body_velocities, position_derivative
+from ._outputs import kinematics  # (the core sweep, compiled for a call from Python)
 # 4. run-time checks, dynamics, outputs, constraints, dense reference
 from ._checks import SimulationError, runtime_checks
 from ._dynamics import Dynamics, forward_dynamics, inverse_dynamics, mass_matrix_t, transformation_matrix

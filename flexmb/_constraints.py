@@ -29,6 +29,7 @@ def _retract(model: Model, q, du):
     return q
 
 
+@checked
 def loop_residual(model: Model, state: State, t=0.0):
     """Active cut-constraint rows ``g(q, t)`` ``[n_rows]`` (named by ``topo.cuts.row_names``)."""
     c = joint_coordinates(model, state, t)
@@ -36,6 +37,7 @@ def loop_residual(model: Model, state: State, t=0.0):
     return loop_residual_from_poses(model, T, D, c.q[:, NDOF:])
 
 
+@checked
 def loop_velocity(model: Model, state: State, t=0.0):
     """``gdot = G u + dg/dt`` of the active rows (the constraint velocity)."""
     return cut_terms(model, kinematics(model, state, t)).gdot

@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .core import joint_coordinates, kinematics, point_kinematics, poses, slot_energies, spring_energy, strain_energy
+from .core import Kinematics, joint_coordinates, kinematics as _kinematics, point_kinematics, poses, slot_energies, spring_energy, strain_energy
 from ._checks import checked
 from .model import NDOF, Model, State, check_state
 from .scene import SceneError
@@ -41,10 +41,19 @@ class Energy(eqx.Module):
 
 
 @checked
+def kinematics(model: Model, state: State, t=0.0, accelerations: bool = True) -> Kinematics:
+    """Poses, joint blocks, velocities and (with ``accelerations``) the ``Jdot qdot`` terms of
+    every slot (:func:`flexmb.core.kinematics`, Eqs. 6-12), compiled: a call from Python runs
+    one program, not the sweep operation by operation."""
+    check_state(model, state)
+    return _kinematics(model, state, t, accelerations)
+
+
+@checked
 def energy(model: Model, state: State, t=0.0) -> Energy:
     """Kinetic and potential (gravity + joint springs) energy of the system."""
     check_state(model, state)
-    return energy_from_kinematics(model, kinematics(model, state, t, accelerations=False))
+    return energy_from_kinematics(model, _kinematics(model, state, t, accelerations=False))
 
 
 def energy_from_kinematics(model: Model, kin) -> Energy:
@@ -60,7 +69,7 @@ def energy_from_kinematics(model: Model, kin) -> Energy:
 def points(model: Model, state: State, t=0.0):
     """Inertial positions and velocities of the named points, ``([P,3], [P,3])``."""
     check_state(model, state)
-    return point_kinematics(model, kinematics(model, state, t, accelerations=False))
+    return point_kinematics(model, _kinematics(model, state, t, accelerations=False))
 
 
 @checked
