@@ -39,7 +39,7 @@ from ._checks import (
     any_bad, check_code, check_table, checked, error_if_bad, raise_for_code, result_multipliers,
     runtime_checks,
 )
-from .perf import chunk_size, chunked, is_traced, single_kernel
+from .perf import chunk_size, chunked, is_staged, is_traced, single_kernel
 from .scene import SceneError
 
 
@@ -180,15 +180,22 @@ def forward_dynamics(model: Model, state: State, t=0.0, loads: Loads | None = No
 
 def _checked_dynamics(model, state, t, loads, gimbal_tol, checks):
     """The forward dynamics inside a caller's transformation, with the run-time checks as
-    ``equinox`` errors (none with ``checks`` off). Through the same ``jax.jit`` as the public
-    call: inside the caller's ``jit`` it is one equation, traced once however often the caller
-    uses it, and under a transformation applied eagerly (``jax.jacfwd(f)(x)`` of a function
-    calling :func:`forward_dynamics`, a linearisation) the transformed dynamics still runs as
-    one compiled program instead of operation by operation (a flexible cantilever's
-    linearisation took twice as long that way)."""
+    ``equinox`` errors (none with ``checks`` off).
+
+    Staged into the caller's program (its ``jit``, a solver loop) with a model it closes over,
+    the dynamics is traced in place: the model's arrays are then constants of the program
+    that XLA folds (through the nested ``jit`` below they would be parameters: the 32-link
+    chain's jitted call cost 1.3 times as much). Otherwise (a traced model, or a
+    transformation applied eagerly, ``jax.jacfwd(f)(x)`` of a function calling
+    :func:`forward_dynamics` from Python, a linearisation) through the public call's
+    ``jax.jit``, so the transformed dynamics runs as one compiled program instead of operation
+    by operation (a flexible cantilever's linearisation took twice as long that way)."""
     dtype = state.u.dtype
     t, gimbal_tol = jnp.asarray(t, dtype), jnp.asarray(gimbal_tol, dtype)
-    d, bad = _dynamics_jit(model, state, t, loads, gimbal_tol, checks)
+    if is_staged(state, t, loads) and not is_traced(model):
+        d, bad = _forward_dynamics(model, state, t, loads, gimbal_tol, checks)
+    else:
+        d, bad = _dynamics_jit(model, state, t, loads, gimbal_tol, checks)
     if not checks:
         return d
     ops = (model, state, t, loads, d.udot, result_multipliers(model, d.multipliers), gimbal_tol)

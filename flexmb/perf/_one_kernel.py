@@ -33,6 +33,21 @@ def is_traced(*trees) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(trees))
 
 
+def is_staged(*trees) -> bool:
+    """Whether any leaf of ``trees`` is being staged into a program (a ``jit``, ``scan`` or
+    solver loop is tracing it), as opposed to a transformation applied eagerly from Python
+    (``jax.jvp(f, ...)`` outside any ``jit``), whose tracers hold concrete values. Looks
+    through forward-mode and batching tracers to the value they carry (the attributes
+    ``primal`` and ``val``); where those are missing (a JAX version that renamed them) it
+    says False, which costs speed, never correctness."""
+    for x in jax.tree.leaves(trees):
+        while isinstance(x, jax.core.Tracer):
+            if type(x).__name__ == "DynamicJaxprTracer":
+                return True
+            x = getattr(x, "primal", getattr(x, "val", None))
+    return False
+
+
 def _where(eqn) -> str:
     try:
         from jax._src import source_info_util
