@@ -100,11 +100,14 @@ def measure(model, method: str, args, batch: int | None = None, do_batch: bool =
     accelerations at ``random_state(model, 0)`` go to ``udot0[method]`` if given."""
     st = scenes.random_state(model, 0)
     fn = udot_fn(method, model)
-    compiled, ct = common.compile_timed(jax.jit(fn), st.q, st.u)
-    out0 = compiled(st.q, st.u).block_until_ready()  # warm-up
+    # compile stages timed on an AOT compile; the calls timed through a jax.jit, the path a user
+    # calls (an AOT ``Compiled`` object's Python dispatch costs about 100 us more per call)
+    _, ct = common.compile_timed(jax.jit(fn), st.q, st.u)
+    jf = jax.jit(fn)
+    out0 = jf(st.q, st.u).block_until_ready()  # (its own compile)
     if udot0 is not None:
         udot0[method] = np.asarray(out0)
-    single = common.time_calls(common.blocking(compiled, st.q, st.u), args.repeats, args.min_time)
+    single = common.time_calls(common.blocking(jf, st.q, st.u), args.repeats, args.min_time)
     res = {"single": {**ct, **single}}
     if not do_batch:
         return res
@@ -112,7 +115,8 @@ def measure(model, method: str, args, batch: int | None = None, do_batch: bool =
         batch = pick_batch(single["best_s"], args.batch if method == "order_n" else args.dense_batch,
                            args.batch_budget)
     qb, ub = batch_states(model, batch)
-    vcompiled, vct = common.compile_timed(jax.jit(jax.vmap(fn)), qb, ub)
+    _, vct = common.compile_timed(jax.jit(jax.vmap(fn)), qb, ub)
+    vcompiled = jax.jit(jax.vmap(fn))
     vcompiled(qb, ub).block_until_ready()
     vt = common.time_calls(common.blocking(vcompiled, qb, ub), args.repeats, args.min_time)
     res["vmap"] = {"batch": batch, **vct, **vt,
