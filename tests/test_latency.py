@@ -133,3 +133,28 @@ def test_second_process_hits_the_compile_cache(tmp_path):
     assert first["misses"] > 0 and first["hits"] == 0
     assert second["misses"] == 0 and second["hits"] == first["misses"]
     assert second["q"] == first["q"]
+
+
+def _sub_jaxprs(jaxpr):
+    """Every (equation, sub-jaxpr) pair below ``jaxpr``, nested ones included."""
+    for eqn in jaxpr.eqns:
+        for v in eqn.params.values():
+            for sub in v if isinstance(v, (tuple, list)) else (v,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    yield eqn, inner
+                    yield from _sub_jaxprs(inner)
+
+
+def test_simulate_traces_the_dynamics_once(chain):
+    """Diffrax evaluates the vector field in several places (its first stage, the step, a shape
+    check) and the outputs use the dynamics at the saved times: every use is a call of one
+    traced program, not a fresh trace of the order-N sweep (tracing is seconds of a first
+    result, docs/performance.md, "Compile time"); the outputs are a ``lax.map``, whose body
+    holds the same program."""
+    st = chain.state()
+    jaxpr = jax.make_jaxpr(lambda m, s: fm.simulate(m, s, 0.1, n_save=3).udot)(chain, st).jaxpr
+    uses = [inner for eqn, inner in _sub_jaxprs(jaxpr)
+            if eqn.primitive.name in ("jit", "pjit") and eqn.params.get("name") == "_unchecked_jit"]
+    assert len(uses) >= 2  # the solver's step and the outputs at least
+    assert len({id(j) for j in uses}) == 1, "the dynamics was traced more than once"
