@@ -44,8 +44,9 @@ def test_experiment_commands_in_the_docs_exist_with_results():
 
 
 def test_readme_headline_numbers_match_the_scaling_results():
-    """The README's side-by-side numbers are the committed scaling run's, to the digits quoted."""
-    doc = json.loads((ROOT / "experiments" / "results" / "scaling.json").read_text())
+    """The README's side-by-side numbers are the committed ``scaling.py --compare-only`` run's,
+    to the digits quoted."""
+    doc = json.loads((ROOT / "experiments" / "results" / "scaling_compare.json").read_text())
     ours, pin = doc["compare"]["ours"], doc["compare"]["pinocchio"]
     readme = (ROOT / "README.md").read_text()
     for value in (ours["single_s"], ours["vmap_per_state_s"], pin["single_s"], pin["loop_per_state_s"]):
