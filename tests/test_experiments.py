@@ -31,6 +31,7 @@ SCRIPTS = sorted(glob.glob(os.path.join(EXPERIMENTS, "*.py")))
     ("cpu_defaults.py", ["--quick"]),
     ("runtime_checks.py", ["--quick"]),
     ("compile_time.py", ["--quick"]),
+    ("mode_cost.py", ["--quick", "--modes", "1", "2", "--rounds", "1"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]
