@@ -7,6 +7,7 @@ The package is laid out as its pipeline (docs/architecture.md):
 3. :mod:`flexmb.core` — kinematics, energies, forces, the order-N elimination (traced);
 4. dynamics, outputs, constraints and the dense reference (this namespace);
 5. integration (:func:`simulate`, Diffrax);
+6. applications: :mod:`flexmb.identify` (fitting parameters to measured motion);
 
 with the performance machinery apart in :mod:`flexmb.perf` (:func:`cpu_defaults`). Importing
 flexmb changes no global JAX or XLA state: call :func:`cpu_defaults` before the first JAX
@@ -36,6 +37,8 @@ from ._dense import dense_forward_dynamics, dense_mass_matrix, dense_bias
 from ._simulate import simulate, vector_field, Trajectory
 # performance settings
 from .perf import cpu_defaults, cpu_settings, compile_cache
+# 6. applications (on the public API above)
+from . import identify
 
 __all__ = [
     # 1. scene description
@@ -56,5 +59,7 @@ __all__ = [
     "simulate", "vector_field", "Trajectory",
     # performance settings
     "cpu_defaults", "cpu_settings", "compile_cache",
+    # applications
+    "identify",
 ]
 __version__ = "0.1.0"

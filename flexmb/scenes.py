@@ -1,5 +1,6 @@
 """Ready-made scenes: chains, balanced binary trees, stars, random trees, a four-bar loop, a
-beam on a spinning hub and a chain with two beams, and :func:`forest` to set several scenes
+beam on a spinning hub, a flexible appendage on a slewing hub (:func:`appendage`, with
+:func:`slew_torque`) and a chain with two beams, and :func:`forest` to set several scenes
 side by side as one.
 
 Used by the demo, the benchmarks and the tests; each returns a :class:`flexmb.Scene`.
@@ -178,6 +179,8 @@ def four_bar(a=1.0, b=3.0, c=2.5, d=3.0, crank_speed=None, gravity=9.81, mass=1.
 #: (a 2 cm square bar: area m^2, second moments m^4)
 ALUMINIUM = {"E": 7.0e10, "rho": 2700.0}
 BAR = {"A": 4.0e-4, "Iy": 1.33e-8, "Iz": 1.33e-8}
+#: a 50 mm x 4 mm strip, 4 mm thick along y (a soft boom: it bends in the x-y plane)
+STRIP = {"A": 2.0e-4, "Iy": 4.17e-8, "Iz": 2.67e-10}
 
 
 def hub_beam(bending=3, axial=3, length=2.0, spin_acceleration=1.0, hub_inertia=None) -> Scene:
@@ -195,6 +198,41 @@ def hub_beam(bending=3, axial=3, length=2.0, spin_acceleration=1.0, hub_inertia=
     disc = Body("disc", 10.0, inertia=np.diag([hub_inertia / 2, hub_inertia / 2, hub_inertia]))
     return Scene([disc, beam], [Revolute("hub", None, "disc", (0.0, 0.0, 1.0)), Fixed("clamp", "disc", "beam")],
                  NoGravity())
+
+
+def appendage(bending=2, length=2.0, tip_mass=0.5, hub_inertia=10.0, radius=0.5,
+              damping_ratio=(0.02, 0.01), section=None) -> Scene:
+    """A flexible appendage on a slewing spacecraft hub (no gravity): rigid ``"hub"`` (polar
+    inertia ``hub_inertia``) on the free hinge ``"hub"`` about ``z``; a ``length`` m aluminium
+    cantilever ``"beam"`` (default :data:`STRIP`, a 50 x 4 mm strip whose clamped frequencies
+    are 0.82 and 5.1 Hz at 2 m; ``bending`` shapes bending along ``y``,
+    in the slew plane; modal ``damping_ratio``) clamped at ``radius`` on the hub (joint
+    ``"root"``); a rigid ``"tip"`` body of ``tip_mass`` kg clamped at its free end (joint
+    ``"tip_clamp"``). Points ``"tip"`` and ``"mid"`` on the beam. Slew it with
+    :func:`slew_torque` as ``controls``."""
+    sec = dict(STRIP if section is None else section)
+    z = np.broadcast_to(np.asarray(damping_ratio, float), (bending,)) if np.ndim(damping_ratio) == 0 else \
+        np.asarray(damping_ratio, float)[:bending]
+    if z.size < bending:
+        z = np.concatenate([z, np.full(bending - z.size, z[-1] if z.size else 0.0)])
+    hub = Body("hub", 50.0, inertia=np.diag([hub_inertia / 2, hub_inertia / 2, hub_inertia]))
+    beam = Beam("beam", length, **ALUMINIUM, **sec, bending_y=bending, bending_z=0, axial=0,
+                damping_ratio=tuple(z.tolist()), points={"tip": length, "mid": length / 2})
+    r = 0.02
+    tip = Body("tip", tip_mass, inertia=np.diag([0.4, 0.2, 0.2]) * tip_mass * r**2)
+    joints = [Revolute("hub", None, "hub", (0.0, 0.0, 1.0)),
+              Fixed("root", "hub", "beam", position=(radius, 0.0, 0.0)),
+              Fixed("tip_clamp", "beam", "tip", position=(length, 0.0, 0.0))]
+    return Scene([hub, beam, tip], joints, NoGravity())
+
+
+def slew_torque(t, state, args):
+    """Hub torque of :func:`appendage`: one sine period ``args["torque"] sin(2 pi t / T)`` for
+    ``t < T = args["duration"]`` (accelerate, then brake), zero after; a ``controls`` function."""
+    from .model import Loads
+    T = args["duration"]
+    tau = jnp.where(t < T, args["torque"] * jnp.sin(2 * jnp.pi * t / T), 0.0)
+    return Loads(effort={"hub": tau})
 
 
 def beam_chain(bending=2, axial=1, length=1.0, gravity=9.81) -> Scene:

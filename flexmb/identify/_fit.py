@@ -1,0 +1,572 @@
+"""Fitting: Levenberg-Marquardt on the residual vector (forward-mode Jacobian), or optax's Adam
+and L-BFGS on the loss (reverse mode); several starts in one ``vmap``; then the Gauss-Newton
+covariance and an identifiability verdict (docs/identification.md §4-5).
+
+At the fit ``x``, with ``J = dr/dx`` the whitened residual's Jacobian (``m`` residuals, ``p``
+parameters) and ``s^2 = sum r^2 / (m - p)`` the residual variance,
+
+    Cov(x) = s^2 (J^T J)^{-1},    stderr_i = sqrt(Cov_ii),    corr_ij = Cov_ij / (stderr_i stderr_j).
+
+Scaling by ``s^2`` makes the intervals honest when the stated noise level is off by a factor,
+but not when the model is wrong: ``s^2`` well above 1 (a chi-square test, :data:`MODEL_FORM_Z`)
+says so, with an :class:`IdentifiabilityWarning`.
+Identifiability: the singular values ``s_k`` of ``J`` with its columns scaled to unit norm; a
+direction with ``s_k / s_1 < rank_rtol`` is not determined by the data. The parameters with a
+large share in it are reported (:class:`IdentifiabilityWarning`), and their standard errors are
+``inf``: the fit returns *a* point of a valley, not an estimate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import warnings
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import optimistix as optx
+
+from .. import FlexmbWarning, SceneError
+from ._problem import Problem
+
+#: relative singular value of the column-scaled Jacobian below which a direction is not identifiable
+RANK_RTOL = 1e-6
+#: a direction's component above which a parameter is named as part of it
+NULL_SHARE = 0.1
+#: XLA options that compile a fit's program faster and run it slower (LLVM's cheaper settings;
+#: the numerics are the same): ``fit(..., compiler_options=FAST_COMPILE)``
+FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+#: a fit also stops when its RMS improved by less than STALL_RTOL (relative) in STALL_ITERATIONS
+#: iterations in a row (the noise floor: further steps only wander along flat directions)
+STALL_RTOL = 1e-6
+STALL_ITERATIONS = 5
+#: the model-form test: with the right model and sigma, ``(m - p) s^2`` is chi-square with
+#: ``m - p`` degrees of freedom, so ``s^2`` is 1 with standard deviation ``sqrt(2 / (m - p))``;
+#: a residual variance more than MODEL_FORM_Z of those above 1 (a false alarm about once in
+#: 30 000 fits) says the model does not fit the data to the stated noise
+MODEL_FORM_Z = 4.0
+
+
+class IdentifiabilityWarning(FlexmbWarning):
+    """The measurements do not determine some parameters (a rank-deficient Jacobian) or the
+    model does not fit the data to the stated noise; the message names the parameters."""
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Fit:
+    """The result of :func:`fit`.
+
+    Attributes:
+        names: parameter names; x: fitted values (physical units); values, stderr: by name.
+        covariance, correlation: ``[p, p]`` (module docstring); stderr ``inf`` for parameters
+            in a non-identifiable direction.
+        rms: whitened residual RMS (1 at the noise floor); s2: residual variance
+            ``sum r^2 / (m - p)``; n_data, dof: ``m`` and ``m - p``.
+        residual_rms: ``{label: RMS of model - data}`` in the data's units (for repeated labels
+            across experiments, ``label@i``); normalized_rms: the same over sigma.
+        history: ``{"rms": [...], "time": [...]}`` per iteration of the best start (whitened RMS
+            and wall seconds since the start of the fit, compilation included), and
+            ``"rms_all"`` ``[iterations, starts]``.
+        iterations, converged, method: iterations run; whether the solver's test passed.
+        starts: ``{"x": [S, p], "rms": [S]}`` every start's result (the best is returned).
+        singular_values: of the column-scaled Jacobian (relative to the largest).
+        identifiable: no rank deficiency; not_identifiable: the parameters named in a null
+            direction; null_directions: ``[(relative singular value, {name: component})]``.
+        jacobian: ``dr/dx [m, p]`` at the fit; model: the fitted :class:`flexmb.Model`.
+        warnings: the warnings issued (also raised as :class:`IdentifiabilityWarning`).
+    """
+
+    names: tuple
+    x: np.ndarray
+    covariance: np.ndarray
+    correlation: np.ndarray
+    rms: float
+    s2: float
+    n_data: int
+    dof: int
+    residual_rms: dict
+    normalized_rms: dict
+    history: dict
+    iterations: int
+    converged: bool
+    method: str
+    starts: dict
+    singular_values: np.ndarray
+    not_identifiable: tuple
+    null_directions: list
+    jacobian: np.ndarray
+    model: object
+    warnings: tuple
+    guess: np.ndarray
+    units: tuple
+
+    @property
+    def values(self) -> dict:
+        return dict(zip(self.names, self.x.tolist()))
+
+    @property
+    def stderr(self) -> dict:
+        return dict(zip(self.names, np.sqrt(np.diag(self.covariance)).tolist()))
+
+    @property
+    def identifiable(self) -> bool:
+        return not self.not_identifiable
+
+    def interval(self, k: float = 2.0) -> dict:
+        """``{name: (x - k stderr, x + k stderr)}``."""
+        se = np.sqrt(np.diag(self.covariance))
+        return {n: (float(v - k * s), float(v + k * s)) for n, v, s in zip(self.names, self.x, se)}
+
+    def report(self) -> str:
+        """A table of the fitted values, standard errors and residuals."""
+        se = np.sqrt(np.diag(self.covariance))
+        w = max(len(n) for n in self.names)
+        lines = [f"{self.method}: {self.iterations} iterations, converged={self.converged}, "
+                 f"whitened RMS {self.rms:.4g} (s^2 = {self.s2:.4g}, {self.n_data} data, {self.dof} dof)",
+                 f"{'parameter':<{w}}  {'guess':>12}  {'fit':>12}  {'stderr':>10}  {'rel':>8}  units"]
+        for n, g, v, s, u in zip(self.names, self.guess, self.x, se, self.units):
+            lines.append(f"{n:<{w}}  {g:12.6g}  {v:12.6g}  {s:10.3g}  {s / abs(v) if v else np.inf:8.2%}  {u}")
+        lines.append("residual RMS (data units, and over sigma):")
+        for k, v in self.residual_rms.items():
+            lines.append(f"  {k}: {v:.4g}  ({self.normalized_rms[k]:.3g} sigma)")
+        lines += [f"warning: {m}" for m in self.warnings]
+        return "\n".join(lines)
+
+    def __repr__(self):
+        return self.report()
+
+
+# ---------------------------------------------------------------------------------------------
+# the Jacobian: forward mode, materialised once per evaluation
+# ---------------------------------------------------------------------------------------------
+def _with_jacobian(res):
+    """``res(z, data)`` whose JVP materialises ``dr/dz`` by ``jax.jacfwd`` (one primal solve and
+    ``p`` tangents in one vmapped program) and applies it: ``jax.linearize`` (Optimistix's
+    Gauss-Newton family) then holds a matrix, which it can transpose, instead of a linearised
+    ODE solve, which it cannot."""
+    @jax.custom_jvp
+    def r(z, data):
+        return res(z, data)
+
+    @r.defjvp
+    def _jvp(primals, tangents):
+        z, data = primals
+        dz = tangents[0]
+        J, val = jax.jacfwd(lambda z_: (res(z_, data),) * 2, has_aux=True)(z)
+        return val, J @ dz
+
+    return r
+
+
+def jacobian(problem: Problem, x, data=None, mode: str = "forward"):
+    """``(r, dr/dx)`` at physical ``x``: ``mode`` ``"forward"`` (``jax.jacfwd``, Diffrax
+    ``ForwardMode``: one solve with ``p`` tangents) or ``"reverse"`` (``jax.jacrev``, recursive
+    checkpointing: ``m`` cotangents), compiled."""
+    data = problem.data if data is None else data
+    if mode == "forward":
+        f = jax.jacfwd(lambda x_: (problem.residual_x(x_, data, "forward"),) * 2, has_aux=True)
+    elif mode == "reverse":
+        f = jax.jacrev(lambda x_: (problem.residual_x(x_, data, "checkpoint"),) * 2, has_aux=True)
+    else:
+        raise SceneError(f"identify: jacobian mode must be 'forward' or 'reverse', got {mode!r}")
+    J, r = jax.jit(f)(jnp.asarray(x, problem.dtype))
+    return np.asarray(r), np.asarray(J)
+
+
+# ---------------------------------------------------------------------------------------------
+# solvers
+# ---------------------------------------------------------------------------------------------
+def _rms(r):
+    r = jnp.where(jnp.isfinite(r), r, jnp.inf)
+    return jnp.sqrt(jnp.mean(r * r, axis=-1))
+
+
+class _Clock:
+    """Wall time of each iteration, recorded from inside the compiled loop
+    (``jax.debug.callback``), and an optional tqdm bar."""
+
+    current = None   # the clock of the fit now running (the compiled loop calls :func:`_tick`)
+
+    def __init__(self, n, progress):
+        self.times, self.bar = {}, None
+        if progress:
+            try:
+                from tqdm.auto import tqdm
+                self.bar = tqdm(total=n, desc="fit", leave=False)
+            except ImportError:  # pragma: no cover
+                pass
+
+    def __call__(self, it, rms):
+        it = int(np.max(it))
+        if it not in self.times and self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(rms=f"{float(np.nanmin(rms)):.4g}")
+        self.times[it] = time.perf_counter()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _tick(it, rms):
+    if _Clock.current is not None:
+        _Clock.current(it, rms)
+
+
+def _loop(init, step, final, data_axis, max_iter, clocked):
+    """A function ``(Z0, data) -> ...`` running ``max_iter`` iterations of
+    ``step(z, d, s) -> (z, s, rms, done)`` from ``init(z, d)`` for every start at once (``vmap``;
+    the loop runs until every start is done), then ``final(z, d, s) -> (r, dr/dz)`` at the
+    result, as one program. It returns the final ``z``, the RMS of each iteration
+    ``[max_iter, S]`` (NaN after a start stopped), whether each start's test passed, and the
+    residual and ``dr/dz`` at ``z``. ``clocked``: report each iteration to the host (wall times,
+    progress bar; such a program is not kept in JAX's persistent cache)."""
+    def one(z0, d):
+        # the carry holds the state's arrays; its other leaves (Optimistix keeps closure-converted
+        # functions there) are the same at every step, as in Optimistix's own loop
+        s0, static = eqx.partition(init(z0, d), eqx.is_array)
+        hist0 = jnp.full((max_iter,), jnp.nan, z0.dtype)
+
+        def cond(c):
+            return (c[0] < max_iter) & ~c[4]
+
+        def body(c):
+            it, z, s, hist, _, best, stall = c
+            z, s, rms, done = step(z, d, eqx.combine(s, static))
+            s, new_static = eqx.partition(s, eqx.is_array)
+            assert eqx.tree_equal(static, new_static) is True
+            if clocked:
+                jax.debug.callback(_tick, it, rms)
+            better = rms < best * (1 - STALL_RTOL)
+            stall = jnp.where(better, 0, stall + 1)
+            best = jnp.where(better, rms, best)
+            return it + 1, z, s, hist.at[it].set(rms), done | (stall >= STALL_ITERATIONS), best, stall
+
+        carry = (jnp.asarray(0), z0, s0, hist0, jnp.asarray(False), jnp.asarray(jnp.inf, z0.dtype), jnp.asarray(0))
+        _, z, s, hist, done, _, _ = jax.lax.while_loop(cond, body, carry)
+        r, J = final(z, d, eqx.combine(s, static))
+        return z, hist, done, r, J
+
+    return jax.jit(jax.vmap(one, in_axes=(0, data_axis)))
+
+
+def _lm(problem, data_axis, max_iter, rtol, atol, clocked):
+    """Optimistix's Levenberg-Marquardt on the whitened residual."""
+    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    res = _with_jacobian(lambda z, d: problem.residual(z, d, "forward"))
+    fn = lambda z, d: (res(z, d), None)  # noqa: E731
+    tags = frozenset()
+
+    def init(z, d):
+        return solver.init(fn, z, d, {}, jax.eval_shape(lambda: res(z, d)), None, tags)
+
+    def step(z, d, s):
+        z, s, _ = solver.step(fn, z, d, {}, s, tags)
+        done, _ = solver.terminate(fn, z, d, {}, s, tags)
+        return z, s, _rms(s.f_info.residual), done
+
+    def final(z, d, s):
+        # Optimistix keeps the residual and Jacobian of the accepted point: no new evaluation
+        return s.f_info.residual, s.f_info.jac.as_matrix()
+
+    return _loop(init, step, final, data_axis, max_iter, clocked)
+
+
+def _optax(problem, data_axis, method, max_iter, learning_rate, rtol, clocked):
+    """Adam or L-BFGS (optax) on ``mean(r^2) / 2`` with reverse-mode gradients (recursive
+    checkpointing through the solve); stops when the loss changed by less than ``rtol``
+    (relative) in one step, or after ``max_iter`` steps."""
+    loss = lambda z, d: 0.5 * jnp.mean(problem.residual(z, d, "checkpoint") ** 2)  # noqa: E731
+    opt = optax.adam(learning_rate) if method == "adam" else optax.lbfgs()
+
+    def init(z, d):
+        return opt.init(z), jnp.asarray(jnp.inf, z.dtype)
+
+    def step(z, d, s):
+        s, prev = s
+        f = lambda z_: loss(z_, d)  # noqa: E731
+        if method == "adam":
+            v, g = jax.value_and_grad(f)(z)
+            upd, s = opt.update(g, s, z)
+        else:
+            v, g = optax.value_and_grad_from_state(f)(z, state=s)
+            upd, s = opt.update(g, s, z, value=v, grad=g, value_fn=f)
+        done = jnp.abs(prev - v) <= rtol * v
+        return optax.apply_updates(z, upd), (s, v), jnp.sqrt(2 * v), done
+
+    def final(z, d, s):
+        J, r = jax.jacfwd(lambda z_: (problem.residual(z_, d, "forward"),) * 2, has_aux=True)(z)
+        return r, J
+
+    return _loop(init, step, final, data_axis, max_iter, clocked)
+
+
+# ---------------------------------------------------------------------------------------------
+# the public entry points
+# ---------------------------------------------------------------------------------------------
+def _starts(problem, starts, spread, seed):
+    ps = problem.params
+    if isinstance(starts, (int, np.integer)) and not isinstance(starts, bool):
+        if starts < 1:
+            raise SceneError(f"identify: starts must be >= 1, got {starts}")
+        rng = np.random.default_rng(seed)
+        X = [problem.guess] + [_random_start(ps, rng, spread) for _ in range(int(starts) - 1)]
+        X = np.stack(X)
+    else:
+        X = np.atleast_2d(np.asarray(starts, float))
+        if X.ndim != 2 or X.shape[1:] != (len(ps.names),):
+            raise SceneError(f"identify: starts must be [S, {len(ps.names)}] physical values ({list(ps.names)}), "
+                             f"got shape {X.shape}")
+    return X, np.stack([ps.unconstrained(x) for x in X])
+
+
+def _random_start(ps, rng, spread):
+    x = []
+    for p in ps.parameters:
+        if p.lower is not None and p.upper is not None:
+            x.append(p.lower + (p.upper - p.lower) * rng.uniform(0.01, 0.99))
+        elif p.lower is not None:
+            x.append(p.lower + (p.guess - p.lower) * np.exp(rng.uniform(-1, 1) * np.log1p(spread)))
+        else:
+            x.append(p.guess + rng.uniform(-1, 1) * spread * p.scale)
+    return np.array(x)
+
+
+def screen_candidates(problem: Problem, n: int, spread: float = 0.5, seed: int = 0) -> np.ndarray:
+    """``[n, p]`` starting points for :func:`fit`'s screening: the guess, then a grid over the
+    frequency parameters (log-spaced within a factor ``1 + spread`` of their guesses, the same
+    number of values on each; the other parameters at their guesses), since the loss is
+    multimodal in frequencies (a phase error of a cycle is a local minimum); without
+    frequency parameters, random points as :func:`fit`'s random starts."""
+    ps = problem.params
+    freq = [i for i, p in enumerate(ps.parameters) if p.kind == "frequency"]
+    rng = np.random.default_rng(seed)
+    if not freq:
+        return np.stack([problem.guess] + [_random_start(ps, rng, spread) for _ in range(n - 1)])
+    k = max(2, int(np.floor((n - 1) ** (1.0 / len(freq)) + 1e-9)))
+    axes = []
+    for i in freq:
+        p = ps.parameters[i]
+        lo = max(p.guess / (1 + spread), p.lower if p.lower is not None else 0.0)
+        hi = p.guess * (1 + spread) if p.upper is None else min(p.guess * (1 + spread), p.upper)
+        axes.append(np.geomspace(lo * 1.0001 if lo > 0 else hi * 1e-3, hi * 0.9999, k))
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(freq))
+    X = np.tile(problem.guess, (grid.shape[0] + 1, 1))
+    X[1:, freq] = grid
+    return X
+
+
+def _screen(problem, X, data, compiler_options=None):
+    """Whitened RMS of each candidate ``X [n, p]`` (primal solves only, one vmapped program)."""
+    key = ("screen", X.shape, tuple(np.shape(a) for a in jax.tree.leaves(data)),
+           tuple(sorted((compiler_options or {}).items())))
+    X = jnp.asarray(X, problem.dtype)
+    if key not in problem._programs:
+        lowered = jax.jit(jax.vmap(lambda x, d: _rms(problem.residual_x(x, d, "checkpoint")),
+                                   in_axes=(0, None))).lower(X, data)
+        problem._programs[key] = lowered.compile(compiler_options) if compiler_options else lowered.compile()
+    return np.asarray(problem._programs[key](X, data))
+
+
+def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spread: float = 0.5, seed: int = 0,
+        max_iter: int | None = None, rtol: float = 1e-6, atol: float = 1e-8, learning_rate: float = 0.05,
+        data=None, progress: bool = False, timing: bool = False, compiler_options: dict | None = None,
+        rank_rtol: float = RANK_RTOL) -> Fit:
+    """Fit the problem's parameters to its data.
+
+    Args:
+        method: ``"lm"`` (Optimistix Levenberg-Marquardt, forward-mode Jacobian: the usual
+            few-parameter case), ``"adam"`` or ``"lbfgs"`` (optax, reverse-mode gradients:
+            many parameters).
+        starts: the number of starts (the guess, then random ones: within the bounds, else
+            within a factor ``1 + spread`` of the guess for positive quantities, ``+-spread
+            scale`` for the others; ``seed``), or an ``[S, p]`` array of physical starting
+            values. They run together in one ``vmap``; the lowest residual wins. Use several
+            where the loss is multimodal (frequencies: a wrong guess can lock onto an alias).
+        screen: first evaluate the residual (no Jacobian) at ``screen`` candidates
+            (:func:`screen_candidates`: a grid over the frequency parameters within a factor
+            ``1 + spread`` of the guess), in one ``vmap``, and start from the best ``starts`` of
+            them (an integer ``starts``). A primal solve costs about ``1 / (p + 1)`` of an LM
+            iteration, so a few hundred candidates cost a few iterations.
+        max_iter: iterations (default 50 for LM, 500 for the optax methods).
+        rtol, atol: LM's convergence test (Cauchy, on the parameters and the residual); the
+            optax methods stop when the best RMS moved less than ``rtol`` in 10 iterations.
+        learning_rate: Adam's step.
+        data: another dataset of :attr:`Problem.data`'s layout (default the problem's).
+        progress: a tqdm progress bar over iterations.
+        timing: record each iteration's wall time (``history["time"]``); without it (and
+            without ``progress``) the run time is spread evenly over the iterations (each costs
+            one residual and Jacobian), and the compiled program can be kept in JAX's
+            persistent cache (:func:`flexmb.compile_cache`), which one that reports to the
+            host cannot.
+        compiler_options: XLA options for compiling the fit (``jax.stages.Lowered.compile``),
+            e.g. :data:`FAST_COMPILE`: compile about 3 times faster, run about 9 times slower
+            (docs/identification.md, "Compile or run": worth it for a few iterations).
+        rank_rtol: the identifiability threshold (module docstring).
+    """
+    data = problem.data if data is None else data
+    screened = None
+    if screen:
+        if not isinstance(starts, (int, np.integer)) or isinstance(starts, bool):
+            raise SceneError("identify: screen needs an integer number of starts (the best candidates)")
+        X = screen_candidates(problem, int(screen), spread, seed)
+        rms = _screen(problem, X, jax.tree.map(lambda a: jnp.asarray(a, problem.dtype), data), compiler_options)
+        order = np.argsort(np.where(np.isfinite(rms), rms, np.inf))
+        screened = {"x": X, "rms": rms}
+        starts = X[order[:int(starts)]]
+    out = _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_rate, data, None, progress,
+               timing, compiler_options, rank_rtol)[0]
+    if screened is not None:
+        out.starts["screened"] = screened
+    return out
+
+
+def fit_many(problem: Problem, datasets, *, method: str = "lm", max_iter: int | None = None, rtol: float = 1e-6,
+             atol: float = 1e-8, learning_rate: float = 0.05, progress: bool = False,
+             timing: bool = False, compiler_options: dict | None = None, rank_rtol: float = RANK_RTOL) -> list:
+    """Fit each of ``datasets`` (a list of :attr:`Problem.data`-shaped pytrees, e.g. noise draws
+    from :meth:`Problem.synthetic_data`) from the guess, all in one ``vmap``: the estimator's
+    own Monte Carlo (bias, spread, interval coverage). Returns one :class:`Fit` each."""
+    datasets = list(datasets)
+    if not datasets:
+        raise SceneError("identify: fit_many needs at least one dataset")
+    stacked = jax.tree.map(lambda *xs: np.stack(xs), *datasets)
+    return _fit(problem, method, np.tile(problem.guess, (len(datasets), 1)), 0.0, 0, max_iter, rtol, atol,
+                learning_rate, stacked, 0, progress, timing, compiler_options, rank_rtol)
+
+
+def _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_rate, data, data_axis,
+         progress, timing, compiler_options, rank_rtol):
+    if not isinstance(problem, Problem):
+        raise SceneError(f"identify: expected a Problem, got {problem!r}")
+    methods = ("lm", "adam", "lbfgs")
+    if method not in methods:
+        raise SceneError(f"identify: unknown method '{method}' (one of {methods})")
+    X0, Z0 = _starts(problem, starts, spread, seed)
+    data = jax.tree.map(lambda a: jnp.asarray(a, problem.dtype), data)
+    max_iter = max_iter or (50 if method == "lm" else 500)
+    clocked = bool(progress or timing)
+    key = (method, max_iter, rtol, atol, learning_rate if method == "adam" else None, data_axis, clocked)
+    programs = problem._programs
+    if key not in programs:
+        programs[key] = (_lm(problem, data_axis, max_iter, rtol, atol, clocked) if method == "lm" else
+                         _optax(problem, data_axis, method, max_iter, learning_rate, rtol, clocked))
+    program = programs[key]
+    Z0 = jnp.asarray(Z0, problem.dtype)
+    t_start = time.perf_counter()
+    # compile ahead (or load from JAX's caches), then run: the compile time is reported apart
+    shapes = (key, Z0.shape, tuple(np.shape(a) for a in jax.tree.leaves(data)))
+    shapes = shapes + (tuple(sorted((compiler_options or {}).items())),)
+    if shapes not in programs:
+        lowered = program.lower(Z0, data)
+        programs[shapes] = lowered.compile(compiler_options) if compiler_options else lowered.compile()
+    t_compiled = time.perf_counter()
+    clock = _Clock(max_iter, progress)
+    _Clock.current = clock
+    try:
+        Z, hist, done, R, Jz = (np.asarray(a) for a in programs[shapes](Z0, data))
+    finally:
+        _Clock.current = None
+        clock.close()
+    t_run = time.perf_counter() - t_compiled
+    hist = hist.T
+    n_it = int(np.sum(np.any(np.isfinite(hist), axis=1)))
+    hist = hist[:n_it]
+    # best so far, per start (a rejected LM trial does not count)
+    rms_hist = np.fmin.accumulate(np.where(np.isfinite(hist), hist, np.nan), axis=0)
+    if clocked:
+        times = np.array([clock.times.get(i, np.nan) - t_start for i in range(n_it)])
+    else:   # every iteration costs the same (one residual and Jacobian)
+        times = (t_compiled - t_start) + t_run * np.arange(1, n_it + 1) / max(n_it, 1)
+    X = np.asarray(jax.vmap(problem.params.physical)(jnp.asarray(Z)))
+    dxdz = np.asarray(jax.vmap(lambda z: jnp.diag(jax.jacfwd(problem.params.physical)(z)))(jnp.asarray(Z)))
+    J = Jz / dxdz[:, None, :]   # dr/dx
+    rms_all = np.sqrt(np.mean(np.where(np.isfinite(R), R, np.inf) ** 2, axis=1))
+    if data_axis is None:
+        b = int(np.argmin(rms_all))
+        return [_summary(problem, method, X[b], R[b], J[b], rms_hist[:, b], times, rms_hist, n_it, bool(done[b]),
+                         {"x": X, "rms": rms_all}, rank_rtol, problem.guess, t_compiled - t_start, t_run)]
+    return [_summary(problem, method, X[i], R[i], J[i], rms_hist[:, i], times, rms_hist[:, i:i + 1], n_it, bool(done[i]),
+                     {"x": X[i:i + 1], "rms": rms_all[i:i + 1]}, rank_rtol, problem.guess, t_compiled - t_start, t_run)
+            for i in range(X.shape[0])]
+
+
+def _summary(problem, method, x, r, J, rms_hist, times, rms_all, iterations, converged, starts, rank_rtol, guess,
+             compile_s, run_s):
+    names = problem.names
+    m, p = r.size, len(names)
+    dof = m - p
+    if not np.all(np.isfinite(r)):
+        raise SceneError("identify: the simulation failed at the fitted parameters (the residual is not finite)")
+    s2 = float(r @ r / dof)
+    # identifiability: SVD of the column-scaled Jacobian
+    norms = np.linalg.norm(J, axis=0)
+    scaled = J / np.where(norms > 0, norms, 1.0)
+    U, sv, Vt = np.linalg.svd(scaled, full_matrices=False)
+    rel = sv / sv[0] if sv[0] > 0 else np.zeros_like(sv)
+    null, named = [], set()
+    for k in range(p):
+        if rel[k] < rank_rtol or norms[np.argmax(np.abs(Vt[k]))] == 0:
+            comp = {n: float(c) for n, c in zip(names, Vt[k]) if abs(c) > NULL_SHARE}
+            null.append((float(rel[k]), comp))
+            named |= set(comp)
+    for i in np.flatnonzero(norms == 0):
+        null.append((0.0, {names[i]: 1.0}))
+        named.add(names[i])
+    # covariance in physical units, from the identifiable directions only
+    keep = rel >= rank_rtol
+    inv = (Vt[keep].T / sv[keep] ** 2) @ Vt[keep]
+    Dinv = 1.0 / np.where(norms > 0, norms, 1.0)
+    cov = s2 * inv * Dinv[:, None] * Dinv[None, :]
+    for i, n in enumerate(names):
+        if n in named:
+            cov[i, :] = cov[:, i] = np.nan
+            cov[i, i] = np.inf
+    se = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(se, se)
+    msgs = []
+    not_ident = tuple(n for n in names if n in named)
+    for relk, comp in null:
+        combo = " ".join(f"{c:+.2f} {n}" for n, c in comp.items())
+        msgs.append(f"parameters {sorted(comp)} are not identifiable from these measurements: the data do "
+                    f"not determine the direction {combo} (relative singular value {relk:.1e}); only other "
+                    "combinations are fitted, their values are one point of a valley")
+    if s2 > 1 + MODEL_FORM_Z * np.sqrt(2 / dof):
+        msgs.append(f"the residual variance s^2 = {s2:.3g} is well above 1 (chi-square test, {dof} dof: "
+                    f"s^2 > {1 + MODEL_FORM_Z * np.sqrt(2 / dof):.3g}): the model does not fit the data to the stated "
+                    "noise (model-form error, e.g. too few modes, or a wrong sigma); the standard errors, scaled by "
+                    "s^2, do not include the bias of a wrong model")
+    for msg in msgs:
+        warnings.warn(msg, IdentifiabilityWarning, stacklevel=4)
+    # residual RMS per measurement (data units)
+    rr, nr, count = {}, {}, {}
+    for label, i, sl in problem.blocks():
+        count[label] = count.get(label, 0) + 1
+    sig_flat = _flat_sigma(problem)
+    for label, i, sl in problem.blocks():
+        key = label if count[label] == 1 else f"{label}@{i}"
+        w = r[sl]
+        rr[key] = float(np.sqrt(np.mean((w * sig_flat[sl]) ** 2)))
+        nr[key] = float(np.sqrt(np.mean(w ** 2)))
+    return Fit(names=tuple(names), x=np.asarray(x, float), covariance=cov, correlation=corr,
+               rms=float(np.sqrt(np.mean(r ** 2))), s2=s2, n_data=m, dof=dof, residual_rms=rr, normalized_rms=nr,
+               history={"rms": rms_hist.tolist(), "time": times.tolist(), "rms_all": rms_all.tolist(),
+                        "compile_s": compile_s, "run_s": run_s},
+               iterations=int(iterations), converged=bool(converged), method=method, starts=starts,
+               singular_values=rel, not_identifiable=not_ident, null_directions=null, jacobian=J,
+               model=problem.model_at(x), warnings=tuple(msgs), guess=np.asarray(guess, float),
+               units=tuple(p_.units for p_ in problem.params.parameters))
+
+
+def _flat_sigma(problem):
+    """Each residual's sigma, in the residual's order (attitudes: per axis)."""
+    out = []
+    for g, ss in zip(problem.groups, problem.sigma):
+        for s in ss:
+            out.append(np.asarray(s).reshape(-1))
+    return np.concatenate(out)
