@@ -13,7 +13,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from .model import State
+from .model import Loads, State
 from .scene import (
     Beam, Body, Cut, Fixed, Free, General, NoGravity, Prismatic, Revolute, Scene, SceneError, Spherical,
     UniformGravity, Universal,
@@ -229,7 +229,6 @@ def appendage(bending=2, length=2.0, tip_mass=0.5, hub_inertia=10.0, radius=0.5,
 def slew_torque(t, state, args):
     """Hub torque of :func:`appendage`: one sine period ``args["torque"] sin(2 pi t / T)`` for
     ``t < T = args["duration"]`` (accelerate, then brake), zero after; a ``controls`` function."""
-    from .model import Loads
     T = args["duration"]
     tau = jnp.where(t < T, args["torque"] * jnp.sin(2 * jnp.pi * t / T), 0.0)
     return Loads(effort={"hub": tau})

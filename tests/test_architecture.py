@@ -8,7 +8,8 @@ import flexmb
 
 PACKAGE = pathlib.Path(flexmb.__file__).parent
 #: the pipeline's stages in import order: a module may import from its own stage and earlier ones
-STAGES = ("scene", "model", "perf", "core", "top")
+#: (the applications, e.g. ``flexmb.identify``, last: they build on the public functions)
+STAGES = ("scene", "model", "perf", "core", "top", "identify")
 
 
 def _modules():

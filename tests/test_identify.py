@@ -76,7 +76,8 @@ def test_recovers_two_modes_two_damping_ratios_and_a_tip_mass(appendage, appenda
         assert 0.9 < v < 1.1, label
     # the fit is informative: every parameter to better than 30 % (damping of mode 2 the worst)
     assert np.all(se / truth < 0.3)
-    assert result.iterations <= 15
+    # at the noise floor (RMS within 5 % of 1) within 15 iterations
+    assert np.flatnonzero(np.asarray(result.history["rms"]) <= 1.05)[0] < 15
 
 
 def test_model_at_sets_clamped_frequencies_and_ratios(appendage):
@@ -113,7 +114,7 @@ def test_model_form_error_shows_in_the_residual_and_biases_the_fit(appendage, ap
     data = _appendage_problem(rich).synthetic_data(_appendage_problem(rich).guess, seed=2)
     with pytest.warns(fid.IdentifiabilityWarning, match="well above 1"):
         result = fid.fit(problem.with_data(data))
-    assert result.s2 > 1 + 4 * np.sqrt(2 / result.dof)
+    assert result.s2 > fid.model_form_threshold(result.dof)
     assert result.normalized_rms["beam.strain[curvature_y@0.1]"] > 1.15   # the gauge sees modes 3, 4 most
     se = np.sqrt(np.diag(result.covariance))
     relative = result.x[:2] / truth[:2] - 1
@@ -201,6 +202,28 @@ def test_lbfgs_with_reverse_mode_reaches_the_least_squares_fit(torsion):
     assert abs(lb.rms - lm.rms) < 1e-4
 
 
+def test_experiments_of_one_layout_run_in_one_vmap(torsion):
+    """Two runs from different initial angles with the same sensors form one vmapped group; a
+    third with other sample times its own. The residual is the concatenation of the three
+    problems' own residuals (each simulated alone)."""
+    model, state = torsion
+    params = [fid.joint_stiffness("spring", "angle", 9.0)]
+    other = np.linspace(0.2, 3.0, 15)
+
+    def run(theta0, ts):
+        return fid.Experiment(model.state(q=[theta0]), [fid.coordinate("spring", "angle", ts, np.zeros(ts.size), 1e-3)])
+
+    runs = [run(0.3, TT), run(-0.5, TT), run(0.1, other)]
+    together = fid.Problem(model, params, runs, rtol=1e-9, atol=1e-9)
+    assert [g.members for g in together.groups] == [(0, 1), (2,)]
+    x = np.array([7.5])
+    alone = np.concatenate([np.asarray(fid.Problem(model, params, [r], rtol=1e-9, atol=1e-9).residual_x(x))
+                            for r in runs])
+    np.testing.assert_allclose(np.asarray(together.residual_x(x)), alone, rtol=1e-12, atol=1e-12)
+    labels = [(label, i) for label, i, _ in together.blocks()]
+    assert labels == [("spring.angle", 0), ("spring.angle", 1), ("spring.angle", 2)]
+
+
 # ---------------------------------------------------------------------------------------------
 # bad input: named errors, before anything is compiled
 # ---------------------------------------------------------------------------------------------
@@ -257,6 +280,15 @@ def jax_tree_with_nan(data):
     out = [[np.array(a, float) for a in group] for group in data]
     out[0][0][0, 3] = np.nan
     return tuple(tuple(g) for g in out)
+
+
+def test_model_form_threshold_is_the_chi_square_quantile():
+    """The warning's threshold is the upper 3.2e-5 quantile (normal z = 4) of chi-square over
+    its degrees of freedom, to 1 % from 30 to 10^5 dof."""
+    from scipy import stats
+    for dof in (30, 38, 100, 1045, 10**5):
+        exact = stats.chi2.isf(stats.norm.sf(4.0), dof) / dof
+        assert abs(fid.model_form_threshold(dof) / exact - 1) < 0.01, dof
 
 
 def test_screen_candidates_grid_the_frequencies(appendage):

@@ -16,6 +16,8 @@ def test_notebook_runs(path, monkeypatch):
     # the notebooks turn on the persistent compile cache: not in the test process (it would
     # change JAX's settings for the tests after this one and write to the user's cache folder)
     monkeypatch.setenv("FLEXMB_COMPILE_CACHE", "off")
+    # and run at their small size (shorter records, fewer candidates)
+    monkeypatch.setenv("FLEXMB_NOTEBOOK_SMALL", "1")
     with open(path) as fh:
         nb = json.load(fh)
     scope = {"__name__": "__notebook__"}

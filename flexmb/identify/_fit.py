@@ -8,8 +8,8 @@ parameters) and ``s^2 = sum r^2 / (m - p)`` the residual variance,
     Cov(x) = s^2 (J^T J)^{-1},    stderr_i = sqrt(Cov_ii),    corr_ij = Cov_ij / (stderr_i stderr_j).
 
 Scaling by ``s^2`` makes the intervals honest when the stated noise level is off by a factor,
-but not when the model is wrong: ``s^2`` well above 1 (a chi-square test, :data:`MODEL_FORM_Z`)
-says so, with an :class:`IdentifiabilityWarning`.
+but not when the model is wrong: ``s^2`` well above 1 (a chi-square test,
+:func:`model_form_threshold`) says so, with an :class:`IdentifiabilityWarning`.
 Identifiability: the singular values ``s_k`` of ``J`` with its columns scaled to unit norm; a
 direction with ``s_k / s_1 < rank_rtol`` is not determined by the data. The parameters with a
 large share in it are reported (:class:`IdentifiabilityWarning`), and their standard errors are
@@ -29,13 +29,16 @@ import numpy as np
 import optax
 import optimistix as optx
 
-from .. import FlexmbWarning, SceneError
+from ..scene import FlexmbWarning, SceneError
 from ._problem import Problem
 
 #: relative singular value of the column-scaled Jacobian below which a direction is not identifiable
 RANK_RTOL = 1e-6
 #: a direction's component above which a parameter is named as part of it
 NULL_SHARE = 0.1
+#: why a fit stopped: ``Fit.stop``
+STOPS = ("iteration limit", "solver's convergence test", "stalled: the RMS stopped falling")
+
 #: XLA options that compile a fit's program faster and run it slower (LLVM's cheaper settings;
 #: the numerics are the same): ``fit(..., compiler_options=FAST_COMPILE)``
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
@@ -45,10 +48,17 @@ FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive
 STALL_RTOL = 1e-6
 STALL_ITERATIONS = 5
 #: the model-form test: with the right model and sigma, ``(m - p) s^2`` is chi-square with
-#: ``m - p`` degrees of freedom, so ``s^2`` is 1 with standard deviation ``sqrt(2 / (m - p))``;
-#: a residual variance more than MODEL_FORM_Z of those above 1 (a false alarm about once in
+#: ``m - p`` degrees of freedom; a residual variance above its upper ``3e-5`` quantile (the normal
+#: quantile MODEL_FORM_Z through the Wilson-Hilferty approximation: a false alarm about once in
 #: 30 000 fits) says the model does not fit the data to the stated noise
 MODEL_FORM_Z = 4.0
+
+
+def model_form_threshold(dof: int) -> float:
+    """``s^2`` above which :func:`fit` warns: the chi-square quantile over ``dof``
+    (Wilson-Hilferty: ``(1 - 2/(9 dof) + z sqrt(2/(9 dof)))^3``, ``z`` = :data:`MODEL_FORM_Z`)."""
+    a = 2.0 / (9.0 * dof)
+    return float((1 - a + MODEL_FORM_Z * np.sqrt(a)) ** 3)
 
 
 class IdentifiabilityWarning(FlexmbWarning):
@@ -71,7 +81,8 @@ class Fit:
         history: ``{"rms": [...], "time": [...]}`` per iteration of the best start (whitened RMS
             and wall seconds since the start of the fit, compilation included), and
             ``"rms_all"`` ``[iterations, starts]``.
-        iterations, converged, method: iterations run; whether the solver's test passed.
+        iterations, converged, stop, method: iterations this start ran; whether it stopped by the
+            solver's test or by a stalled RMS (not by the iteration limit); why (:data:`STOPS`).
         starts: ``{"x": [S, p], "rms": [S]}`` every start's result (the best is returned).
         singular_values: of the column-scaled Jacobian (relative to the largest).
         identifiable: no rank deficiency; not_identifiable: the parameters named in a null
@@ -93,6 +104,7 @@ class Fit:
     history: dict
     iterations: int
     converged: bool
+    stop: str
     method: str
     starts: dict
     singular_values: np.ndarray
@@ -125,7 +137,7 @@ class Fit:
         """A table of the fitted values, standard errors and residuals."""
         se = np.sqrt(np.diag(self.covariance))
         w = max(len(n) for n in self.names)
-        lines = [f"{self.method}: {self.iterations} iterations, converged={self.converged}, "
+        lines = [f"{self.method}: {self.iterations} iterations ({self.stop}), "
                  f"whitened RMS {self.rms:.4g} (s^2 = {self.s2:.4g}, {self.n_data} data, {self.dof} dof)",
                  f"{'parameter':<{w}}  {'guess':>12}  {'fit':>12}  {'stderr':>10}  {'rel':>8}  units"]
         for n, g, v, s, u in zip(self.names, self.guess, self.x, se, self.units):
@@ -166,14 +178,15 @@ def jacobian(problem: Problem, x, data=None, mode: str = "forward"):
     """``(r, dr/dx)`` at physical ``x``: ``mode`` ``"forward"`` (``jax.jacfwd``, Diffrax
     ``ForwardMode``: one solve with ``p`` tangents) or ``"reverse"`` (``jax.jacrev``, recursive
     checkpointing: ``m`` cotangents), compiled."""
-    data = problem.data if data is None else data
-    if mode == "forward":
-        f = jax.jacfwd(lambda x_: (problem.residual_x(x_, data, "forward"),) * 2, has_aux=True)
-    elif mode == "reverse":
-        f = jax.jacrev(lambda x_: (problem.residual_x(x_, data, "checkpoint"),) * 2, has_aux=True)
-    else:
+    if mode not in ("forward", "reverse"):
         raise SceneError(f"identify: jacobian mode must be 'forward' or 'reverse', got {mode!r}")
-    J, r = jax.jit(f)(jnp.asarray(x, problem.dtype))
+    data = problem.data if data is None else problem.checked_data(data)
+    key = ("jacobian", mode)
+    if key not in problem._programs:   # compiled once per problem (and its with_data copies)
+        adjoint = "forward" if mode == "forward" else "checkpoint"
+        jac = jax.jacfwd if mode == "forward" else jax.jacrev
+        problem._programs[key] = jax.jit(jac(lambda x_, d: (problem.residual_x(x_, d, adjoint),) * 2, has_aux=True))
+    J, r = problem._programs[key](jnp.asarray(x, problem.dtype), data)
     return np.asarray(r), np.asarray(J)
 
 
@@ -219,11 +232,11 @@ def _tick(it, rms):
 
 def _loop(init, step, final, data_axis, max_iter, clocked):
     """A function ``(Z0, data) -> ...`` running ``max_iter`` iterations of
-    ``step(z, d, s) -> (z, s, rms, done)`` from ``init(z, d)`` for every start at once (``vmap``;
+    ``step(z, d, s) -> (z, s, rms, done, accepted)`` from ``init(z, d)`` for every start at once (``vmap``;
     the loop runs until every start is done), then ``final(z, d, s) -> (r, dr/dz)`` at the
     result, as one program. It returns the final ``z``, the RMS of each iteration
-    ``[max_iter, S]`` (NaN after a start stopped), whether each start's test passed, and the
-    residual and ``dr/dz`` at ``z``. ``clocked``: report each iteration to the host (wall times,
+    ``[max_iter, S]`` (NaN after a start stopped), why each start stopped (:data:`STOPS`), and
+    the residual and ``dr/dz`` at ``z``. ``clocked``: report each iteration to the host (wall times,
     progress bar; such a program is not kept in JAX's persistent cache)."""
     def one(z0, d):
         # the carry holds the state's arrays; its other leaves (Optimistix keeps closure-converted
@@ -232,24 +245,26 @@ def _loop(init, step, final, data_axis, max_iter, clocked):
         hist0 = jnp.full((max_iter,), jnp.nan, z0.dtype)
 
         def cond(c):
-            return (c[0] < max_iter) & ~c[4]
+            return (c[0] < max_iter) & ~c[4] & ~c[5]
 
         def body(c):
-            it, z, s, hist, _, best, stall = c
-            z, s, rms, done = step(z, d, eqx.combine(s, static))
+            it, z, s, hist, _, _, best, stall = c
+            z, s, rms, done, accepted = step(z, d, eqx.combine(s, static))
             s, new_static = eqx.partition(s, eqx.is_array)
             assert eqx.tree_equal(static, new_static) is True
             if clocked:
                 jax.debug.callback(_tick, it, rms)
+            # a stall: accepted steps that no longer lower the RMS (a rejected LM trial is not one)
             better = rms < best * (1 - STALL_RTOL)
-            stall = jnp.where(better, 0, stall + 1)
+            stall = jnp.where(better, 0, jnp.where(accepted, stall + 1, stall))
             best = jnp.where(better, rms, best)
-            return it + 1, z, s, hist.at[it].set(rms), done | (stall >= STALL_ITERATIONS), best, stall
+            return it + 1, z, s, hist.at[it].set(rms), done, stall >= STALL_ITERATIONS, best, stall
 
-        carry = (jnp.asarray(0), z0, s0, hist0, jnp.asarray(False), jnp.asarray(jnp.inf, z0.dtype), jnp.asarray(0))
-        _, z, s, hist, done, _, _ = jax.lax.while_loop(cond, body, carry)
+        false = jnp.asarray(False)
+        carry = (jnp.asarray(0), z0, s0, hist0, false, false, jnp.asarray(jnp.inf, z0.dtype), jnp.asarray(0))
+        _, z, s, hist, done, stalled, _, _ = jax.lax.while_loop(cond, body, carry)
         r, J = final(z, d, eqx.combine(s, static))
-        return z, hist, done, r, J
+        return z, hist, jnp.where(done, 1, jnp.where(stalled, 2, 0)), r, J
 
     return jax.jit(jax.vmap(one, in_axes=(0, data_axis)))
 
@@ -265,9 +280,10 @@ def _lm(problem, data_axis, max_iter, rtol, atol, clocked):
         return solver.init(fn, z, d, {}, jax.eval_shape(lambda: res(z, d)), None, tags)
 
     def step(z, d, s):
+        n = s.num_accepted_steps
         z, s, _ = solver.step(fn, z, d, {}, s, tags)
         done, _ = solver.terminate(fn, z, d, {}, s, tags)
-        return z, s, _rms(s.f_info.residual), done
+        return z, s, _rms(s.f_info.residual), done, s.num_accepted_steps > n
 
     def final(z, d, s):
         # Optimistix keeps the residual and Jacobian of the accepted point: no new evaluation
@@ -296,7 +312,7 @@ def _optax(problem, data_axis, method, max_iter, learning_rate, rtol, clocked):
             v, g = optax.value_and_grad_from_state(f)(z, state=s)
             upd, s = opt.update(g, s, z, value=v, grad=g, value_fn=f)
         done = jnp.abs(prev - v) <= rtol * v
-        return optax.apply_updates(z, upd), (s, v), jnp.sqrt(2 * v), done
+        return optax.apply_updates(z, upd), (s, v), jnp.sqrt(2 * v), done, jnp.asarray(True)
 
     def final(z, d, s):
         J, r = jax.jacfwd(lambda z_: (problem.residual(z_, d, "forward"),) * 2, has_aux=True)(z)
@@ -337,9 +353,10 @@ def _random_start(ps, rng, spread):
 
 
 def screen_candidates(problem: Problem, n: int, spread: float = 0.5, seed: int = 0) -> np.ndarray:
-    """``[n, p]`` starting points for :func:`fit`'s screening: the guess, then a grid over the
-    frequency parameters (log-spaced within a factor ``1 + spread`` of their guesses, the same
-    number of values on each; the other parameters at their guesses), since the loss is
+    """Starting points for :func:`fit`'s screening, ``[1 + k^f, p]`` (at most ``n``, at least
+    ``1 + 2^f``): the guess, then a grid over the ``f`` frequency parameters (``k`` log-spaced
+    values within a factor ``1 + spread`` of each guess, ``k = floor((n - 1)^(1/f))``; the
+    other parameters at their guesses), since the loss is
     multimodal in frequencies (a phase error of a cycle is a local minimum); without
     frequency parameters, random points as :func:`fit`'s random starts."""
     ps = problem.params
@@ -394,7 +411,9 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
             iteration, so a few hundred candidates cost a few iterations.
         max_iter: iterations (default 50 for LM, 500 for the optax methods).
         rtol, atol: LM's convergence test (Cauchy, on the parameters and the residual); the
-            optax methods stop when the best RMS moved less than ``rtol`` in 10 iterations.
+            optax methods stop when one step changes the loss by less than ``rtol`` (relative).
+            Any fit also stops when its RMS fell by less than :data:`STALL_RTOL` over
+            :data:`STALL_ITERATIONS` accepted steps.
         learning_rate: Adam's step.
         data: another dataset of :attr:`Problem.data`'s layout (default the problem's).
         progress: a tqdm progress bar over iterations.
@@ -408,20 +427,25 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
             (docs/identification.md, "Compile or run": worth it for a few iterations).
         rank_rtol: the identifiability threshold (module docstring).
     """
-    data = problem.data if data is None else data
+    data = problem.data if data is None else problem.checked_data(data)
     screened = None
+    t0 = time.perf_counter()
     if screen:
         if not isinstance(starts, (int, np.integer)) or isinstance(starts, bool):
             raise SceneError("identify: screen needs an integer number of starts (the best candidates)")
         X = screen_candidates(problem, int(screen), spread, seed)
         rms = _screen(problem, X, jax.tree.map(lambda a: jnp.asarray(a, problem.dtype), data), compiler_options)
         order = np.argsort(np.where(np.isfinite(rms), rms, np.inf))
-        screened = {"x": X, "rms": rms}
+        screened = {"x": X, "rms": rms, "seconds": time.perf_counter() - t0}
+        if int(starts) > X.shape[0]:
+            raise SceneError(f"identify: starts = {starts} exceeds the {X.shape[0]} screened candidates")
         starts = X[order[:int(starts)]]
     out = _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_rate, data, None, progress,
                timing, compiler_options, rank_rtol)[0]
-    if screened is not None:
+    if screened is not None:   # the screening's seconds count in the history's times
         out.starts["screened"] = screened
+        out.history["screen_s"] = screened["seconds"]
+        out.history["time"] = [t + screened["seconds"] for t in out.history["time"]]
     return out
 
 
@@ -434,7 +458,7 @@ def fit_many(problem: Problem, datasets, *, method: str = "lm", max_iter: int | 
     datasets = list(datasets)
     if not datasets:
         raise SceneError("identify: fit_many needs at least one dataset")
-    stacked = jax.tree.map(lambda *xs: np.stack(xs), *datasets)
+    stacked = jax.tree.map(lambda *xs: np.stack(xs), *[problem.checked_data(d) for d in datasets])
     return _fit(problem, method, np.tile(problem.guess, (len(datasets), 1)), 0.0, 0, max_iter, rtol, atol,
                 learning_rate, stacked, 0, progress, timing, compiler_options, rank_rtol)
 
@@ -474,7 +498,7 @@ def _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_r
         clock.close()
     t_run = time.perf_counter() - t_compiled
     hist = hist.T
-    n_it = int(np.sum(np.any(np.isfinite(hist), axis=1)))
+    n_it = int(np.sum(np.any(~np.isnan(hist), axis=1)))
     hist = hist[:n_it]
     # best so far, per start (a rejected LM trial does not count)
     rms_hist = np.fmin.accumulate(np.where(np.isfinite(hist), hist, np.nan), axis=0)
@@ -488,20 +512,28 @@ def _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_r
     rms_all = np.sqrt(np.mean(np.where(np.isfinite(R), R, np.inf) ** 2, axis=1))
     if data_axis is None:
         b = int(np.argmin(rms_all))
-        return [_summary(problem, method, X[b], R[b], J[b], rms_hist[:, b], times, rms_hist, n_it, bool(done[b]),
+        return [_summary(problem, method, X[b], R[b], J[b], rms_hist[:, b], times, rms_hist, _count(hist[:, b]), int(done[b]),
                          {"x": X, "rms": rms_all}, rank_rtol, problem.guess, t_compiled - t_start, t_run)]
-    return [_summary(problem, method, X[i], R[i], J[i], rms_hist[:, i], times, rms_hist[:, i:i + 1], n_it, bool(done[i]),
+    return [_summary(problem, method, X[i], R[i], J[i], rms_hist[:, i], times, rms_hist[:, i:i + 1], _count(hist[:, i]), int(done[i]),
                      {"x": X[i:i + 1], "rms": rms_all[i:i + 1]}, rank_rtol, problem.guess, t_compiled - t_start, t_run)
             for i in range(X.shape[0])]
 
 
-def _summary(problem, method, x, r, J, rms_hist, times, rms_all, iterations, converged, starts, rank_rtol, guess,
+def _count(h):
+    """Iterations a start ran (its history is NaN after it stopped)."""
+    ran = np.flatnonzero(~np.isnan(h))
+    return int(ran[-1]) + 1 if ran.size else 0
+
+
+def _summary(problem, method, x, r, J, rms_hist, times, rms_all, iterations, stop, starts, rank_rtol, guess,
              compile_s, run_s):
     names = problem.names
     m, p = r.size, len(names)
     dof = m - p
-    if not np.all(np.isfinite(r)):
-        raise SceneError("identify: the simulation failed at the fitted parameters (the residual is not finite)")
+    failed = not (np.all(np.isfinite(r)) and np.all(np.isfinite(J)))
+    if failed:   # kept, not raised: in fit_many the other datasets' fits stand
+        r = np.where(np.isfinite(r), r, np.nan)
+        J = np.zeros_like(J)
     s2 = float(r @ r / dof)
     # identifiability: SVD of the column-scaled Jacobian
     norms = np.linalg.norm(J, axis=0)
@@ -510,13 +542,10 @@ def _summary(problem, method, x, r, J, rms_hist, times, rms_all, iterations, con
     rel = sv / sv[0] if sv[0] > 0 else np.zeros_like(sv)
     null, named = [], set()
     for k in range(p):
-        if rel[k] < rank_rtol or norms[np.argmax(np.abs(Vt[k]))] == 0:
+        if rel[k] < rank_rtol and not failed:   # (a parameter the data ignore: a zero column, rel 0)
             comp = {n: float(c) for n, c in zip(names, Vt[k]) if abs(c) > NULL_SHARE}
             null.append((float(rel[k]), comp))
             named |= set(comp)
-    for i in np.flatnonzero(norms == 0):
-        null.append((0.0, {names[i]: 1.0}))
-        named.add(names[i])
     # covariance in physical units, from the identifiable directions only
     keep = rel >= rank_rtol
     inv = (Vt[keep].T / sv[keep] ** 2) @ Vt[keep]
@@ -529,16 +558,18 @@ def _summary(problem, method, x, r, J, rms_hist, times, rms_all, iterations, con
     se = np.sqrt(np.diag(cov))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(se, se)
-    msgs = []
+    msgs = ["the simulation failed at the fitted parameters (the residual is not finite): no estimate"] if failed else []
+    if failed:
+        cov[:] = np.nan
     not_ident = tuple(n for n in names if n in named)
     for relk, comp in null:
         combo = " ".join(f"{c:+.2f} {n}" for n, c in comp.items())
         msgs.append(f"parameters {sorted(comp)} are not identifiable from these measurements: the data do "
                     f"not determine the direction {combo} (relative singular value {relk:.1e}); only other "
                     "combinations are fitted, their values are one point of a valley")
-    if s2 > 1 + MODEL_FORM_Z * np.sqrt(2 / dof):
+    if not failed and s2 > model_form_threshold(dof):
         msgs.append(f"the residual variance s^2 = {s2:.3g} is well above 1 (chi-square test, {dof} dof: "
-                    f"s^2 > {1 + MODEL_FORM_Z * np.sqrt(2 / dof):.3g}): the model does not fit the data to the stated "
+                    f"s^2 > {model_form_threshold(dof):.3g}): the model does not fit the data to the stated "
                     "noise (model-form error, e.g. too few modes, or a wrong sigma); the standard errors, scaled by "
                     "s^2, do not include the bias of a wrong model")
     for msg in msgs:
@@ -551,13 +582,14 @@ def _summary(problem, method, x, r, J, rms_hist, times, rms_all, iterations, con
     for label, i, sl in problem.blocks():
         key = label if count[label] == 1 else f"{label}@{i}"
         w = r[sl]
-        rr[key] = float(np.sqrt(np.mean((w * sig_flat[sl]) ** 2)))
+        rr[key] = float(np.sqrt(np.mean((w * sig_flat[sl]) ** 2)))  # (NaN after a failed solve)
         nr[key] = float(np.sqrt(np.mean(w ** 2)))
     return Fit(names=tuple(names), x=np.asarray(x, float), covariance=cov, correlation=corr,
                rms=float(np.sqrt(np.mean(r ** 2))), s2=s2, n_data=m, dof=dof, residual_rms=rr, normalized_rms=nr,
                history={"rms": rms_hist.tolist(), "time": times.tolist(), "rms_all": rms_all.tolist(),
                         "compile_s": compile_s, "run_s": run_s},
-               iterations=int(iterations), converged=bool(converged), method=method, starts=starts,
+               iterations=int(iterations), converged=bool(stop > 0 and not failed), stop=STOPS[stop], method=method,
+               starts=starts,
                singular_values=rel, not_identifiable=not_ident, null_directions=null, jacobian=J,
                model=problem.model_at(x), warnings=tuple(msgs), guess=np.asarray(guess, float),
                units=tuple(p_.units for p_ in problem.params.parameters))

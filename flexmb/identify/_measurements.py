@@ -2,7 +2,8 @@
 prediction of it from the simulated states (docs/identification.md §2).
 
 Each measurement is a time series ``y_k`` at times ``t_k`` with noise standard deviation
-``sigma`` (one number, or one per component or per sample, broadcast against the data). Its
+``sigma``: one number, one per sample (``[T]``), or any array that broadcasts against the data
+``[T, ...]`` (e.g. one per component, ``[3]``). Its
 whitened residual is ``(h(x(t_k); theta) - y_k) / sigma``, with ``h`` the sensor model:
 
 * :func:`point`: a named point's position, velocity or acceleration (an accelerometer without
@@ -22,7 +23,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import State, SceneError, beam_strain, forward_dynamics, kinematics, points, position_derivative
+from .._dynamics import forward_dynamics
+from .._outputs import beam_strain, kinematics, points
+from ..core import position_derivative
+from ..model import State
+from ..scene import SceneError
 
 STRAIN_COMPONENTS = ("axial", "curvature_y", "curvature_z", "twist", "surface")
 POINT_QUANTITIES = ("position", "velocity", "acceleration")
@@ -86,6 +91,8 @@ def _series(kind, target, options, times, data, sigma, sample_shape, name):
         k = int(np.argwhere(bad)[0][0])
         raise SceneError(f"{where}: data contain NaN or inf ({int(bad.sum())} values; first at sample {k}, t = {t[k]}); "
                          "drop those samples (each measurement has its own sample times)")
+    if s.ndim == 1 and s.size == t.size and y.ndim > 1 and s.size > 1:   # one sigma per sample
+        s = s.reshape((t.size,) + (1,) * (y.ndim - 1))
     try:
         s = np.broadcast_to(s, y.shape).copy()
     except ValueError:
@@ -121,10 +128,13 @@ def attitude(body: str, times, data, sigma, *, label: str | None = None) -> Meas
     rad (one number or one per axis), the residual the small rotation between data and model."""
     m = _series("attitude", body, (), times, data, np.ones(3), (3, 3), label or f"{body}.attitude")
     R = m.data
-    if np.abs(np.einsum("tji,tjk->tik", R, R) - np.eye(3)).max() > 1e-6:
-        raise SceneError(f"identify: measurement '{m.label}': data must be rotation matrices")
+    if np.abs(np.einsum("tji,tjk->tik", R, R) - np.eye(3)).max() > 1e-6 or np.any(np.linalg.det(R) <= 0):
+        raise SceneError(f"identify: measurement '{m.label}': data must be rotation matrices (orthonormal, det +1)")
+    s = np.asarray(sigma, float)
+    if s.ndim == 1 and s.size == R.shape[0] and s.size != 3:   # one sigma per sample
+        s = s[:, None]
     try:
-        s = np.broadcast_to(np.asarray(sigma, float), (R.shape[0], 3)).copy()
+        s = np.broadcast_to(s, (R.shape[0], 3)).copy()
     except ValueError:
         raise SceneError(f"identify: measurement '{m.label}': sigma must be one angle or one per axis") from None
     if not np.all(np.isfinite(s)) or np.any(s <= 0):

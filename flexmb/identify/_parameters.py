@@ -31,7 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import SceneError, body_param, replace_body_param
+from ..model import body_param, replace_body_param
+from ..scene import SceneError
 
 #: kinds of parameter: (what it targets, whether it is positive, units)
 KINDS = {
@@ -258,6 +259,14 @@ class ParameterSet:
         self.modes = {}
         self.parameters = tuple(self._check(model, p) for p in parameters)
         self.names = tuple(p.name for p in self.parameters)
+        inertial = [p.target for p in self.parameters if p.kind == "inertia"]
+        for p in self.parameters:
+            if p.kind == "mass" and p.scale_inertia and p.target in inertial:
+                raise SceneError(f"identify: parameter '{p.name}' scales the inertia that '{p.target}.inertia' also "
+                                 "fits: give mass(..., scale_inertia=False)")
+            if p.kind == "inertia" and inertial.count(p.target) > 1:
+                raise SceneError(f"identify: body '{p.target}': fit one inertia component per body (each one's "
+                                 "bounds come from the other two)")
 
     def _check(self, model, p: Parameter) -> Parameter:
         where = f"identify: parameter '{p.name}'"
@@ -284,11 +293,18 @@ class ParameterSet:
             if p.kind == "mass":
                 if p.index is not None:
                     raise SceneError(f"{where}: a mass has no index")
-                return p.resolved(float(body_param(model, "mass", p.target)))
+                m0 = float(body_param(model, "mass", p.target))
+                if p.scale_inertia and not m0 > 0:
+                    raise SceneError(f"{where}: body '{p.target}' has mass {m0} in the model: its inertia cannot "
+                                     "scale with a new mass (give it a positive mass, or scale_inertia=False)")
+                return p.resolved(m0)
             if p.index not in INERTIA_AXES:
                 raise SceneError(f"{where}: component must be one of {sorted(INERTIA_AXES)}, got {p.index!r}")
             i, j = INERTIA_AXES[p.index]
             inertia = np.asarray(body_param(model, "inertia", p.target), float)
+            if np.abs(inertia - np.diag(np.diag(inertia))).max() > 1e-9 * np.abs(inertia).max():
+                raise SceneError(f"{where}: body '{p.target}' has a non-diagonal inertia; its diagonal moments "
+                                 "are not principal ones (fit a body whose inertia is diagonal in its axes)")
             # the triangle inequality with the other two moments bounds this one (no mass
             # distribution has a principal moment above the sum of the other two)
             a, b = (inertia[k, k] for k in range(3) if k != i)

@@ -22,7 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import SceneError, State, replace_prescribed_args, simulate
+from .._simulate import simulate
+from ..model import State, replace_prescribed_args
+from ..scene import SceneError
 from ._measurements import Measurement, check_against, predict, whitened
 from ._parameters import ParameterSet
 
@@ -112,7 +114,6 @@ class Problem:
                                  for k in range(len(g.measurements))) for g in self.groups)
         self.n_data = int(sum(d.size if m.kind != "attitude" else d.size // 3
                               for g, ds in zip(self.groups, self.data) for m, d in zip(g.measurements, ds)))
-        self.labels = tuple(m.label for e in self.experiments for m in e.measurements)
         if self.n_data <= len(self.names):
             raise SceneError(f"identify: {self.n_data} data for {len(self.names)} parameters: need more data "
                              "than parameters")
@@ -127,24 +128,39 @@ class Problem:
         return self.params.guess
 
     def _check(self, i, e):
-        where = f"identify: experiment {i}" + (f" '{e.name}'" if e.name else "")
         if not isinstance(e, Experiment):
-            raise SceneError(f"{where}: expected an Experiment, got {e!r}")
+            raise SceneError(f"identify: experiment {i}: expected an Experiment, got {e!r}")
+        where = f"identify: experiment {i}" + (f" '{e.name}'" if e.name else "")
+        try:
+            t0 = float(e.t0)
+        except (TypeError, ValueError):
+            raise SceneError(f"{where}: t0 must be a number, got {e.t0!r}") from None
+        if not np.isfinite(t0):
+            raise SceneError(f"{where}: t0 must be finite, got {t0}")
+        for path, leaf in jax.tree_util.tree_flatten_with_path((e.args, e.prescribed_args))[0]:
+            try:
+                ok = np.all(np.isfinite(np.asarray(leaf, float)))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise SceneError(f"{where}: args / prescribed_args{jax.tree_util.keystr(path)} must be finite "
+                                 f"numbers, got {leaf!r}")
         if not isinstance(e.state, State):
             raise SceneError(f"{where}: state must be a flexmb.State")
         self.model.check_state(e.state)
         ms = tuple(e.measurements)
         if not ms:
             raise SceneError(f"{where}: no measurements")
-        labels = [m.label for m in ms]
-        if len(set(labels)) != len(labels):
-            raise SceneError(f"{where}: measurement labels repeat: {sorted({x for x in labels if labels.count(x) > 1})}")
         for m in ms:
             if not isinstance(m, Measurement):
                 raise SceneError(f"{where}: measurements must be made by flexmb.identify.point, coordinate, ..."
                                  f" got {m!r}")
+        labels = [m.label for m in ms]
+        if len(set(labels)) != len(labels):
+            raise SceneError(f"{where}: measurement labels repeat: {sorted({x for x in labels if labels.count(x) > 1})}")
+        for m in ms:
             check_against(self.model, m, self.controls)
-            if m.times[0] < float(e.t0):
+            if m.times[0] < t0:
                 raise SceneError(f"{where}: measurement '{m.label}' starts at t = {m.times[0]}, before t0 = {e.t0}")
         if e.args is not None and self.controls is None:
             raise SceneError(f"{where}: args given but the problem has no controls")
@@ -230,14 +246,16 @@ class Problem:
         """The model's predictions of every measurement at ``x`` (default: the guess): one
         ``{label: array}`` per experiment, in the data's layout (attitudes: rotation matrices)."""
         x = self.guess if x is None else np.asarray(x, float)
-        outs = jax.jit(lambda x_: self._outputs(x_, "checkpoint"))(jnp.asarray(x, self.dtype))
+        if "predict" not in self._programs:   # compiled once per problem
+            self._programs["predict"] = jax.jit(lambda x_: self._outputs(x_, "checkpoint"))
+        outs = self._programs["predict"](jnp.asarray(x, self.dtype))
         res = [dict() for _ in self.experiments]
         for g, (preds, ok) in zip(self.groups, outs):
             for j, i in enumerate(g.members):
                 if not bool(ok[j]):
                     raise SceneError(f"identify: the simulation of experiment {i} failed at these parameter values")
-                for m, p in zip(g.measurements, preds):
-                    res[i][m.label] = np.asarray(p[j])
+                for k, p in enumerate(preds):
+                    res[i][self.experiments[i].measurements[k].label] = np.asarray(p[j])
         return res
 
     def synthetic_data(self, x, seed: int | None = None, noise_scale: float = 1.0):
@@ -250,7 +268,7 @@ class Problem:
         for g, ss in zip(self.groups, self.sigma):
             gd = []
             for k, (m, s) in enumerate(zip(g.measurements, ss)):
-                clean = np.stack([preds[i][m.label] for i in g.members])
+                clean = np.stack([preds[i][self.experiments[i].measurements[k].label] for i in g.members])
                 if seed is None:
                     gd.append(clean)
                 elif m.kind == "attitude":
@@ -260,21 +278,36 @@ class Problem:
             data.append(tuple(gd))
         return tuple(data)
 
+    def checked_data(self, data):
+        """``data`` if it has :attr:`data`'s layout and shapes and holds finite numbers, else a
+        :class:`SceneError` naming the measurement and experiment."""
+        try:
+            same = jax.tree_util.tree_structure(data) == jax.tree_util.tree_structure(self.data) and all(
+                np.shape(a) == np.shape(b) for a, b in zip(jax.tree.leaves(data), jax.tree.leaves(self.data)))
+        except TypeError:
+            same = False
+        if not same:
+            raise SceneError("identify: the data must have the layout and shapes of problem.data "
+                             "(one tuple per group of experiments, one [members, T, ...] array per measurement)")
+        for g, ds in zip(self.groups, data):
+            for k, d in enumerate(ds):
+                d = np.asarray(d, float)
+                for j, i in enumerate(g.members):
+                    if not np.all(np.isfinite(d[j])):
+                        raise SceneError(f"identify: measurement '{self.experiments[i].measurements[k].label}' of "
+                                         f"experiment {i}: data contain NaN or inf")
+        return data
+
     def with_data(self, data) -> "Problem":
         """This problem with the measurements' data replaced by ``data`` (:attr:`data`'s layout),
         checked again (NaN, shapes)."""
-        if jax.tree_util.tree_structure(data) != jax.tree_util.tree_structure(self.data) or any(
-                np.shape(a) != np.shape(b) for a, b in zip(jax.tree.leaves(data), jax.tree.leaves(self.data))):
-            raise SceneError("identify: with_data: the data must have the layout and shapes of problem.data")
+        self.checked_data(data)
         exps = [list(e.measurements) for e in self.experiments]
         for g, ds in zip(self.groups, data):
             for k, d in enumerate(ds):
                 for j, i in enumerate(g.members):
                     m = exps[i][k]
-                    new = np.asarray(d[j], float)
-                    if not np.all(np.isfinite(new)):
-                        raise SceneError(f"identify: with_data: measurement '{m.label}' of experiment {i} contains NaN or inf")
-                    exps[i][k] = dataclasses.replace(m, data=new)
+                    exps[i][k] = dataclasses.replace(m, data=np.asarray(d[j], float))
         experiments = [dataclasses.replace(e, measurements=tuple(ms)) for e, ms in zip(self.experiments, exps)]
         new = Problem(self.model, self.params.parameters, experiments, controls=self.controls, **self.sim)
         new._programs = self._programs   # the same model and layout: the same programs
