@@ -14,7 +14,8 @@ rtol = atol = 1e-6. Parameters: the two frequencies, the two damping ratios, the
    frequencies, residuals only, in one vmap; LM from the best); Adam (learning rate 0.05) and
    L-BFGS from the same best candidate. Each iteration's wall time is recorded
    (``timing=True``). Whitened RMS against iteration and wall time (compilation included,
-   marked).
+   marked). These fits (and part 4's) are compiled with ``fid.FAST_COMPILE``: at this size
+   compiling, not running, is the cost (part 5 measures both settings).
 2. Cost of one Jacobian against the number of parameters p (the first p of the five; with
    ``--p 7`` also the hub inertia and the root's x offset): warm calls of ``fid.jacobian`` by forward mode (p tangents)
    and reverse mode (one cotangent per residual, on a 30-sample gauge-only problem so that it
@@ -108,11 +109,12 @@ def convergence(prob, truth, x0, args, doc, save):
         warnings.simplefilter("ignore", fid.IdentifiabilityWarning)
         # every LM fit here is one start with per-iteration times: one compiled program for all
         t = time.perf_counter()
-        plain = fid.fit(start, max_iter=args.lm_iter, timing=True)
+        plain = fid.fit(start, max_iter=args.lm_iter, timing=True, compiler_options=fid.FAST_COMPILE)
         runs["lm_from_x0"] = record(plain, truth, {"wall_s": time.perf_counter() - t})
         print(f"LM from x0: rms {plain.rms:.3f} after {plain.iterations} iterations", flush=True)
         t = time.perf_counter()
-        screened = fid.fit(start, starts=1, screen=args.screen, max_iter=args.lm_iter, timing=True)
+        screened = fid.fit(start, starts=1, screen=args.screen, max_iter=args.lm_iter, timing=True,
+                           compiler_options=fid.FAST_COMPILE)
         runs["lm_screened"] = record(screened, truth, {"wall_s": time.perf_counter() - t, "screen": args.screen})
         sc = screened.starts["screened"]
         best = sc["x"][int(np.nanargmin(sc["rms"]))]
@@ -125,7 +127,8 @@ def convergence(prob, truth, x0, args, doc, save):
         for method, n in (("lbfgs", args.lbfgs_iter), ("adam", args.adam_iter)):
             if n <= 0:
                 continue
-            f = fid.fit(start, method=method, starts=best[None], max_iter=n, timing=True)
+            f = fid.fit(start, method=method, starts=best[None], max_iter=n, timing=True,
+                        compiler_options=fid.FAST_COMPILE)
             runs[f"{method}_from_best"] = record(f, truth)
             print(f"{method} from the best candidate: rms {f.rms:.4f} after {f.iterations} iterations, "
                   f"floor at {runs[f'{method}_from_best']['iterations_to_floor']}, compile {f.history['compile_s']:.0f} s, "
@@ -194,7 +197,8 @@ def main():
     p.add_argument("--lm-iter", type=int, default=30)
     p.add_argument("--adam-iter", type=int, default=None, help="Adam iterations (default 300; quick 0)")
     p.add_argument("--lbfgs-iter", type=int, default=None, help="L-BFGS iterations (default 100; quick 0)")
-    p.add_argument("--p", type=int, nargs="*", default=None, help="parameter counts of the Jacobian costs")
+    p.add_argument("--p", type=int, nargs="*", default=None,
+                   help="parameter counts of the Jacobian costs (default 1 5; quick 1; none: skip)")
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--no-model-form", action="store_true")
     args = p.parse_args()
@@ -203,7 +207,7 @@ def main():
     args.screen = args.screen or (8 if q else 256)
     args.adam_iter = (0 if q else 300) if args.adam_iter is None else args.adam_iter
     args.lbfgs_iter = (0 if q else 100) if args.lbfgs_iter is None else args.lbfgs_iter
-    args.p = args.p or ([1] if q else [1, 3, 5])
+    args.p = ([1] if q else [1, 5]) if args.p is None else args.p
     if q:
         args.lm_iter, args.repeats, args.no_model_form = 8, 1, True
     t1, n = (1.0, 50) if q else (3.0, 150)
@@ -247,7 +251,8 @@ def main():
         rp = problem(rich, parameters(2), ts)
         with warnings.catch_warnings(record=True):
             warnings.simplefilter("always", fid.IdentifiabilityWarning)
-            mf = fid.fit(prob.with_data(rp.synthetic_data(truth, seed=2)), max_iter=args.lm_iter, timing=True)
+            mf = fid.fit(prob.with_data(rp.synthetic_data(truth, seed=2)), max_iter=args.lm_iter, timing=True,
+                         compiler_options=fid.FAST_COMPILE)
         doc["model_form"] = record(mf, truth, {"relative_bias": (mf.x / truth - 1).tolist()})
         print("model form (4-mode data, 2-mode fit): s^2 = %.3f, bias %s %%, in standard errors %s" % (
             mf.s2, np.round(100 * (mf.x / truth - 1), 2).tolist(),

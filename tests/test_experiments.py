@@ -32,7 +32,7 @@ SCRIPTS = sorted(glob.glob(os.path.join(EXPERIMENTS, "*.py")))
     ("runtime_checks.py", ["--quick"]),
     ("compile_time.py", ["--quick"]),
     ("mode_cost.py", ["--quick", "--modes", "1", "2", "--rounds", "1"]),
-    ("identify.py", ["--quick"]),
+    ("identify.py", ["--quick", "--p"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]

@@ -294,8 +294,8 @@ def _lm(problem, data_axis, max_iter, rtol, atol, clocked):
 
 def _optax(problem, data_axis, method, max_iter, learning_rate, rtol, clocked):
     """Adam or L-BFGS (optax) on ``mean(r^2) / 2`` with reverse-mode gradients (recursive
-    checkpointing through the solve); stops when the loss changed by less than ``rtol``
-    (relative) in one step, or after ``max_iter`` steps."""
+    checkpointing through the solve); stops when the loss stalls (:data:`STALL_RTOL` over
+    :data:`STALL_ITERATIONS` steps) or after ``max_iter`` steps."""
     loss = lambda z, d: 0.5 * jnp.mean(problem.residual(z, d, "checkpoint") ** 2)  # noqa: E731
     opt = optax.adam(learning_rate) if method == "adam" else optax.lbfgs()
 
@@ -311,8 +311,8 @@ def _optax(problem, data_axis, method, max_iter, learning_rate, rtol, clocked):
         else:
             v, g = optax.value_and_grad_from_state(f)(z, state=s)
             upd, s = opt.update(g, s, z, value=v, grad=g, value_fn=f)
-        done = jnp.abs(prev - v) <= rtol * v
-        return optax.apply_updates(z, upd), (s, v), jnp.sqrt(2 * v), done, jnp.asarray(True)
+        # no test of its own: a line search that makes no progress for a step is not convergence
+        return optax.apply_updates(z, upd), (s, v), jnp.sqrt(2 * v), jnp.asarray(False), jnp.asarray(True)
 
     def final(z, d, s):
         J, r = jax.jacfwd(lambda z_: (problem.residual(z_, d, "forward"),) * 2, has_aux=True)(z)
@@ -410,10 +410,9 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
             them (an integer ``starts``). A primal solve costs about ``1 / (p + 1)`` of an LM
             iteration, so a few hundred candidates cost a few iterations.
         max_iter: iterations (default 50 for LM, 500 for the optax methods).
-        rtol, atol: LM's convergence test (Cauchy, on the parameters and the residual); the
-            optax methods stop when one step changes the loss by less than ``rtol`` (relative).
-            Any fit also stops when its RMS fell by less than :data:`STALL_RTOL` over
-            :data:`STALL_ITERATIONS` accepted steps.
+        rtol, atol: LM's convergence test (Cauchy, on the parameters and the residual). Any
+            fit also stops when its RMS fell by less than :data:`STALL_RTOL` over
+            :data:`STALL_ITERATIONS` accepted steps (the optax methods' only test).
         learning_rate: Adam's step.
         data: another dataset of :attr:`Problem.data`'s layout (default the problem's).
         progress: a tqdm progress bar over iterations.
