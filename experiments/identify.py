@@ -14,12 +14,14 @@ rtol = atol = 1e-6. Parameters: the two frequencies, the two damping ratios, the
    frequencies, residuals only, in one vmap; LM from the best); Adam (learning rate 0.05) and
    L-BFGS from the same best candidate. Each iteration's wall time is recorded
    (``timing=True``). Whitened RMS against iteration and wall time (compilation included,
-   marked). These fits (and part 4's) are compiled with ``fid.FAST_COMPILE``: at this size
-   compiling, not running, is the cost (part 5 measures both settings).
+   marked). The reverse-mode programs (Adam, L-BFGS) are compiled with ``fid.FAST_COMPILE``
+   (their default compile takes minutes here; part 5 measures both settings for LM).
 2. Cost of one Jacobian against the number of parameters p (the first p of the five; with
    ``--p 7`` also the hub inertia and the root's x offset): warm calls of ``fid.jacobian`` by forward mode (p tangents)
    and reverse mode (one cotangent per residual, on a 30-sample gauge-only problem so that it
-   can run), the gradient of the loss (one reverse pass) and the primal residual.
+   can run), the gradient of the loss (one reverse pass) and the primal residual, all compiled
+   with ``fid.FAST_COMPILE`` (for their relative costs; LM's default-compiled iteration is
+   compared with the primal solve of the full problem at the end).
 3. The fit against the data and the fitted parameters with 2-sigma bars.
 4. Model-form error: data from ``appendage(bending=4)`` (seed 2) fitted with the 2-mode model.
 5. Compile or run: LM from the best candidate compiled with XLA's default options and with
@@ -109,12 +111,11 @@ def convergence(prob, truth, x0, args, doc, save):
         warnings.simplefilter("ignore", fid.IdentifiabilityWarning)
         # every LM fit here is one start with per-iteration times: one compiled program for all
         t = time.perf_counter()
-        plain = fid.fit(start, max_iter=args.lm_iter, timing=True, compiler_options=fid.FAST_COMPILE)
+        plain = fid.fit(start, max_iter=args.lm_iter, timing=True)
         runs["lm_from_x0"] = record(plain, truth, {"wall_s": time.perf_counter() - t})
         print(f"LM from x0: rms {plain.rms:.3f} after {plain.iterations} iterations", flush=True)
         t = time.perf_counter()
-        screened = fid.fit(start, starts=1, screen=args.screen, max_iter=args.lm_iter, timing=True,
-                           compiler_options=fid.FAST_COMPILE)
+        screened = fid.fit(start, starts=1, screen=args.screen, max_iter=args.lm_iter, timing=True)
         runs["lm_screened"] = record(screened, truth, {"wall_s": time.perf_counter() - t, "screen": args.screen})
         sc = screened.starts["screened"]
         best = sc["x"][int(np.nanargmin(sc["rms"]))]
@@ -155,7 +156,10 @@ def jacobian_cost(model, truth_all, ts, args, doc, save):
         }
         out = {}
         for name, f in calls.items():
-            compiled, stages = common.compile_timed(f, x)
+            lowered = f.lower(x)
+            t = time.perf_counter()
+            compiled = lowered.compile(fid.FAST_COMPILE)
+            stages = {"compile_s": time.perf_counter() - t, "compiler_options": "FAST_COMPILE"}
             timing = common.time_calls(common.blocking(compiled, x), repeats=args.repeats, min_time=0.2, budget=10)
             row[name] = {**stages, **timing}
             out[name] = np.asarray(compiled(x))
@@ -195,7 +199,7 @@ def main():
                    help="compile: only the compile-options comparison, added to an existing identify.json")
     p.add_argument("--screen", type=int, default=None, help="screened candidates (default 256; quick 16)")
     p.add_argument("--lm-iter", type=int, default=30)
-    p.add_argument("--adam-iter", type=int, default=None, help="Adam iterations (default 300; quick 0)")
+    p.add_argument("--adam-iter", type=int, default=None, help="Adam iterations (default 200; quick 0)")
     p.add_argument("--lbfgs-iter", type=int, default=None, help="L-BFGS iterations (default 100; quick 0)")
     p.add_argument("--p", type=int, nargs="*", default=None,
                    help="parameter counts of the Jacobian costs (default 1 5; quick 1; none: skip)")
@@ -205,7 +209,7 @@ def main():
     q = args.quick
     args.bending = 1 if q else 2
     args.screen = args.screen or (8 if q else 256)
-    args.adam_iter = (0 if q else 300) if args.adam_iter is None else args.adam_iter
+    args.adam_iter = (0 if q else 200) if args.adam_iter is None else args.adam_iter
     args.lbfgs_iter = (0 if q else 100) if args.lbfgs_iter is None else args.lbfgs_iter
     args.p = ([1] if q else [1, 5]) if args.p is None else args.p
     if q:
@@ -251,8 +255,7 @@ def main():
         rp = problem(rich, parameters(2), ts)
         with warnings.catch_warnings(record=True):
             warnings.simplefilter("always", fid.IdentifiabilityWarning)
-            mf = fid.fit(prob.with_data(rp.synthetic_data(truth, seed=2)), max_iter=args.lm_iter, timing=True,
-                         compiler_options=fid.FAST_COMPILE)
+            mf = fid.fit(prob.with_data(rp.synthetic_data(truth, seed=2)), max_iter=args.lm_iter, timing=True)
         doc["model_form"] = record(mf, truth, {"relative_bias": (mf.x / truth - 1).tolist()})
         print("model form (4-mode data, 2-mode fit): s^2 = %.3f, bias %s %%, in standard errors %s" % (
             mf.s2, np.round(100 * (mf.x / truth - 1), 2).tolist(),
@@ -293,8 +296,8 @@ def draw(doc, out):
     fig, ax = common.figure(2, 3, (16, 8.5))
     styles = {"lm_from_x0": ("LM from x0 (30 % off)", "C3", ":"),
               "lm_screened": ("LM from the best screened candidate", "C0", "-"),
-              "lbfgs_from_best": ("L-BFGS (reverse), same start", "C2", "-"),
-              "adam_from_best": ("Adam (reverse)", "C1", "-")}
+              "lbfgs_from_best": ("L-BFGS (reverse, FAST_COMPILE), same start", "C2", "-"),
+              "adam_from_best": ("Adam (reverse, FAST_COMPILE), same start", "C1", "-")}
     for k, r in doc["convergence"].items():
         label, c, ls = styles.get(k, (k, "k", "-"))
         rms = np.asarray(r["history"]["rms"])
@@ -320,7 +323,7 @@ def draw(doc, out):
         ax[0, 2].set_yscale("log")
         top = max(r[k]["best_s"] for r in rows for k in ("jac_forward", "jac_reverse", "gradient", "primal")) * 1e3
         ax[0, 2].set_ylim(top=top * 30)
-        ax[0, 2].set_title("cost of derivatives (gauge-only problem)")
+        ax[0, 2].set_title("cost of derivatives (gauge-only problem, FAST_COMPILE)")
     f = doc["fit"]
     if f:
         ax[1, 0].plot(f["ts"], f["gyro_data"], ".", ms=3, color="0.5", label="gyro data")

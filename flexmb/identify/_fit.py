@@ -422,8 +422,8 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
             persistent cache (:func:`flexmb.compile_cache`), which one that reports to the
             host cannot.
         compiler_options: XLA options for compiling the fit (``jax.stages.Lowered.compile``),
-            e.g. :data:`FAST_COMPILE`: compile about 3 times faster, run about 9 times slower
-            (docs/identification.md, "Compile or run": worth it for a few iterations).
+            e.g. :data:`FAST_COMPILE`: on the appendage, compile 4.6 times faster and run 12.7
+            times slower (docs/identification.md §7: worth it for fits of up to ~75 iterations).
         rank_rtol: the identifiability threshold (module docstring).
     """
     data = problem.data if data is None else problem.checked_data(data)
