@@ -138,7 +138,7 @@ def convergence(prob, truth, x0, args, doc, save):
     return screened
 
 
-def jacobian_cost(model, truth_all, ts, args, doc, save):
+def jacobian_cost(model, ts, args, doc, save):
     """Warm seconds of the primal residual, the forward and reverse Jacobians and the gradient."""
     short = np.linspace(ts[-1] / 30, ts[-1], 30)
     every = parameters(args.bending, extra=True)
@@ -173,7 +173,7 @@ def jacobian_cost(model, truth_all, ts, args, doc, save):
         save()
 
 
-def compile_options(prob, truth, x0, doc, args, save):
+def compile_options(prob, doc, args, save):
     """LM from the best screened candidate, compiled with XLA's default and with
     ``fid.FAST_COMPILE`` options: compile and run seconds of each, in one run."""
     best = np.asarray(doc["convergence"]["lm_screened"]["best_candidate"])
@@ -234,7 +234,7 @@ def main():
         doc = {**old, "compile_options_config": common.config(args), "compile_options_machine": common.machine_info()}
         save = lambda: common.write_json(args.out / "identify.json", doc)  # noqa: E731
         prob = base.with_data(base.synthetic_data(truth, seed=1))
-        compile_options(prob, truth, x0, doc, args, save)
+        compile_options(prob, doc, args, save)
         draw(doc, args.out)
         return
     t = time.perf_counter()
@@ -261,7 +261,7 @@ def main():
             mf.s2, np.round(100 * (mf.x / truth - 1), 2).tolist(),
             np.round(doc["model_form"]["error_in_stderr"], 1).tolist()), flush=True)
         save()
-    jacobian_cost(model, truth, ts, args, doc, save)
+    jacobian_cost(model, ts, args, doc, save)
     # one LM iteration against one primal residual (simulation + sensors) of the same problem
     # (the target: <= p + 2 of them)
     primal = jax.jit(lambda x_: prob.residual_x(x_, prob.data, "checkpoint"))
@@ -275,7 +275,7 @@ def main():
         print(f"one LM iteration {doc['lm_iteration_s'] * 1e3:.0f} ms = {doc['lm_iteration_in_primal_solves']:.2f} "
               f"primal residuals ({doc['primal']['best_s'] * 1e3:.1f} ms; p = {len(truth)})", flush=True)
     if not q:
-        compile_options(prob, truth, x0, doc, args, save)
+        compile_options(prob, doc, args, save)
     common.finish(doc, t_start, save, lambda: draw(doc, args.out), summary,
                   [args.out / "identify.json", args.out / "identify.png"])
 

@@ -292,7 +292,7 @@ def _lm(problem, data_axis, max_iter, rtol, atol, clocked):
     return _loop(init, step, final, data_axis, max_iter, clocked)
 
 
-def _optax(problem, data_axis, method, max_iter, learning_rate, rtol, clocked):
+def _optax(problem, data_axis, method, max_iter, learning_rate, clocked):
     """Adam or L-BFGS (optax) on ``mean(r^2) / 2`` with reverse-mode gradients (recursive
     checkpointing through the solve); stops when the loss stalls (:data:`STALL_RTOL` over
     :data:`STALL_ITERATIONS` steps) or after ``max_iter`` steps."""
@@ -477,7 +477,7 @@ def _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_r
     programs = problem._programs
     if key not in programs:
         programs[key] = (_lm(problem, data_axis, max_iter, rtol, atol, clocked) if method == "lm" else
-                         _optax(problem, data_axis, method, max_iter, learning_rate, rtol, clocked))
+                         _optax(problem, data_axis, method, max_iter, learning_rate, clocked))
     program = programs[key]
     Z0 = jnp.asarray(Z0, problem.dtype)
     t_start = time.perf_counter()

@@ -152,7 +152,7 @@ def strain(body: str, x: float, times, data, sigma, *, component: str = "axial",
                    times, data, sigma, (), label or f"{body}.strain[{component}@{float(x):g}]")
 
 
-def check_against(model, m: Measurement, controls) -> None:
+def check_against(model, m: Measurement) -> None:
     """Refuse a measurement the model cannot predict (unknown point, joint, body, coordinate)."""
     where = f"identify: measurement '{m.label}'"
     if m.kind == "point":

@@ -159,7 +159,7 @@ class Problem:
         if len(set(labels)) != len(labels):
             raise SceneError(f"{where}: measurement labels repeat: {sorted({x for x in labels if labels.count(x) > 1})}")
         for m in ms:
-            check_against(self.model, m, self.controls)
+            check_against(self.model, m)
             if m.times[0] < t0:
                 raise SceneError(f"{where}: measurement '{m.label}' starts at t = {m.times[0]}, before t0 = {e.t0}")
         if e.args is not None and self.controls is None:
