@@ -7,7 +7,8 @@ The package is laid out as its pipeline (docs/architecture.md):
 3. :mod:`flexmb.core` — kinematics, energies, forces, the order-N elimination (traced);
 4. dynamics, outputs, constraints and the dense reference (this namespace);
 5. integration (:func:`simulate`, Diffrax);
-6. applications: :mod:`flexmb.identify` (fitting parameters to measured motion);
+6. applications: :mod:`flexmb.identify` (fitting parameters to measured motion) and
+   :mod:`flexmb.montecarlo` (batched dispersed rollouts and their statistics);
 
 with the performance machinery apart in :mod:`flexmb.perf` (:func:`cpu_defaults`). Importing
 flexmb changes no global JAX or XLA state: call :func:`cpu_defaults` before the first JAX
@@ -39,6 +40,7 @@ from ._simulate import simulate, vector_field, Trajectory
 from .perf import cpu_defaults, cpu_settings, compile_cache
 # 6. applications (on the public API above)
 from . import identify
+from . import montecarlo
 
 __all__ = [
     # 1. scene description
@@ -60,6 +62,6 @@ __all__ = [
     # performance settings
     "cpu_defaults", "cpu_settings", "compile_cache",
     # applications
-    "identify",
+    "identify", "montecarlo",
 ]
 __version__ = "0.1.0"

@@ -9,7 +9,7 @@ import flexmb
 PACKAGE = pathlib.Path(flexmb.__file__).parent
 #: the pipeline's stages in import order: a module may import from its own stage and earlier ones
 #: (the applications, e.g. ``flexmb.identify``, last: they build on the public functions)
-STAGES = ("scene", "model", "perf", "core", "top", "identify")
+STAGES = ("scene", "model", "perf", "core", "top", "identify", "montecarlo")
 
 
 def _modules():

@@ -17,7 +17,7 @@ Layout: :mod:`._parameters` (what a parameter is, its transform, ``x -> Model``)
 """
 
 from ._parameters import (Parameter, KINDS, frequency, damping_ratio, mass, inertia, joint_stiffness, joint_damping,
-                          joint_offset, frequencies)
+                          joint_offset, frequencies, ParameterSet)
 from ._measurements import Measurement, point, coordinate, angular_velocity, attitude, strain
 from ._problem import Experiment, Problem
 from ._fit import (FAST_COMPILE, STOPS, Fit, IdentifiabilityWarning, fit, fit_many, jacobian, model_form_threshold,
@@ -25,7 +25,7 @@ from ._fit import (FAST_COMPILE, STOPS, Fit, IdentifiabilityWarning, fit, fit_ma
 
 __all__ = [
     "Parameter", "KINDS", "frequency", "damping_ratio", "mass", "inertia", "joint_stiffness", "joint_damping",
-    "joint_offset", "frequencies",
+    "joint_offset", "frequencies", "ParameterSet",
     "Measurement", "point", "coordinate", "angular_velocity", "attitude", "strain",
     "Experiment", "Problem",
     "FAST_COMPILE", "STOPS", "Fit", "IdentifiabilityWarning", "fit", "fit_many", "jacobian", "model_form_threshold",

@@ -241,7 +241,10 @@ def _joint_column(model, joint: str, coordinate, where: str) -> int:
 
 
 class ParameterSet:
-    """The parameters of one problem, checked against the model: ``z <-> x`` and ``x -> Model``."""
+    """Parameters checked against a model: the unconstrained ``z <-> x`` physical values, and
+    ``x -> Model``: ``ParameterSet(model, [frequency("beam", 0), mass("tip")]).model(x)`` is the
+    model with those values set (traceable). Used by :class:`Problem` and by
+    :mod:`flexmb.montecarlo` for dispersed parameters."""
 
     def __init__(self, model, parameters):
         parameters = list(parameters)

@@ -1,0 +1,334 @@
+"""Running dispersed rollouts: vmapped chunks, sharded over the devices, written to disk chunk by
+chunk, resumed where they stopped, and shared between the processes of a ``jax.distributed``
+job (docs/montecarlo.md §2-3, §5).
+
+Sample ``i`` (``0 <= i < n``) draws from ``fold_in(key(seed), i)``; chunk ``k`` holds the samples
+``order[k c : (k + 1) c]`` (``c`` = ``chunk``; ``order`` is the ids, or the ids sorted by the
+``group_by`` estimate). A chunk is one call of a compiled program: ``jax.vmap`` of
+sample -> :func:`flexmb.simulate` -> output function, under ``jax.shard_map`` over the devices
+(each device solves its slice in its own adaptive loop and stops when its slowest member is
+done). The last chunk is padded to the same size, so the program compiles once.
+
+With ``jax.process_count() > 1`` (after ``jax.distributed.initialize``), process ``p`` of ``P``
+runs the chunks ``k = p (mod P)`` on its local devices, writes its own chunk files, manifest and
+log into the shared ``path``, and after a barrier process 0 writes the summary.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import inspect
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Callable
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from tqdm.auto import tqdm
+
+from .._simulate import simulate
+from ..model import Model
+from ..scene import SceneError
+from . import _store
+from ._results import (INVALID_DRAW, NONFINITE_OUTPUT, OK, SOLVE_FAILED, Results, assemble)
+from ._sample import Sampler
+
+logger = logging.getLogger("flexmb.montecarlo")
+#: simulate() options a Monte Carlo run passes through (the others it sets itself)
+SIMULATE_OPTIONS = ("solver", "rtol", "atol", "dt0", "adaptive", "dtmin", "max_steps", "outputs", "audit", "projection")
+#: samples per call when evaluating a ``group_by`` estimate
+ESTIMATE_BLOCK = 4096
+
+
+def _integer(v, name, minimum):
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < minimum:
+        raise SceneError(f"montecarlo: argument '{name}' must be an integer >= {minimum}, got {v!r}")
+    return int(v)
+
+
+def _barrier(name: str):
+    if jax.process_count() > 1:
+        multihost_utils.sync_global_devices(name)
+
+
+class _Program:
+    """The compiled chunk program and the run's static layout."""
+
+    def __init__(self, model, sample, outputs, t1, t0, ts, controls, options, seed, devices):
+        self.sampler = Sampler(model, sample)
+        self.outputs, self.controls, self.options = outputs, controls, options
+        self.t0, self.t1, self.ts = t0, t1, ts
+        self.base_key = jax.random.key(seed)
+        self.devices = list(devices)
+        self.meta = {}
+        layout = jax.eval_shape(self._one, jnp.zeros((), jnp.uint32))
+        self.layout = layout
+        self.param_bounds = self.sampler.bounds
+        self.traj_reasons = self.meta["reasons"]
+        self.input_names = tuple(layout["inputs"])
+        self.output_names = tuple(layout["outputs"])
+        n_base = len(self.traj_reasons)
+        self.reasons = (self.traj_reasons
+                        + tuple(f"parameter '{p}' drawn outside its physical set ({lo}, {hi})" for p, lo, hi in self.param_bounds)
+                        + tuple(f"output '{k}' is NaN or inf" for k in self.output_names))
+        self._invalid0 = n_base
+        self._nonfinite0 = n_base + len(self.param_bounds)
+        nd = len(self.devices)
+        batched = jax.vmap(self._one)
+        if nd > 1:
+            mesh = Mesh(np.array(self.devices), ("sample",))
+            self.sharding = NamedSharding(mesh, PartitionSpec("sample"))
+            fn = jax.shard_map(batched, mesh=mesh, in_specs=PartitionSpec("sample"),
+                               out_specs=PartitionSpec("sample"), check_vma=False)
+        else:
+            self.sharding = None
+            fn = batched
+        self.fn = jax.jit(fn)
+        self._draws = jax.jit(jax.vmap(self._draw_inputs))
+
+    def _one(self, i):
+        key = jax.random.fold_in(self.base_key, i)
+        model, state, args, inputs, bad = self.sampler(key)
+        traj = simulate(model, state, self.t1, t0=self.t0, ts=self.ts, controls=self.controls, args=args,
+                        throw=False, **self.options)
+        self.meta["reasons"] = tuple(traj.reasons) or ("",)
+        out = self.outputs(traj)
+        if not isinstance(out, dict) or not out or not all(isinstance(k, str) for k in out):
+            raise SceneError("montecarlo: the output function must return a non-empty dict {name: array} "
+                             f"of a Trajectory, got {type(out).__name__}")
+        out = {k: jnp.asarray(out[k]) for k in sorted(out)}  # pytree order (the reasons table's)
+        for k, v in out.items():
+            if not jnp.issubdtype(v.dtype, jnp.number) and v.dtype != jnp.bool_:
+                raise SceneError(f"montecarlo: output '{k}' must be numeric, got dtype {v.dtype}")
+        finite = jnp.stack([jnp.all(jnp.isfinite(v)) if jnp.issubdtype(v.dtype, jnp.inexact) else jnp.array(True)
+                            for v in out.values()])
+        n_base = len(self.meta["reasons"])
+        n_params = bad.shape[0]
+        status = jnp.where(jnp.any(bad), INVALID_DRAW,
+                           jnp.where(traj.status != 0, SOLVE_FAILED, jnp.where(jnp.all(finite), OK, NONFINITE_OUTPUT)))
+        reason = jnp.select([status == INVALID_DRAW, status == SOLVE_FAILED, status == NONFINITE_OUTPUT],
+                            [n_base + jnp.argmax(bad) if n_params else 0, traj.reason,
+                             n_base + n_params + jnp.argmin(finite)], 0)
+        return {"status": status.astype(jnp.int32), "reason": reason.astype(jnp.int32),
+                "failed_at": jnp.asarray(traj.failed_at), "num_steps": jnp.asarray(traj.num_steps).astype(jnp.int32),
+                "inputs": inputs, "outputs": out}
+
+    def _draw_inputs(self, i):
+        return self.sampler(jax.random.fold_in(self.base_key, i))[3]
+
+    def draws(self, ids) -> dict:
+        """The recorded inputs of samples ``ids`` (no simulation)."""
+        return jax.device_get(self._draws(jnp.asarray(ids, jnp.uint32)))
+
+    def __call__(self, ids: np.ndarray, size: int) -> dict:
+        """The results of samples ``ids``, padded to ``size`` rounded up to a multiple of the
+        device count (so that every chunk calls one compiled program)."""
+        n, nd = len(ids), len(self.devices)
+        width = -(-max(size, n) // nd) * nd
+        padded = np.concatenate([ids, np.full(width - n, ids[-1], ids.dtype)]).astype(np.uint32)
+        x = jax.device_put(padded, self.sharding if self.sharding is not None else self.devices[0])
+        res = jax.device_get(self.fn(x))
+        return jax.tree.map(lambda a: np.asarray(a)[:n], res)
+
+
+def _estimate_order(program: _Program, sample, group_by, n, seed) -> np.ndarray:
+    base = jax.random.key(seed)
+    f = jax.jit(jax.vmap(lambda i: jnp.asarray(group_by(sample(jax.random.fold_in(base, i))), float)))
+    est = []
+    for start in range(0, n, ESTIMATE_BLOCK):
+        ids = np.arange(start, min(n, start + ESTIMATE_BLOCK), dtype=np.uint32)
+        pad = np.concatenate([ids, np.full(ESTIMATE_BLOCK - len(ids), ids[-1], np.uint32)]) if n > ESTIMATE_BLOCK else ids
+        e = np.asarray(f(pad))[:len(ids)]
+        if e.shape != (len(ids),):
+            raise SceneError(f"montecarlo: group_by must return one scalar per sample, got shape {e.shape[1:]}")
+        est.append(e)
+    est = np.concatenate(est)
+    est = np.where(np.isfinite(est), est, np.inf)
+    return np.argsort(est, kind="stable").astype(np.int64)
+
+
+def _fingerprint(model: Model) -> str:
+    """A hash of the model's arrays (a resumed run must simulate the same model)."""
+    h = hashlib.sha256()
+    for leaf in jax.tree.leaves(model):
+        if isinstance(leaf, (jax.Array, np.ndarray)):
+            a = np.ascontiguousarray(np.asarray(leaf))
+            h.update(str((a.shape, a.dtype)).encode())
+            h.update(a.tobytes())
+    return h.hexdigest()[:16]
+
+
+def _plain_options(options: dict) -> dict:
+    out = {}
+    for k, v in options.items():
+        if isinstance(v, diffrax.AbstractSolver):
+            v = type(v).__name__
+        elif v is not None and not isinstance(v, (bool, int, float, str)):
+            v = float(v)
+        out[k] = v
+    return out
+
+
+def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int, path=None, chunk: int = 64,
+        seed: int = 0, t0: float = 0.0, ts=None, n_save: int = 101, controls=None, devices=None,
+        group_by: Callable | None = None, progress: bool = True, log: bool = True,
+        on_chunk: Callable | None = None, **simulate_options) -> Results:
+    """Run ``n`` dispersed rollouts of ``model`` from ``t0`` to ``t1`` and return their outputs.
+
+    Args:
+        sample: ``sample(key) -> Sample``: the initial state, dispersed parameters, controls
+            ``args`` and other draws of one PRNG key (:class:`flexmb.montecarlo.Sample`).
+        outputs: ``outputs(trajectory) -> {name: array}``: what to keep of each rollout (peak tip
+            deflection, settling time, largest reaction...), computed inside the batch.
+        n: number of samples (ids ``0 .. n-1``); seed: the run's seed.
+        path: a folder to write the run to (chunk files, manifest, log, summary); a rerun with
+            the same folder resumes, skipping finished chunks. None keeps results in memory.
+        chunk: samples per chunk (per program call); the chunk layout depends on ``n``,
+            ``chunk`` and ``group_by`` only, not on the device count.
+        ts, n_save: saved times (default ``n_save`` evenly spaced); controls: as in simulate.
+        devices: devices to shard each chunk over (default: this process's local devices).
+        group_by: ``group_by(sample) -> scalar``, a cheap estimate of a sample's step count
+            (e.g. its highest modal frequency): samples are run in its order, so each chunk
+            holds samples of similar cost (docs/montecarlo.md §5).
+        progress: a progress bar over the samples with samples/s and ETA; log: a line per
+            chunk to the ``flexmb.montecarlo`` logger (and to ``log.txt`` in ``path``).
+        on_chunk: ``on_chunk(info)`` after each chunk is on disk (``info``: the manifest line).
+        **simulate_options: passed to :func:`flexmb.simulate` (``solver``, ``rtol``, ``atol``,
+            ``dt0``, ``adaptive``, ``dtmin``, ``max_steps``, ``outputs``, ``audit``, ``projection``);
+            defaults ``rtol = atol = 1e-6``, ``max_steps = 16384``, ``audit = False``.
+
+    A failed sample (invalid draw, failed solve, NaN or inf outputs) is kept with its status and
+    reason; it never stops the batch or enters the statistics.
+    """
+    if not isinstance(model, Model):
+        raise SceneError(f"montecarlo: 'model' must be a compiled flexmb.Model, got {type(model).__name__}")
+    if not callable(outputs):
+        raise SceneError(f"montecarlo: 'outputs' must be a function Trajectory -> dict, got {outputs!r}")
+    if group_by is not None and not callable(group_by):
+        raise SceneError(f"montecarlo: 'group_by' must be a function Sample -> scalar, got {group_by!r}")
+    n = _integer(n, "n", 1)
+    chunk = _integer(chunk, "chunk", 1)
+    seed = _integer(seed, "seed", 0)
+    unknown = sorted(set(simulate_options) - set(SIMULATE_OPTIONS))
+    if unknown:
+        allowed = [p for p in inspect.signature(simulate).parameters if p in SIMULATE_OPTIONS]
+        raise SceneError(f"montecarlo: unknown simulate options {unknown} (allowed: {allowed})")
+    options = {"rtol": 1e-6, "atol": 1e-6, "max_steps": 16384, "audit": False, **simulate_options}
+    if ts is None:
+        n_save = _integer(n_save, "n_save", 2)
+        ts = np.linspace(float(t0), float(t1), n_save)
+    ts = np.asarray(ts, float)
+    devices = list(jax.local_devices() if devices is None else devices)
+    if not devices:
+        raise SceneError("montecarlo: no devices given")
+    process, n_proc = jax.process_index(), jax.process_count()
+
+    program = _Program(model, sample, outputs, t1, t0, ts, controls, options, seed, devices)
+    n_chunks = -(-n // chunk)
+    spec = {"format": _store.FORMAT, "n": n, "chunk": chunk, "seed": seed, "n_chunks": n_chunks,
+            "t0": float(t0), "t1": float(t1), "ts": ts.tolist(),
+            "order": "id" if group_by is None else "group_by",
+            "inputs": {k: list(v.shape) for k, v in program.layout["inputs"].items()},
+            "outputs": {k: list(v.shape) for k, v in program.layout["outputs"].items()},
+            "simulate": _plain_options(options), "model": _fingerprint(model),
+            "reasons": list(program.reasons), "parameters": [list(b) for b in program.param_bounds]}
+
+    order = None
+    if path is not None:
+        path = Path(path)
+        if process == 0:
+            _store.open_run(path, spec, process)
+        _barrier("flexmb.montecarlo:open")
+        if process != 0:
+            _store.open_run(path, spec, process, write=False)
+        if group_by is not None:
+            order = _store.load_order(path)
+            if order is not None and order.shape != (n,):
+                raise SceneError(f"montecarlo: '{path}/order.npy' has {order.shape} ids, not {n}")
+    if group_by is not None and order is None:
+        order = _estimate_order(program, sample, group_by, n, seed)
+        if path is not None and process == 0:
+            _store.save_order(path, order)
+        _barrier("flexmb.montecarlo:order")
+    ids_all = np.arange(n, dtype=np.int64) if order is None else order
+
+    mine = [k for k in range(n_chunks) if k % n_proc == process]
+    done = _store.finished_chunks(path, n_chunks) if path is not None else set()
+    if path is not None and done:
+        _check_sampler(program, path, min(done), spec)
+    todo = [k for k in mine if k not in done]
+    n_todo = sum(len(ids_all[k * chunk:(k + 1) * chunk]) for k in todo)
+    n_mine = sum(len(ids_all[k * chunk:(k + 1) * chunk]) for k in mine)
+    if log and done:
+        _log(path, f"resuming: {len([k for k in mine if k in done])} of this process's {len(mine)} chunks are on disk",
+             process, log)
+    bar = tqdm(total=n_mine, initial=n_mine - n_todo, unit="sample", disable=not progress,
+               desc=f"montecarlo{'' if n_proc == 1 else f' p{process}'}")
+    parts = []
+    failed_total = 0
+    try:
+        for k in todo:
+            ids = ids_all[k * chunk:(k + 1) * chunk]
+            t_start = time.perf_counter()
+            res = program(ids, chunk)
+            seconds = time.perf_counter() - t_start
+            arrays = {"ids": ids.astype(np.int64), "status": res["status"], "reason": res["reason"],
+                      "failed_at": res["failed_at"], "num_steps": res["num_steps"]}
+            arrays.update({f"in.{name}": np.asarray(v) for name, v in res["inputs"].items()})
+            arrays.update({f"out.{name}": np.asarray(v) for name, v in res["outputs"].items()})
+            failed = int(np.sum(res["status"] != OK))
+            failed_total += failed
+            info = {"chunk": k, "n_chunks": n_chunks, "samples": int(len(ids)), "first_id": int(ids.min()),
+                    "last_id": int(ids.max()), "failed": failed, "seconds": round(seconds, 4),
+                    "samples_per_s": round(len(ids) / seconds, 3), "steps_min": int(res["num_steps"].min()),
+                    "steps_max": int(res["num_steps"].max()), "steps_mean": float(res["num_steps"].mean()),
+                    "process": process, "devices": len(devices), "time": time.time()}
+            if path is not None:
+                _store.write_chunk(path, k, arrays, process)
+                _store.append_line(path, "manifest.jsonl", json.dumps(info), process)
+            else:
+                parts.append(arrays)
+            _log(path, f"chunk {k + 1}/{n_chunks}: {len(ids)} samples (ids {info['first_id']}-{info['last_id']}), "
+                       f"{failed} failed, {seconds:.3g} s ({info['samples_per_s']:.4g} samples/s), "
+                       f"steps {info['steps_min']}-{info['steps_max']}", process, log)
+            bar.update(len(ids))
+            bar.set_postfix_str(f"{failed_total} failed")
+            if on_chunk is not None:
+                on_chunk(info)
+    finally:
+        bar.close()
+    if path is None:
+        return assemble(parts, spec)
+    _barrier("flexmb.montecarlo:done")
+    results = assemble([_store.read_chunk(path, k) for k in sorted(_store.finished_chunks(path, n_chunks))], spec, path,
+                       tuple(k for k in range(n_chunks) if k not in _store.finished_chunks(path, n_chunks)))
+    if process == 0 and not results.missing:
+        _store.write_atomic(path / "summary.json", lambda f: f.write(json.dumps(results.to_json(), indent=1).encode()))
+    return results
+
+
+def _check_sampler(program: _Program, path: Path, k: int, spec: dict):
+    """Refuse to resume with a sampler that draws differently: chunk ``k``'s recorded inputs
+    are drawn again and compared."""
+    stored = _store.read_chunk(path, k)
+    ids = stored["ids"][:1]
+    fresh = program.draws(ids)
+    for name in spec["inputs"]:
+        a, b = np.asarray(stored[f"in.{name}"][:1]), np.asarray(fresh[name])
+        if a.shape != b.shape or not np.array_equal(a, b, equal_nan=True):
+            raise SceneError(f"montecarlo: '{path}' was run with another sampler: sample {int(ids[0])}'s input "
+                             f"'{name}' is {a.ravel()[:3]} on disk, {b.ravel()[:3]} now (give another path)")
+
+
+def _log(path, line: str, process: int, enabled: bool):
+    if not enabled:
+        return
+    logger.info(line)
+    if path is not None:
+        _store.append_line(path, "log.txt", time.strftime("%Y-%m-%d %H:%M:%S ") + line, process)
