@@ -33,6 +33,7 @@ SCRIPTS = sorted(glob.glob(os.path.join(EXPERIMENTS, "*.py")))
     ("compile_time.py", ["--quick"]),
     ("mode_cost.py", ["--quick", "--modes", "1", "2", "--rounds", "1"]),
     ("identify.py", ["--quick", "--p"]),
+    ("montecarlo.py", ["--quick"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]

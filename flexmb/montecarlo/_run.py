@@ -41,7 +41,7 @@ from ._sample import Sampler
 
 logger = logging.getLogger("flexmb.montecarlo")
 #: simulate() options a Monte Carlo run passes through (the others it sets itself)
-SIMULATE_OPTIONS = ("solver", "rtol", "atol", "dt0", "adaptive", "dtmin", "max_steps", "outputs", "audit", "projection")
+SIMULATE_OPTIONS = ("solver", "rtol", "atol", "dt0", "adaptive", "dtmin", "max_steps", "audit", "projection")
 #: samples per call when evaluating a ``group_by`` estimate
 ESTIMATE_BLOCK = 4096
 
@@ -60,7 +60,7 @@ def _barrier(name: str):
 class _Program:
     """The compiled chunk program and the run's static layout."""
 
-    def __init__(self, model, sample, outputs, t1, t0, ts, controls, options, seed, devices):
+    def __init__(self, model, sample, outputs, t1, t0, ts, controls, options, seed, devices, vectorize):
         self.sampler = Sampler(model, sample)
         self.outputs, self.controls, self.options = outputs, controls, options
         self.t0, self.t1, self.ts = t0, t1, ts
@@ -80,7 +80,10 @@ class _Program:
         self._invalid0 = n_base
         self._nonfinite0 = n_base + len(self.param_bounds)
         nd = len(self.devices)
-        batched = jax.vmap(self._one)
+        if vectorize == "all":
+            batched = jax.vmap(self._one)
+        else:  # groups of `vectorize` samples vmapped, the groups one after another
+            batched = lambda ids: jax.lax.map(self._one, ids, batch_size=vectorize)  # noqa: E731
         if nd > 1:
             mesh = Mesh(np.array(self.devices), ("sample",))
             self.sharding = NamedSharding(mesh, PartitionSpec("sample"))
@@ -177,8 +180,8 @@ def _plain_options(options: dict) -> dict:
 
 def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int, path=None, chunk: int = 64,
         seed: int = 0, t0: float = 0.0, ts=None, n_save: int = 101, controls=None, devices=None,
-        group_by: Callable | None = None, progress: bool = True, log: bool = True,
-        on_chunk: Callable | None = None, **simulate_options) -> Results:
+        group_by: Callable | None = None, vectorize: int | str = "auto", kinematics: bool = True,
+        progress: bool = True, log: bool = True, on_chunk: Callable | None = None, **simulate_options) -> Results:
     """Run ``n`` dispersed rollouts of ``model`` from ``t0`` to ``t1`` and return their outputs.
 
     Args:
@@ -196,11 +199,20 @@ def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int,
         group_by: ``group_by(sample) -> scalar``, a cheap estimate of a sample's step count
             (e.g. its highest modal frequency): samples are run in its order, so each chunk
             holds samples of similar cost (docs/montecarlo.md §5).
+        vectorize: samples solved together in one vmapped adaptive loop on a device (each
+            group runs until its slowest member is done); a device's groups run one after
+            another. ``"all"``: the device's whole share of the chunk in one vmap (for GPUs);
+            ``1``: each sample in its own loop; ``"auto"`` (default): 1 on CPU devices, where a
+            vmapped step costs as much per sample as a single one (docs/montecarlo.md §5),
+            ``"all"`` on accelerators.
+        kinematics: let the trajectory carry poses, points, accelerations and reactions at
+            the saved times (``simulate(outputs=...)``); False when the outputs need only ``q``
+            and ``u`` (cheaper).
         progress: a progress bar over the samples with samples/s and ETA; log: a line per
             chunk to the ``flexmb.montecarlo`` logger (and to ``log.txt`` in ``path``).
         on_chunk: ``on_chunk(info)`` after each chunk is on disk (``info``: the manifest line).
         **simulate_options: passed to :func:`flexmb.simulate` (``solver``, ``rtol``, ``atol``,
-            ``dt0``, ``adaptive``, ``dtmin``, ``max_steps``, ``outputs``, ``audit``, ``projection``);
+            ``dt0``, ``adaptive``, ``dtmin``, ``max_steps``, ``audit``, ``projection``);
             defaults ``rtol = atol = 1e-6``, ``max_steps = 16384``, ``audit = False``.
 
     A failed sample (invalid draw, failed solve, NaN or inf outputs) is kept with its status and
@@ -219,7 +231,8 @@ def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int,
     if unknown:
         allowed = [p for p in inspect.signature(simulate).parameters if p in SIMULATE_OPTIONS]
         raise SceneError(f"montecarlo: unknown simulate options {unknown} (allowed: {allowed})")
-    options = {"rtol": 1e-6, "atol": 1e-6, "max_steps": 16384, "audit": False, **simulate_options}
+    options = {"rtol": 1e-6, "atol": 1e-6, "max_steps": 16384, "audit": False, **simulate_options,
+               "outputs": bool(kinematics)}
     if ts is None:
         n_save = _integer(n_save, "n_save", 2)
         ts = np.linspace(float(t0), float(t1), n_save)
@@ -229,7 +242,13 @@ def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int,
         raise SceneError("montecarlo: no devices given")
     process, n_proc = jax.process_index(), jax.process_count()
 
-    program = _Program(model, sample, outputs, t1, t0, ts, controls, options, seed, devices)
+    if vectorize == "auto":
+        vectorize = 1 if all(d.platform == "cpu" for d in devices) else "all"
+    elif vectorize != "all":
+        if isinstance(vectorize, str):
+            raise SceneError(f"montecarlo: argument 'vectorize' must be 'auto', 'all' or an integer >= 1, got {vectorize!r}")
+        vectorize = _integer(vectorize, "vectorize", 1)
+    program = _Program(model, sample, outputs, t1, t0, ts, controls, options, seed, devices, vectorize)
     n_chunks = -(-n // chunk)
     spec = {"format": _store.FORMAT, "n": n, "chunk": chunk, "seed": seed, "n_chunks": n_chunks,
             "t0": float(t0), "t1": float(t1), "ts": ts.tolist(),

@@ -38,6 +38,7 @@ DEFAULTS = (
 )
 FLAGS = tuple(flag for _, flag in DEFAULTS)
 LOOP_THRESHOLD = "xla_cpu_small_while_loop_byte_threshold"
+HOST_DEVICES = "xla_force_host_platform_device_count"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,12 +72,21 @@ def cpu_settings() -> CpuSettings:
                        sync_dispatch=not jax.config.values.get("jax_cpu_enable_async_dispatch", True))
 
 
-def cpu_defaults(*, sync_dispatch: bool = True) -> CpuSettings:
+def cpu_defaults(*, sync_dispatch: bool = True, devices: int | None = None) -> CpuSettings:
     """Apply flexmb's XLA:CPU settings (module docstring) before JAX creates its CPU backend and
     return what is then in effect. ``sync_dispatch=False`` keeps JAX's asynchronous dispatch.
-    Idempotent; called after the backend exists it changes nothing and warns."""
+    ``devices``: split the CPU into this many XLA devices
+    (``--xla_force_host_platform_device_count``), e.g. one per core: :func:`flexmb.montecarlo.run`
+    shards its chunks over them, one solve per core at a time (docs/montecarlo.md §5); other
+    computations run on the first. Idempotent; called after the backend exists it changes
+    nothing and warns."""
     flags = os.environ.get("XLA_FLAGS", "")
     missing = [flag for option, flag in DEFAULTS if option not in flags]
+    if devices is not None:
+        if isinstance(devices, bool) or not isinstance(devices, int) or devices < 1:
+            raise ValueError(f"cpu_defaults: argument 'devices' must be an integer >= 1, got {devices!r}")
+        if HOST_DEVICES not in flags:
+            missing.append(f"--{HOST_DEVICES}={devices}")
     set_dispatch = sync_dispatch and "JAX_CPU_ENABLE_ASYNC_DISPATCH" not in os.environ
     if _backend_started():
         if missing:
