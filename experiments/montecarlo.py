@@ -16,7 +16,7 @@ Scenes:
    one vmapped adaptive loop (``vectorize="all"``, up to 256), beside a hand-written
    ``jax.jit(jax.vmap(simulate))`` (64 states) and a Python loop of ``fm.simulate`` calls (warm;
    a user's loop).
-2. Device count: the same run (chunk 256) in a fresh process with
+2. Device count: the same runs (chunk 256, both scenes) in a fresh process with
    ``fm.cpu_defaults(devices=D)`` (the chunk sharded over D host devices by ``jax.shard_map``)
    on this machine's cores.
 3. MuJoCo: the same chain as an MJCF (experiments/scaling.py), RK4 at the largest step whose
@@ -39,7 +39,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -184,24 +183,28 @@ def hand_jitted(case, batch, t1, n_save) -> dict:
 # device count (fresh processes)
 # ---------------------------------------------------------------------------------------------
 def devices_worker(args):
-    case = chain_case(args.links)   # (fm.cpu_defaults(devices=D) ran at import, from --devices)
-    row = run_public(case, args.chunk, 2 * args.chunk, args.t1, 11)
+    # (fm.cpu_defaults(devices=D) ran at import, from FLEXMB_MC_DEVICES)
+    if args.scene == "chain":
+        row = run_public(chain_case(args.links), args.chunk, 2 * args.chunk, args.t1, 11)
+    else:
+        row = run_public(appendage_case(args.bending), args.chunk, 2 * args.chunk, args.t1, 81)
     row["devices"] = len(jax.local_devices())
     print("RESULT " + json.dumps(row), flush=True)
 
 
-def device_sweep(args, counts) -> list:
+def device_sweep(args, counts, scene="chain") -> list:
     rows = []
+    t1 = args.t1 if scene == "chain" else args.flex_t1
     for d in counts:
         env = dict(os.environ, JAX_PLATFORMS="cpu", FLEXMB_MC_DEVICES=str(d))
         cmd = [sys.executable, __file__, "--part", "devices-worker", "--links", str(args.links), "--chunk", str(args.device_chunk),
-               "--t1", str(args.t1)]
+               "--t1", str(t1), "--scene", scene, "--bending", str(args.flex_bending)]
         out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=1800)
         line = next((ln for ln in out.stdout.splitlines() if ln.startswith("RESULT ")), None)
         if line is None:
             raise RuntimeError(f"device worker ({d}) failed:\n{out.stdout[-2000:]}\n{out.stderr[-3000:]}")
         rows.append(json.loads(line[7:]))
-        print(f"  {d} devices: {rows[-1]['rollouts_per_s']:.1f} rollouts/s", flush=True)
+        print(f"  {scene}, {d} devices: {rows[-1]['rollouts_per_s']:.1f} rollouts/s", flush=True)
     return rows
 
 
@@ -293,8 +296,8 @@ def adaptive_batches(args) -> dict:
     case = appendage_case(args.flex_bending, wide=True)
     model, sample, outputs, opts = case
     n, chunk = args.adaptive_n, args.adaptive_chunk
-    cache = Path(tempfile.mkdtemp(prefix="flexmb-mc-cache-"))
-    fm.compile_cache(cache)   # the two runs below load the program compiled by the warm-up
+    # warm-ups: mc.run reuses a compiled chunk program for the same model, functions and options,
+    # so the timed runs below do not compile
     for vec in () if args.quick else ("all", 1):
         mc.run(model, sample, outputs, args.flex_t1, n=chunk, chunk=chunk, n_save=81, progress=False, log=False,
                rtol=RTOL, atol=RTOL, vectorize=vec, **opts)
@@ -352,13 +355,16 @@ def draw(doc, path):
     a.set_title(f"throughput ({doc['machine']['cpu_model']})", fontsize=9)
     a.legend(fontsize=6.5, loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=2)
     a = ax[0, 1]
-    rows = doc.get("devices", [])
-    if rows:
-        a.plot([r["devices"] for r in rows], [r["rollouts_per_s"] for r in rows], "o-")
-        a.set_xticks([r["devices"] for r in rows])
+    for key, label, color in (("devices", doc["batch"]["chain"]["label"], "tab:blue"),
+                              ("devices_appendage", doc["batch"]["appendage"]["label"], "tab:green")):
+        rows = doc.get(key, [])
+        if rows:
+            a.plot([r["devices"] for r in rows], [r["rollouts_per_s"] for r in rows], "o-", color=color, label=label)
+            a.set_xticks([r["devices"] for r in rows])
+    a.legend(fontsize=7)
     a.set_xlabel("forced host devices (shard_map over the chunk)")
     a.set_ylabel("rollouts / s")
-    a.set_title(f"device count: chain, chunk {doc['config']['device_chunk']}, {doc['machine']['cpu_count']} cores", fontsize=9)
+    a.set_title(f"device count: chunk {doc['config']['device_chunk']}, {doc['machine']['cpu_count']} cores", fontsize=9)
     ad = doc.get("adaptive")
     a = ax[1, 0]
     if ad:
@@ -389,8 +395,9 @@ def summary(doc) -> str:
                      f"{best['rollouts_per_s'] / b['python_loop']['rollouts_per_s']:.0f}x")
         if "hand_jitted" in b:
             lines.append(f"  hand-jitted vmap at B={b['hand_jitted']['batch']}: {b['hand_jitted']['rollouts_per_s']:.3g}/s")
-    for r in doc.get("devices", []):
-        lines.append(f"{r['devices']} devices: {r['rollouts_per_s']:.3g} rollouts/s")
+    for key in ("devices", "devices_appendage"):
+        for r in doc.get(key, []):
+            lines.append(f"{key}: {r['devices']} devices: {r['rollouts_per_s']:.3g} rollouts/s")
     mj = doc.get("mujoco", {})
     if "threads" in mj:
         best = max(doc.get("devices", []) + doc["batch"]["chain"]["public"], key=lambda r: r["rollouts_per_s"])
@@ -420,6 +427,8 @@ def main():
     p.add_argument("--t1", type=float, default=1.0)
     p.add_argument("--devices", type=int, nargs="*", default=None, help="forced host device counts (default 1 2 4)")
     p.add_argument("--no-mujoco", action="store_true")
+    p.add_argument("--scene", choices=("chain", "appendage"), default="chain", help="(device-count workers)")
+    p.add_argument("--bending", type=int, default=2, help="(device-count workers)")
     args = p.parse_args()
     q = args.quick
     args.links = args.links or (3 if q else 32)
@@ -430,7 +439,7 @@ def main():
     args.flex_t1 = 0.5 if q else 8.0
     args.flex_bending = 1 if q else 2
     args.device_chunk = 4 if q else 256
-    args.all_max = 4 if q else 256
+    args.all_max = 0 if q else 256   # (quick: the whole-chunk vmap runs in part 4 only)
     args.hand_batch = 4 if q else 64
     args.devices = args.devices if args.devices is not None else ([2] if q else [1, 2, 4])
     args.adaptive_n, args.adaptive_chunk = (8, 4) if q else (256, 32)
@@ -454,6 +463,8 @@ def main():
     save()
     print("2. device count", flush=True)
     doc["devices"] = device_sweep(args, args.devices)
+    if not q:
+        doc["devices_appendage"] = device_sweep(args, args.devices, "appendage")
     save()
     if not args.no_mujoco:
         print("3. MuJoCo", flush=True)

@@ -5,7 +5,7 @@ or to be one process of a two-process ``jax.distributed`` job on the loopback ad
 The scene is a torsional oscillator: a body of polar inertia ``I`` on a hinge about ``z`` with a
 spring ``k``: ``theta(t) = theta0 cos(w t) + (rate0 / w) sin(w t)``, ``w = sqrt(k / I)``.
 
-    python tests/mc_job.py --path DIR --n 24 --chunk 4 [--devices 4] [--sleep 0.5]
+    python tests/mc_job.py --path DIR --n 22 --chunk 4 [--devices 4] [--sleep 0.5]
                            [--process 0 --processes 2 --port 12345] [--cache DIR] [--out FILE.npz]
 """
 
@@ -50,13 +50,13 @@ def sampler(spread=0.2):
 def outputs(traj):
     import jax.numpy as jnp
     theta = traj.coordinate("hinge", "angle")
-    return {"theta_end": theta[-1], "peak": jnp.max(jnp.abs(theta)), "history": theta}
+    return {"theta_end": theta[-1], "peak": jnp.max(jnp.abs(theta)), "history": theta, "positive_end": theta[-1] > 0}
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--path", required=True)
-    ap.add_argument("--n", type=int, default=24)
+    ap.add_argument("--n", type=int, default=22)
     ap.add_argument("--chunk", type=int, default=4)
     ap.add_argument("--devices", type=int, default=1)
     ap.add_argument("--sleep", type=float, default=0.0)

@@ -5,6 +5,7 @@ jax.distributed job, failures kept with their reasons, and named errors."""
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -24,7 +25,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 import mc_job  # noqa: E402
 
 JOB = Path(__file__).parent / "mc_job.py"
-N, CHUNK = 24, 4
+N, CHUNK = 22, 4          # the last chunk is partial
+N_CHUNKS = -(-N // CHUNK)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -89,6 +91,7 @@ def test_samples_follow_the_closed_form_and_statistics_match_numpy(model):
     assert s["max_id"] == int(np.argmax(x)) and s["min_id"] == int(np.argmin(x))
     assert s["percentiles"][95.0] == pytest.approx(np.percentile(x, 95), rel=1e-12)
     assert np.shape(res.summary()["history"]["mean"]) == (64,)
+    assert res.summary()["positive_end"]["mean"] == pytest.approx(np.mean(x > 0), rel=1e-12)  # a flag's fraction
     sens = res.sensitivity()["peak"]
     assert sens["amplitude"] > 0.9
     assert max(sens, key=lambda name: abs(sens[name]) if name != "bound" else -1) == "amplitude"
@@ -183,14 +186,14 @@ def test_a_killed_run_resumes_without_losing_or_repeating_a_chunk(tmp_path, refe
     p.send_signal(signal.SIGKILL)
     p.wait()
     before = {int(f.stem) for f in (path / "chunks").glob("*.npz")}
-    assert 2 <= len(before) < N // CHUNK, before
+    assert 2 <= len(before) < N_CHUNKS, before
     _job("--path", path, "--n", N, "--chunk", CHUNK, "--out", tmp_path / "resumed.npz", cache=cache)
     res = _arrays(tmp_path / "resumed.npz")
     assert set(res) == set(ref)
     for k in ref:
         np.testing.assert_array_equal(res[k], ref[k], err_msg=k)
     chunks = [json.loads(x)["chunk"] for x in (path / "manifest.jsonl").read_text().splitlines()]
-    assert sorted(chunks) == list(range(N // CHUNK)), chunks   # each chunk once: none lost, none repeated
+    assert sorted(chunks) == list(range(N_CHUNKS)), chunks   # each chunk once: none lost, none repeated
     assert "resuming" in (path / "log.txt").read_text()
     assert mc.load(path).missing == () and (path / "summary.json").exists()
 
@@ -243,6 +246,25 @@ def test_bad_input_is_named(model, tmp_path, reference):
                atol=1e-9, progress=False)
     with pytest.raises(fm.SceneError, match="not a run folder"):
         mc.load(tmp_path)
+    # chunk files left without their run.json are not taken for this run's
+    stray = tmp_path / "stray"
+    (stray / "chunks").mkdir(parents=True)
+    shutil.copy(ref_path / "chunks" / "000000.npz", stray / "chunks" / "000000.npz")
+    with pytest.raises(fm.SceneError, match="holds chunk files but no run.json"):
+        mc.run(model, sample, out, T1, n=N, chunk=CHUNK, path=stray, n_save=16, rtol=1e-9, atol=1e-9, progress=False)
+
+
+def test_a_damaged_chunk_file_is_set_aside_and_run_again(model, tmp_path, reference):
+    ref_path, ref = reference
+    path = tmp_path / "run"
+    shutil.copytree(ref_path, path)
+    (path / "chunks" / "000002.npz").write_bytes(b"not a zip file")
+    with pytest.warns(RuntimeWarning, match="set aside as .bad"):
+        res = mc.run(model, mc_job.sampler(), mc_job.outputs, mc_job.T1, n=N, chunk=CHUNK, path=path, n_save=16,
+                     rtol=1e-9, atol=1e-9, progress=False)
+    assert (path / "chunks" / "000002.bad").exists() and res.missing == ()
+    for name in ("theta_end", "peak"):
+        np.testing.assert_allclose(res.outputs[name], ref[f"out.{name}"], rtol=1e-12, atol=1e-14)
 
 
 def test_plot_helper(reference):

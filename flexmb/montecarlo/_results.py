@@ -90,7 +90,7 @@ class Results:
         ok = self.ok
         out = {}
         for name, v in self.outputs.items():
-            x = np.asarray(v)[ok]
+            x = np.asarray(v)[ok].astype(float)   # counts and flags too (a bool's mean is a fraction)
             s = {"n": int(ok.sum()), "n_failed": self.n_failed}
             if x.shape[0] == 0:
                 s.update(mean=None, std=None, min=None, max=None, min_id=None, max_id=None,
@@ -181,7 +181,14 @@ class Results:
         """The summary, failures and sensitivities as plain JSON values."""
         return {"n": self.n, "n_failed": self.n_failed, "missing_chunks": list(self.missing),
                 "summary": self.summary(), "failures": self.failures()[:1000],
-                "sensitivity": self.sensitivity() if self.ok.sum() > 2 and self.inputs else {}}
+                "sensitivity": _finite_or_none(self.sensitivity()) if self.ok.sum() > 2 and self.inputs else {}}
+
+
+def _finite_or_none(tree):
+    """NaN and inf as None (strict JSON): a correlation with a constant input is undefined."""
+    if isinstance(tree, dict):
+        return {k: _finite_or_none(v) for k, v in tree.items()}
+    return tree if np.isfinite(tree) else None
 
 
 def _plain(v):

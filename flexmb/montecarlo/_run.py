@@ -21,6 +21,7 @@ import inspect
 import json
 import logging
 import time
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -57,47 +58,59 @@ def _barrier(name: str):
         multihost_utils.sync_global_devices(name)
 
 
-class _Program:
-    """The compiled chunk program and the run's static layout."""
+def sample_key(seed, i):
+    """The PRNG key of sample ``i``: ``fold_in(key(seed), i)`` (``seed`` a uint32 array)."""
+    return jax.random.fold_in(jax.random.key(seed), i)
 
-    def __init__(self, model, sample, outputs, t1, t0, ts, controls, options, seed, devices, vectorize):
+
+class _Program:
+    """The compiled chunk program and the run's static layout. The seed is an argument, so a
+    new seed reuses the program (:func:`_program` caches them per model, functions and
+    options)."""
+
+    def __init__(self, model, sample, outputs, t1, t0, ts, controls, options, devices, vectorize):
         self.sampler = Sampler(model, sample)
         self.outputs, self.controls, self.options = outputs, controls, options
         self.t0, self.t1, self.ts = t0, t1, ts
-        self.base_key = jax.random.key(seed)
         self.devices = list(devices)
+        self.vectorize = vectorize
         self.meta = {}
-        layout = jax.eval_shape(self._one, jnp.zeros((), jnp.uint32))
+        layout = jax.eval_shape(self._one, jnp.zeros((), jnp.uint32), jnp.zeros((), jnp.uint32))
         self.layout = layout
         self.param_bounds = self.sampler.bounds
         self.traj_reasons = self.meta["reasons"]
         self.input_names = tuple(layout["inputs"])
         self.output_names = tuple(layout["outputs"])
-        n_base = len(self.traj_reasons)
         self.reasons = (self.traj_reasons
                         + tuple(f"parameter '{p}' drawn outside its physical set ({lo}, {hi})" for p, lo, hi in self.param_bounds)
                         + tuple(f"output '{k}' is NaN or inf" for k in self.output_names))
-        self._invalid0 = n_base
-        self._nonfinite0 = n_base + len(self.param_bounds)
         nd = len(self.devices)
         if vectorize == "all":
-            batched = jax.vmap(self._one)
+            batched = lambda seed, ids, valid: jax.vmap(self._one, (None, 0))(seed, ids)  # noqa: E731
+        elif vectorize == 1:  # one solve after another; a padded entry is skipped, not solved
+            def batched(seed, ids, valid):
+                return jax.lax.map(lambda a: jax.lax.cond(a[1], lambda i: self._one(seed, i), self._blank, a[0]),
+                                   (ids, valid))
         else:  # groups of `vectorize` samples vmapped, the groups one after another
-            batched = lambda ids: jax.lax.map(self._one, ids, batch_size=vectorize)  # noqa: E731
+            batched = lambda seed, ids, valid: jax.lax.map(lambda i: self._one(seed, i), ids,  # noqa: E731
+                                                           batch_size=vectorize)
         if nd > 1:
             mesh = Mesh(np.array(self.devices), ("sample",))
             self.sharding = NamedSharding(mesh, PartitionSpec("sample"))
-            fn = jax.shard_map(batched, mesh=mesh, in_specs=PartitionSpec("sample"),
-                               out_specs=PartitionSpec("sample"), check_vma=False)
+            spec = PartitionSpec("sample")
+            fn = jax.shard_map(batched, mesh=mesh, in_specs=(PartitionSpec(), spec, spec), out_specs=spec,
+                               check_vma=False)
         else:
             self.sharding = None
             fn = batched
         self.fn = jax.jit(fn)
-        self._draws = jax.jit(jax.vmap(self._draw_inputs))
+        self._draws = jax.jit(jax.vmap(self._draw_inputs, (None, 0)))
 
-    def _one(self, i):
-        key = jax.random.fold_in(self.base_key, i)
-        model, state, args, inputs, bad = self.sampler(key)
+    def _blank(self, i):
+        return jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), self.layout)
+
+    def _one(self, seed, i):
+        model, state, args, inputs, bad = self.sampler(sample_key(seed, i))
         traj = simulate(model, state, self.t1, t0=self.t0, ts=self.ts, controls=self.controls, args=args,
                         throw=False, **self.options)
         self.meta["reasons"] = tuple(traj.reasons) or ("",)
@@ -113,41 +126,67 @@ class _Program:
                             for v in out.values()])
         n_base = len(self.meta["reasons"])
         n_params = bad.shape[0]
-        status = jnp.where(jnp.any(bad), INVALID_DRAW,
+        invalid = jnp.any(bad)
+        status = jnp.where(invalid, INVALID_DRAW,
                            jnp.where(traj.status != 0, SOLVE_FAILED, jnp.where(jnp.all(finite), OK, NONFINITE_OUTPUT)))
         reason = jnp.select([status == INVALID_DRAW, status == SOLVE_FAILED, status == NONFINITE_OUTPUT],
                             [n_base + jnp.argmax(bad) if n_params else 0, traj.reason,
                              n_base + n_params + jnp.argmin(finite)], 0)
+        failed_at = jnp.asarray(traj.failed_at)
         return {"status": status.astype(jnp.int32), "reason": reason.astype(jnp.int32),
-                "failed_at": jnp.asarray(traj.failed_at), "num_steps": jnp.asarray(traj.num_steps).astype(jnp.int32),
-                "inputs": inputs, "outputs": out}
+                "failed_at": jnp.where(invalid, jnp.nan, failed_at),  # nothing was solved
+                "num_steps": jnp.asarray(traj.num_steps).astype(jnp.int32), "inputs": inputs, "outputs": out}
 
-    def _draw_inputs(self, i):
-        return self.sampler(jax.random.fold_in(self.base_key, i))[3]
+    def _draw_inputs(self, seed, i):
+        return self.sampler(sample_key(seed, i))[3]
 
-    def draws(self, ids) -> dict:
+    def draws(self, seed: int, ids) -> dict:
         """The recorded inputs of samples ``ids`` (no simulation)."""
-        return jax.device_get(self._draws(jnp.asarray(ids, jnp.uint32)))
+        return jax.device_get(self._draws(np.uint32(seed), jnp.asarray(ids, jnp.uint32)))
 
-    def __call__(self, ids: np.ndarray, size: int) -> dict:
+    def __call__(self, seed: int, ids: np.ndarray, size: int) -> dict:
         """The results of samples ``ids``, padded to ``size`` rounded up to a multiple of the
         device count (so that every chunk calls one compiled program)."""
         n, nd = len(ids), len(self.devices)
         width = -(-max(size, n) // nd) * nd
         padded = np.concatenate([ids, np.full(width - n, ids[-1], ids.dtype)]).astype(np.uint32)
-        x = jax.device_put(padded, self.sharding if self.sharding is not None else self.devices[0])
-        res = jax.device_get(self.fn(x))
+        valid = np.arange(width) < n
+        put = (lambda a: jax.device_put(a, self.sharding)) if self.sharding is not None else \
+            (lambda a: jax.device_put(a, self.devices[0]))
+        res = jax.device_get(self.fn(np.uint32(seed), put(padded), put(valid)))
         return jax.tree.map(lambda a: np.asarray(a)[:n], res)
 
 
-def _estimate_order(program: _Program, sample, group_by, n, seed) -> np.ndarray:
-    base = jax.random.key(seed)
-    f = jax.jit(jax.vmap(lambda i: jnp.asarray(group_by(sample(jax.random.fold_in(base, i))), float)))
+#: compiled chunk programs by model, functions and options (most recent last)
+_PROGRAMS: dict = {}
+PROGRAM_CACHE_SIZE = 8
+
+
+def _program(model, sample, outputs, t1, t0, ts, controls, options, devices, vectorize) -> _Program:
+    """A :class:`_Program`, reused when the same model (its structure and array values), sampler,
+    output and controls functions, horizon, saved times, options, devices and vectorization come
+    again (a resumed run, another seed or sample count, a second run in a notebook)."""
+    structure = hashlib.sha256(str(jax.tree.structure(model)).encode()).hexdigest()
+    key = (structure, _fingerprint(model), sample, outputs, controls, float(t0), float(t1), np.asarray(ts).tobytes(),
+           json.dumps(_plain_options(options), sort_keys=True), tuple(d.id for d in devices),
+           tuple(d.platform for d in devices), vectorize)
+    if key in _PROGRAMS:
+        _PROGRAMS[key] = _PROGRAMS.pop(key)
+        return _PROGRAMS[key]
+    prog = _Program(model, sample, outputs, t1, t0, ts, controls, options, devices, vectorize)
+    _PROGRAMS[key] = prog
+    while len(_PROGRAMS) > PROGRAM_CACHE_SIZE:
+        _PROGRAMS.pop(next(iter(_PROGRAMS)))
+    return prog
+
+
+def _estimate_order(sample, group_by, n, seed) -> np.ndarray:
+    f = jax.jit(jax.vmap(lambda s, i: jnp.asarray(group_by(sample(sample_key(s, i))), float), (None, 0)))
     est = []
     for start in range(0, n, ESTIMATE_BLOCK):
         ids = np.arange(start, min(n, start + ESTIMATE_BLOCK), dtype=np.uint32)
         pad = np.concatenate([ids, np.full(ESTIMATE_BLOCK - len(ids), ids[-1], np.uint32)]) if n > ESTIMATE_BLOCK else ids
-        e = np.asarray(f(pad))[:len(ids)]
+        e = np.asarray(f(np.uint32(seed), pad))[:len(ids)]
         if e.shape != (len(ids),):
             raise SceneError(f"montecarlo: group_by must return one scalar per sample, got shape {e.shape[1:]}")
         est.append(e)
@@ -224,9 +263,16 @@ def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int,
         raise SceneError(f"montecarlo: 'outputs' must be a function Trajectory -> dict, got {outputs!r}")
     if group_by is not None and not callable(group_by):
         raise SceneError(f"montecarlo: 'group_by' must be a function Sample -> scalar, got {group_by!r}")
+    if on_chunk is not None and not callable(on_chunk):
+        raise SceneError(f"montecarlo: 'on_chunk' must be a function info -> None, got {on_chunk!r}")
     n = _integer(n, "n", 1)
     chunk = _integer(chunk, "chunk", 1)
     seed = _integer(seed, "seed", 0)
+    if n > 2**32 or seed >= 2**32:   # sample ids and seeds are uint32 in the keys
+        raise SceneError(f"montecarlo: 'n' must be at most 2**32 and 'seed' below 2**32, got n={n}, seed={seed}")
+    for name, v in (("t0", t0), ("t1", t1)):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v):
+            raise SceneError(f"montecarlo: argument '{name}' must be a finite number, got {v!r}")
     unknown = sorted(set(simulate_options) - set(SIMULATE_OPTIONS))
     if unknown:
         allowed = [p for p in inspect.signature(simulate).parameters if p in SIMULATE_OPTIONS]
@@ -241,6 +287,12 @@ def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int,
     if not devices:
         raise SceneError("montecarlo: no devices given")
     process, n_proc = jax.process_index(), jax.process_count()
+    if n_proc > 1 and path is None:
+        raise SceneError("montecarlo: a multi-process run needs 'path' (a folder every process can reach): "
+                         "the processes meet only through its files")
+    foreign = [d for d in devices if d.process_index != process]
+    if foreign:
+        raise SceneError(f"montecarlo: devices {foreign} belong to other processes (give this process's local devices)")
 
     if vectorize == "auto":
         vectorize = 1 if all(d.platform == "cpu" for d in devices) else "all"
@@ -248,7 +300,7 @@ def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int,
         if isinstance(vectorize, str):
             raise SceneError(f"montecarlo: argument 'vectorize' must be 'auto', 'all' or an integer >= 1, got {vectorize!r}")
         vectorize = _integer(vectorize, "vectorize", 1)
-    program = _Program(model, sample, outputs, t1, t0, ts, controls, options, seed, devices, vectorize)
+    program = _program(model, sample, outputs, t1, t0, ts, controls, options, devices, vectorize)
     n_chunks = -(-n // chunk)
     spec = {"format": _store.FORMAT, "n": n, "chunk": chunk, "seed": seed, "n_chunks": n_chunks,
             "t0": float(t0), "t1": float(t1), "ts": ts.tolist(),
@@ -261,26 +313,32 @@ def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int,
     order = None
     if path is not None:
         path = Path(path)
+        if (path / "run.json").exists():  # every process checks an existing run (a mismatch raises in all)
+            _store.open_run(path, spec, process, write=False)
         if process == 0:
             _store.open_run(path, spec, process)
+        if group_by is not None:
+            # read before the barrier: no process writes order.npy until every process is past
+            # it, so all of them see the same folder and take the same branch below
+            order = _store.load_order(path)
         _barrier("flexmb.montecarlo:open")
         if process != 0:
             _store.open_run(path, spec, process, write=False)
-        if group_by is not None:
-            order = _store.load_order(path)
-            if order is not None and order.shape != (n,):
-                raise SceneError(f"montecarlo: '{path}/order.npy' has {order.shape} ids, not {n}")
+        if order is not None and order.shape != (n,):
+            raise SceneError(f"montecarlo: '{path}/order.npy' has {order.shape} ids, not {n}")
     if group_by is not None and order is None:
-        order = _estimate_order(program, sample, group_by, n, seed)
+        order = _estimate_order(sample, group_by, n, seed)
         if path is not None and process == 0:
             _store.save_order(path, order)
         _barrier("flexmb.montecarlo:order")
     ids_all = np.arange(n, dtype=np.int64) if order is None else order
 
     mine = [k for k in range(n_chunks) if k % n_proc == process]
-    done = _store.finished_chunks(path, n_chunks) if path is not None else set()
-    if path is not None and done:
-        _check_sampler(program, path, min(done), spec)
+    done = set()
+    if path is not None:
+        done = _verified_chunks(path, n_chunks, ids_all, chunk, mine, process)
+        if done:
+            _check_sampler(program, seed, path, min(done), spec)
     todo = [k for k in mine if k not in done]
     n_todo = sum(len(ids_all[k * chunk:(k + 1) * chunk]) for k in todo)
     n_mine = sum(len(ids_all[k * chunk:(k + 1) * chunk]) for k in mine)
@@ -295,7 +353,7 @@ def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int,
         for k in todo:
             ids = ids_all[k * chunk:(k + 1) * chunk]
             t_start = time.perf_counter()
-            res = program(ids, chunk)
+            res = program(seed, ids, chunk)
             seconds = time.perf_counter() - t_start
             arrays = {"ids": ids.astype(np.int64), "status": res["status"], "reason": res["reason"],
                       "failed_at": res["failed_at"], "num_steps": res["num_steps"]}
@@ -332,15 +390,50 @@ def run(model: Model, sample: Callable, outputs: Callable, t1: float, *, n: int,
     return results
 
 
-def _check_sampler(program: _Program, path: Path, k: int, spec: dict):
-    """Refuse to resume with a sampler that draws differently: chunk ``k``'s recorded inputs
-    are drawn again and compared."""
+def _verified_chunks(path: Path, n_chunks: int, ids_all, chunk: int, mine, process: int) -> set:
+    """The chunks on disk, each checked: a file that cannot be read is set aside (renamed
+    ``.bad``) to be run again; one holding other ids than the run's chunk is refused; a chunk of
+    this process's share with no manifest line (a kill between the file and its line) gets one
+    marked ``recovered``."""
+    listed = {int(r["chunk"]) for r in _store.read_manifest(path) if "chunk" in r}
+    done = set()
+    for k in sorted(_store.finished_chunks(path, n_chunks)):
+        f = _store.chunk_file(path, k)
+        try:
+            with np.load(f) as z:
+                ids = z["ids"]
+        except Exception as exc:  # noqa: BLE001 - damaged on disk: run it again
+            if k in mine:
+                f.replace(f.with_suffix(".bad"))
+                warnings.warn(f"montecarlo: chunk file '{f}' cannot be read ({exc}); set aside as .bad, "
+                              "the chunk runs again", RuntimeWarning, stacklevel=3)
+            continue
+        want = ids_all[k * chunk:(k + 1) * chunk]
+        if not np.array_equal(ids, want):
+            raise SceneError(f"montecarlo: chunk file '{f}' holds samples {ids[:4].tolist()}..., not this run's "
+                             f"{want[:4].tolist()}...: the folder mixes runs (give another path)")
+        done.add(k)
+        if k in mine and k not in listed:
+            _store.append_line(path, "manifest.jsonl", json.dumps({"chunk": k, "samples": int(len(ids)), "recovered": True,
+                                                                  "process": process, "time": time.time()}), process)
+    return done
+
+
+#: samples whose draws a resumed run compares with the ones on disk
+CHECKED_DRAWS = 3
+
+
+def _check_sampler(program: _Program, seed: int, path: Path, k: int, spec: dict):
+    """Refuse to resume with a sampler that draws differently: the first samples of chunk
+    ``k`` are drawn again and their recorded inputs compared (to 1e-12: the same draw through
+    another compiled program may round differently). A changed output or controls function is
+    not detected."""
     stored = _store.read_chunk(path, k)
-    ids = stored["ids"][:1]
-    fresh = program.draws(ids)
+    ids = stored["ids"][:CHECKED_DRAWS]
+    fresh = program.draws(seed, ids)
     for name in spec["inputs"]:
-        a, b = np.asarray(stored[f"in.{name}"][:1]), np.asarray(fresh[name])
-        if a.shape != b.shape or not np.array_equal(a, b, equal_nan=True):
+        a, b = np.asarray(stored[f"in.{name}"][:CHECKED_DRAWS], float), np.asarray(fresh[name], float)
+        if a.shape != b.shape or not np.allclose(a, b, rtol=1e-12, atol=1e-300, equal_nan=True):
             raise SceneError(f"montecarlo: '{path}' was run with another sampler: sample {int(ids[0])}'s input "
                              f"'{name}' is {a.ravel()[:3]} on disk, {b.ravel()[:3]} now (give another path)")
 

@@ -127,8 +127,8 @@ class Sampler:
         for name, v in _args_inputs(s.args).items():
             inputs[name] = v
         for name, v in (s.record or {}).items():
-            if not isinstance(name, str) or name in inputs:
+            if not isinstance(name, str) or name in inputs or name == "bound":
                 raise SceneError(f"montecarlo: Sample.record name {name!r} must be a new string "
-                                 f"(taken: {sorted(inputs)})")
+                                 f"(taken: {sorted(inputs) + ['bound']})")
             inputs[name] = jnp.asarray(v)
         return model, s.state, s.args, inputs, bad

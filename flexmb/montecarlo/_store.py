@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -56,12 +57,16 @@ def _fsync_dir(path: Path):
 def write_atomic(final: Path, write, process: int = 0):
     """``write(file)`` to a temporary file beside ``final``, flushed, then renamed to ``final``."""
     final = Path(final)
-    tmp = final.with_name(f"{final.name}.p{process}.tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, final)
+    fd, tmp = tempfile.mkstemp(dir=final.parent, prefix=f"{final.name}.p{process}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, final)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
     _fsync_dir(final.parent)
 
 
@@ -76,6 +81,9 @@ def open_run(path: Path, spec: dict, process: int = 0, write: bool = True) -> di
     if not meta.exists():
         if not write:
             raise SceneError(f"montecarlo: '{meta}' is missing (process 0 writes it)")
+        if any((path / "chunks").glob("*.npz")):
+            raise SceneError(f"montecarlo: '{path}' holds chunk files but no run.json: not a run this one can "
+                             "resume (give another path, or delete the folder)")
         write_atomic(meta, lambda f: f.write(json.dumps(spec, indent=1).encode()), process)
         return spec
     try:
@@ -100,7 +108,7 @@ def _short(v) -> str:
 
 
 def finished_chunks(path: Path, n_chunks: int) -> set:
-    """Indices of the chunks whose files are in place and readable."""
+    """Indices of the chunks whose files are in place (by name; :func:`read_chunk` reads them)."""
     done = set()
     folder = Path(path) / "chunks"
     if not folder.is_dir():
