@@ -79,7 +79,6 @@ class _Program:
         self.layout = layout
         self.param_bounds = self.sampler.bounds
         self.traj_reasons = self.meta["reasons"]
-        self.input_names = tuple(layout["inputs"])
         self.output_names = tuple(layout["outputs"])
         self.reasons = (self.traj_reasons
                         + tuple(f"parameter '{p}' drawn outside its physical set ({lo}, {hi})" for p, lo, hi in self.param_bounds)
