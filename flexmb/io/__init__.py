@@ -1,0 +1,18 @@
+"""File and robot I/O (the scene's front doors): robot descriptions read into a
+:class:`flexmb.Scene` (:func:`from_urdf`), and the conversion of states, efforts and
+accelerations between flexmb's conventions and Pinocchio's and MuJoCo's (docs/robots.md)."""
+
+from ._conventions import (
+    from_mujoco, from_mujoco_acceleration, from_mujoco_effort, from_pinocchio, from_pinocchio_acceleration,
+    from_pinocchio_effort, to_mujoco, to_mujoco_acceleration, to_mujoco_effort, to_pinocchio,
+    to_pinocchio_acceleration, to_pinocchio_effort,
+)
+from ._urdf import ROOT_JOINT, from_urdf, rpy_matrix
+
+__all__ = [
+    "from_urdf", "ROOT_JOINT", "rpy_matrix",
+    "to_pinocchio", "from_pinocchio", "to_pinocchio_effort", "from_pinocchio_effort",
+    "to_pinocchio_acceleration", "from_pinocchio_acceleration",
+    "to_mujoco", "from_mujoco", "to_mujoco_effort", "from_mujoco_effort",
+    "to_mujoco_acceleration", "from_mujoco_acceleration",
+]
