@@ -13,9 +13,10 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from .control import JointPD, Manoeuvre, SmoothStep
 from .model import Loads, State
 from .scene import (
-    Beam, Body, Cut, Fixed, Free, General, NoGravity, Prismatic, Revolute, Scene, SceneError, Spherical,
+    Beam, Body, CentralGravity, Cut, Fixed, Free, General, NoGravity, Prismatic, Revolute, Scene, SceneError, Spherical,
     UniformGravity, Universal,
 )
 
@@ -285,3 +286,164 @@ def forest(parts: dict) -> Scene:
         for j in sc.joints:
             joints.append(dataclasses.replace(j, name=pre(j.name), parent=pre(j.parent), child=pre(j.child)))
     return Scene(bodies, joints, next(iter(parts.values())).gravity)
+
+
+# --------------------------------------------------------------------------------------------
+# The seed paper's example (Section IV, Fig. 3): the space-station-based mobile remote
+# manipulator system
+# --------------------------------------------------------------------------------------------
+
+#: gravitational parameter of the Earth (m^3/s^2) and the orbit radius of :func:`mrms`
+#: (6371 km mean Earth radius + 400 km, the space station's typical altitude)
+MU_EARTH = 3.986004418e14
+MRMS_ORBIT_RADIUS = 6_771_000.0
+#: SSRMS boom: carbon-fibre tube, 0.35 m outer diameter, 4.5 mm wall (thin-wall section)
+SSRMS_BOOM = {"E": 1.0e11, "A": float(np.pi * 0.35 * 0.0045), "Iy": float(np.pi / 8 * 0.35**3 * 0.0045),
+              "Iz": float(np.pi / 8 * 0.35**3 * 0.0045)}
+
+
+def mrms(bending=2, boom_length=7.0, orbit_radius=MRMS_ORBIT_RADIUS) -> Scene:
+    """The mobile remote manipulator system on a space station in orbit (the seed paper's
+    Section IV and Fig. 3): a platform ``B1`` in a circular orbit (central gravity, gravity
+    gradient included), a mobile base translating along it, a two-link manipulator with
+    flexible links ``B2, B3`` and, at its end, a dexterous end effector carrying two small
+    two-link robots ``(B4, B6)`` and ``(B5, B7)``.
+
+    Tree (joint: parent -> child; the paper's constrained translations: only the platform and
+    the base translate, every other joint turns):
+
+    * ``orbit`` (free, quaternion): inertial frame -> ``platform``;
+    * ``rail`` (prismatic along the platform's ``x``): ``platform`` -> ``base``;
+    * ``shoulder`` (revolute about ``z``): ``base`` -> ``boom1`` (flexible, ``bending`` shapes
+      in the slew plane);
+    * ``elbow`` (revolute about ``z``): ``boom1`` -> ``boom2`` (flexible);
+    * ``wrist`` (fixed): ``boom2`` -> ``effector`` (the end effector's body);
+    * ``left_shoulder``, ``right_shoulder`` (revolute about ``z``): ``boom2`` -> ``left1``,
+      ``right1``; ``left_elbow``, ``right_elbow``: ``left1`` -> ``left2``, ``right1`` ->
+      ``right2``.
+
+    The paper's joint 2 (translation on ``B1`` and slew) is split into the rail and the
+    shoulder, so that the mobile base's mass does not turn with the arm; the two small robots
+    hang on ``B3`` as in Fig. 3, with the end effector's body welded to it.
+
+    Numbers (public figures of the space station's Mobile Servicing System; the derived ones
+    say how):
+
+    * platform: 420 000 kg, 109 m x 73 m (NASA, *International Space Station facts and
+      figures*); inertia of a uniform 109 m x 73 m plate of that mass (derived:
+      ``I_x = m 73^2 / 12``, ``I_y = m 109^2 / 12``, ``I_z = I_x + I_y``); orbit 400 km
+      altitude, circular (:data:`MRMS_ORBIT_RADIUS`), platform in the local-vertical frame
+      (``x`` along the velocity, ``z`` to the Earth) and turning with it;
+    * mobile base: 1 450 kg, 5.7 m x 4.5 m x 2.9 m (CSA, *Mobile Base System*); it rides the
+      truss rail on the Mobile Transporter, whose top speed is 2.5 cm/s (NASA);
+    * manipulator: Canadarm2 (SSRMS), 17.6 m long, 1 800 kg, 0.35 m booms (CSA,
+      *Canadarm2*): two ``boom_length`` = 7 m carbon-fibre booms (:data:`SSRMS_BOOM`,
+      E = 100 GPa) of 300 kg each (density smeared over the tube, wiring and joint housings
+      included); the remaining 1 200 kg in the joints: 600 kg of shoulder joints in the base,
+      600 kg of wrist joints in the end effector's body;
+    * end effector: Dextre (SPDM), 1 662 kg, two 3.35 m seven-joint arms (CSA, *Dextre*):
+      a 1 062 kg body (plus the 600 kg wrist, above) and two planar two-link arms of
+      1.675 m, 150 kg links (uniform rods), 0.6 m either side of the boom's axis.
+
+    Points: ``"tip"`` (boom2's free end), ``"elbow_point"`` (boom1's free end) and
+    ``"left_hand"``, ``"right_hand"`` (the small robots' ends). No joint springs; drive the
+    joints with :func:`mrms_manoeuvre`'s controllers.
+    """
+    L = float(boom_length)
+    rod = 1.675
+    m_plat = 420_000.0
+    platform = Body("platform", m_plat, inertia=np.diag([m_plat * 73.0**2 / 12, m_plat * 109.0**2 / 12,
+                                                         m_plat * (73.0**2 + 109.0**2) / 12]))
+    m_base = 1450.0 + 600.0
+    base = Body("base", m_base, com=(0.0, 0.0, -1.45),
+                inertia=np.diag([m_base * (4.5**2 + 2.9**2) / 12, m_base * (5.7**2 + 2.9**2) / 12,
+                                 m_base * (5.7**2 + 4.5**2) / 12]))
+    rho = 300.0 / (L * SSRMS_BOOM["A"])
+    boom1 = Beam("boom1", L, rho=rho, **SSRMS_BOOM, bending_y=bending, bending_z=0, axial=0,
+                 damping_ratio=0.005, points={"elbow_point": L})
+    boom2 = Beam("boom2", L, rho=rho, **SSRMS_BOOM, bending_y=bending, bending_z=0, axial=0,
+                 damping_ratio=0.005, points={"tip": L})
+    m_eff = 1062.0 + 600.0
+    effector = Body("effector", m_eff, com=(1.0, 0.0, 0.0),
+                    inertia=np.diag([m_eff * 1.2**2 / 6, m_eff * (2.0**2 + 1.2**2) / 12,
+                                     m_eff * (2.0**2 + 1.2**2) / 12]))
+
+    def link(name, hand=None):
+        I = 150.0 * rod**2 / 12
+        return Body(name, 150.0, com=(rod / 2, 0.0, 0.0), inertia=np.diag([0.5, I, I]),
+                    points={hand: (rod, 0.0, 0.0)} if hand else {})
+
+    z = (0.0, 0.0, 1.0)
+    bodies = [platform, base, boom1, boom2, effector, link("left1"), link("right1"),
+              link("left2", "left_hand"), link("right2", "right_hand")]
+    joints = [
+        Free("orbit", "platform"),
+        Prismatic("rail", "platform", "base", (1.0, 0.0, 0.0), position=(0.0, 0.0, -3.0)),
+        Revolute("shoulder", "base", "boom1", z, position=(0.0, 0.0, -2.9)),
+        Revolute("elbow", "boom1", "boom2", z, position=(L, 0.0, 0.0)),
+        Fixed("wrist", "boom2", "effector", position=(L, 0.0, 0.0)),
+        Revolute("left_shoulder", "boom2", "left1", z, position=(L, 0.6, 0.0)),
+        Revolute("right_shoulder", "boom2", "right1", z, position=(L, -0.6, 0.0)),
+        Revolute("left_elbow", "left1", "left2", z, position=(rod, 0.0, 0.0)),
+        Revolute("right_elbow", "right1", "right2", z, position=(rod, 0.0, 0.0)),
+    ]
+    return Scene(bodies, joints, CentralGravity(MU_EARTH))
+
+
+def mrms_orbit_state(orbit_radius=MRMS_ORBIT_RADIUS):
+    """The ``orbit`` joint's initial coordinates and rates for :func:`mrms`: at
+    ``(r, 0, 0)`` with the circular velocity ``sqrt(mu / r)`` along ``+y``, attitude in the
+    local-vertical frame (body ``x`` along the velocity, ``z`` to the Earth, ``y`` opposite to
+    the orbit normal ``+z``) and turning with it at the orbital rate ``n = sqrt(mu / r^3)``
+    (body angular velocity ``(0, -n, 0)``). Returns ``(q0, u0)`` entries for the joint."""
+    r = float(orbit_radius)
+    v, n = np.sqrt(MU_EARTH / r), np.sqrt(MU_EARTH / r**3)
+    R = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # columns: body x, y, z
+    q = {"x": r, "y": 0.0, "z": 0.0, "rotation": R}
+    u = {"x": 0.0, "y": v, "z": 0.0, "rotation": [0.0, -n, 0.0]}
+    return q, u
+
+
+def lvlh_attitude(t, orbit_radius=MRMS_ORBIT_RADIUS):
+    """The local-vertical frame of :func:`mrms_orbit_state` at time ``t`` (``[..., 3, 3]``,
+    columns its axes in inertial coordinates): the initial one turned by ``n t`` about ``+z``."""
+    n = np.sqrt(MU_EARTH / float(orbit_radius) ** 3)
+    a = n * np.asarray(t, float)
+    c, s = np.cos(a), np.sin(a)
+    Rz = np.zeros(np.shape(a) + (3, 3))
+    Rz[..., 0, 0], Rz[..., 0, 1], Rz[..., 1, 0], Rz[..., 1, 1], Rz[..., 2, 2] = c, -s, s, c, 1.0
+    R0 = np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    return Rz @ R0
+
+
+def mrms_manoeuvre(t1=60.0, n_save=301, orbit_radius=MRMS_ORBIT_RADIUS):
+    """The default manoeuvre of :func:`mrms` (a :class:`flexmb.control.Manoeuvre`): in orbit,
+    the arm starts with the elbow bent 90 degrees; over ``5 s .. 35 s`` the shoulder slews
+    0 -> 30 degrees and the elbow 90 -> 45 degrees, the base moves 0.5 m along the rail over
+    ``0 .. 40 s`` (peak 2.3 cm/s, below the Mobile Transporter's 2.5 cm/s), and the small
+    robots swing their shoulders +-30 degrees over ``10 .. 30 s``; then everything holds and
+    the structure settles until ``t1``. Each joint has a PD law tuned for a 0.3 rad/s
+    critically damped loop on the inertia it drives (1 rad/s on the small robots), with
+    actuator limits (rail 500 N, arm joints 2 000 N m, small robots 200 N m)."""
+    q0_orbit, u0_orbit = mrms_orbit_state(orbit_radius)
+    deg = np.pi / 180
+    # PD gains for the loop frequency w (rad/s) and damping ratio zeta on the inertia J the
+    # joint drives (kg m^2 or kg): kp = J w^2, kd = 2 zeta J w. A high kd on a joint that
+    # carries a flexible link adds a fast, strongly damped mode (the damper against the
+    # link's root, where little inertia sits): kd / J_root sets an explicit solver's step.
+    def gains(J, w, zeta=1.0):
+        return dict(kp=J * w**2, kd=2 * zeta * J * w)
+
+    laws = [
+        JointPD("rail", SmoothStep(0.0, 0.5, 0.0, 40.0), **gains(3.7e3, 0.3), limit=500.0),
+        JointPD("shoulder", SmoothStep(0.0, 30 * deg, 5.0, 35.0), **gains(1.9e5, 0.3), limit=2000.0),
+        JointPD("elbow", SmoothStep(90 * deg, 45 * deg, 5.0, 35.0), **gains(8.6e4, 0.3), limit=2000.0),
+        JointPD("left_shoulder", SmoothStep(0.0, 30 * deg, 10.0, 30.0), **gains(600.0, 1.0), limit=200.0),
+        JointPD("right_shoulder", SmoothStep(0.0, -30 * deg, 10.0, 30.0), **gains(600.0, 1.0), limit=200.0),
+        JointPD("left_elbow", 0.0, **gains(140.0, 1.0), limit=200.0),
+        JointPD("right_elbow", 0.0, **gains(140.0, 1.0), limit=200.0),
+    ]
+    return Manoeuvre(laws=laws, q0={"orbit": q0_orbit, "elbow": {"angle": 90 * deg}},
+                     u0={"orbit": u0_orbit}, t1=t1, n_save=n_save,
+                     description="slew the arm (shoulder 0->30 deg, elbow 90->45 deg), move the base 0.5 m, "
+                                 "swing the small robots; settle")
