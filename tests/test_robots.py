@@ -5,7 +5,8 @@ Robots: the Franka panda arm (fixed base, 7 revolute and 2 prismatic joints, joi
 fixed links merged into the hand) and the solo12 quadruped (free-floating, 12 revolute joints,
 feet merged into the legs), both from the example-robot-data package. Expected values come
 from Pinocchio (``aba``, ``rnea``, frame kinematics) and MuJoCo (``mj_forward``), never from
-flexmb. One compiled program per robot: forward dynamics, inverse dynamics and the points,
+flexmb. A small MJCF model (every MuJoCo joint type, anchors off the body origin, a body
+with two joints) checks flexmb.io.from_mjcf against MuJoCo. One compiled program per robot: forward dynamics, inverse dynamics and the points,
 vmapped over the random states of both libraries.
 """
 
@@ -306,3 +307,92 @@ def test_bad_source():
         fio.from_urdf("/nonexistent/robot.urdf")
     with pytest.raises(fm.SceneError, match="argument 'floating'"):
         fio.from_urdf(_urdf(_link("a"), ""), floating="fixed")
+
+
+# ---- MJCF (flexmb.io.from_mjcf) against MuJoCo's own dynamics --------------------------------
+
+MJCF = """<mujoco><compiler angle="radian"/><option gravity="0.3 -0.2 -9.81"/>
+<worldbody>
+ <body name="base" pos="0.1 -0.2 0.5" quat="0.9 0.1 -0.3 0.2"><freejoint name="root"/>
+  <geom type="box" size="0.2 0.1 0.05" mass="3"/>
+  <body name="arm" pos="0.2 0 0" euler="0.2 0.4 -0.1">
+   <joint name="hinge" type="hinge" axis="0 1 1" pos="0.05 0 0.02" ref="0.4" damping="0.3"
+          stiffness="2" springref="0.7"/>
+   <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03" mass="0.8"/>
+   <site name="arm_tip" pos="0.3 0 0"/>
+   <body name="hand" pos="0.3 0 0" euler="0.3 0 0.2">
+    <geom type="sphere" size="0.04" pos="0.02 0.01 0" mass="0.2"/>
+   </body>
+   <body name="wrist" pos="0.3 0 0.05">
+    <joint name="wx" type="hinge" axis="1 0 0" pos="0.01 0 0"/>
+    <joint name="wy" type="hinge" axis="0 1 0" pos="0 0.02 0"/>
+    <geom type="box" size="0.05 0.03 0.02" pos="0.04 0 0" mass="0.3"/>
+   </body>
+  </body>
+  <body name="slider" pos="-0.2 0 0">
+   <joint name="slide" type="slide" axis="1 0.5 0" damping="0.1"/>
+   <geom type="box" size="0.05 0.05 0.05" mass="0.5"/>
+   <body name="ball_body" pos="0 0 -0.1">
+    <joint name="ball" type="ball" pos="0 0 0.03"/>
+    <geom type="ellipsoid" size="0.05 0.03 0.08" pos="0 0.01 -0.05" mass="0.4"/>
+   </body>
+  </body>
+ </body>
+</worldbody></mujoco>"""
+
+
+def test_mjcf_matches_mujoco():
+    """Free, hinge (anchor off the body origin, ref, spring, damper), slide, ball, a body with
+    two hinges (a stand-in body of 1e-13 relative mass between them), a welded body and a site:
+    accelerations at random states against ``mj_forward``, and the site and the welded body's
+    origin against MuJoCo's positions."""
+    mujoco = pytest.importorskip("mujoco")
+    m = mujoco.MjModel.from_xml_string(MJCF)
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    model = fm.compile_scene(fio.from_mjcf(m, massless=1e-13))
+    rng, d = np.random.default_rng(3), mujoco.MjData(m)
+    QP, QV, QF, qacc, site, hand = [], [], [], [], [], []
+    for _ in range(N):
+        qpos = m.qpos0 + 0.7 * rng.normal(size=m.nq)
+        for j in ("root", "ball"):
+            a = m.jnt_qposadr[m.joint(j).id] + (3 if j == "root" else 0)
+            qpos[a:a + 4] /= np.linalg.norm(qpos[a:a + 4])
+        qvel, qfrc = rng.normal(size=m.nv), rng.normal(size=m.nv)
+        d.qpos[:], d.qvel[:], d.qfrc_applied[:] = qpos, qvel, qfrc
+        mujoco.mj_forward(m, d)
+        QP.append(qpos), QV.append(qvel), QF.append(qfrc), qacc.append(d.qacc.copy())
+        site.append(d.site_xpos[m.site("arm_tip").id].copy()), hand.append(d.xpos[m.body("hand").id].copy())
+    state = fio.from_mujoco(model, m, np.array(QP), np.array(QV))
+    effort = fio.from_mujoco_effort(model, m, np.array(QF))
+
+    @jax.jit
+    @jax.vmap
+    def run(st, e):
+        return fm.forward_dynamics(model, st, loads=fm.Loads(effort=e)).udot, fm.points(model, st)[0]
+
+    udot, pts = run(state, effort)
+    err = _rel(fio.to_mujoco_acceleration(model, m, udot), np.array(qacc))
+    print(f"mjcf: max relative difference to MuJoCo qacc {err:.2e}")
+    assert err < RTOL
+    names = model.point_names
+    assert _rel(pts[:, names.index("arm_tip")], np.array(site)) < RTOL
+    assert _rel(pts[:, names.index("hand")], np.array(hand)) < RTOL
+    qp, qv = fio.to_mujoco(model, m, state)
+    np.testing.assert_allclose(qp, np.array(QP), atol=1e-13)
+    np.testing.assert_allclose(qv, np.array(QV), atol=1e-13)
+
+
+def test_bad_mjcf():
+    pytest.importorskip("mujoco")
+    body = "<body name='b'><joint name='h' type='hinge' {}/><geom size='0.1' mass='1'/></body>"
+    cases = [
+        (body.format("armature='0.1'"), "", "joint 'h': field 'armature'"),
+        (body.format(""), "<equality><connect body1='b' anchor='0 0 0'/></equality>", "equality constraints"),
+        ("<body name='b'><joint type='hinge'/><geom size='0.1' mass='1'/></body>", "", "body 'b': joint 0 has no name"),
+    ]
+    for world, extra, match in cases:
+        xml = f"<mujoco><worldbody>{world}</worldbody>{extra}</mujoco>"
+        with pytest.raises(fm.SceneError, match=match):
+            fio.from_mjcf(xml)
+    with pytest.raises(fm.SceneError, match="MuJoCo cannot compile"):
+        fio.from_mjcf("<mujoco><worldbody><body><joint type='nonsense'/></body></worldbody></mujoco>")

@@ -1,5 +1,5 @@
 """File and robot I/O (the scene's front doors): robot descriptions read into a
-:class:`flexmb.Scene` (:func:`from_urdf`), and the conversion of states, efforts and
+:class:`flexmb.Scene` (:func:`from_urdf`, :func:`from_mjcf`), and the conversion of states, efforts and
 accelerations between flexmb's conventions and Pinocchio's and MuJoCo's (docs/robots.md)."""
 
 from ._conventions import (
@@ -7,10 +7,11 @@ from ._conventions import (
     from_pinocchio_effort, to_mujoco, to_mujoco_acceleration, to_mujoco_effort, to_pinocchio,
     to_pinocchio_acceleration, to_pinocchio_effort,
 )
+from ._mjcf import from_mjcf
 from ._urdf import ROOT_JOINT, from_urdf, rpy_matrix
 
 __all__ = [
-    "from_urdf", "ROOT_JOINT", "rpy_matrix",
+    "from_urdf", "from_mjcf", "ROOT_JOINT", "rpy_matrix",
     "to_pinocchio", "from_pinocchio", "to_pinocchio_effort", "from_pinocchio_effort",
     "to_pinocchio_acceleration", "from_pinocchio_acceleration",
     "to_mujoco", "from_mujoco", "to_mujoco_effort", "from_mujoco_effort",

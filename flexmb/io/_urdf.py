@@ -26,11 +26,15 @@ Mapping (URDF -> flexmb):
   ``floating="free"`` a body on a :func:`~flexmb.Free` joint named ``"root_joint"`` (the name
   Pinocchio gives its free-flyer root joint), parent the inertial frame, identity joint frame.
 * **Massless links** (no ``<inertial>``, or zero mass): merged like any link when fixed. A
-  massless link on a moving joint whose subtree has mass (a dummy link between two hinges) gets
-  ``massless`` times the robot's largest link mass and ``massless`` times its largest principal
-  moment of inertia (isotropic), since a flexmb body needs a positive mass; with the default
-  ``1e-9`` the accelerations change in the ninth digit. ``massless=None`` refuses such links. A
-  moving joint whose whole subtree is massless is refused (its mass matrix is singular).
+  massless link on a moving joint whose subtree has mass (a dummy link between two hinges) is a
+  stand-in body, since a flexmb body needs a positive mass: ``massless`` times the mass of the
+  links it carries, and ``massless`` times their largest principal moment as an isotropic
+  inertia, so the accelerations change by about ``massless`` relative (default ``1e-9``).
+  ``massless=None`` refuses such links; a moving joint whose whole subtree is massless is
+  refused (its mass matrix is singular).
+* Inertias are checked per link for numbers, symmetry of the given entries and positive
+  semi-definiteness; the triangle inequality of the principal moments is checked on the merged
+  body (:class:`~flexmb.Body`), since published files have dummy links that break it alone.
 
 Errors are :class:`~flexmb.SceneError` naming the link or joint and the field.
 """
@@ -45,6 +49,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from ..scene import Body, Free, NoGravity, Prismatic, Revolute, Scene, SceneError, UniformGravity
+from ._mass import combine_mass_properties, stand_in, subtree_scales
 
 #: Name of the free joint ``floating="free"`` puts on the root link (Pinocchio's name).
 ROOT_JOINT = "root_joint"
@@ -286,26 +291,24 @@ def from_urdf(source, *, floating: str | None = None, fixed_links: str = "merge"
         points[name] = {}
         moving.append((j, b, pj, Rj))
 
-    m_max = max((ln.mass for ln in links.values()), default=0.0)
-    i_max = max((np.linalg.eigvalsh(ln.inertia)[-1] for ln in links.values()), default=0.0)
-    subtree_mass = {b: sum(m for m, _, _ in ps) for b, ps in parts.items()}
-    for j, b, _, _ in reversed(moving):
-        if b is not None:
-            subtree_mass[b] += subtree_mass[j.child]
+    own = {b: combine_mass_properties(ps) for b, ps in parts.items()}
+    parent_body = {j.child: b for j, b, _, _ in moving}
+    if base is not None:
+        parent_body[base] = None
+    scales = subtree_scales([b for b in order if b in own], parent_body, own)
 
     def body(name, via):
-        mass, com, inertia = _combine(parts[name])
+        mass, com, inertia = own[name]
         if mass > 0:
             return Body(name, mass, com, inertia, points=points[name])
-        what = f"joint '{via}'" if via else f"link '{name}'"
-        if subtree_mass[name] <= 0:
+        what = f"joint '{via}'"
+        if scales[name][0] <= 0:
             raise SceneError(f"{what}: link '{name}' and every link it carries are massless (field "
                              "'inertial'): the joint moves no mass, so the mass matrix is singular")
-        if massless is None or m_max <= 0:
+        if massless is None:
             raise SceneError(f"link '{name}' (child of {what}) is massless (field 'inertial'); give it "
                              "mass, or pass massless=1e-9 to give it a negligible one")
-        scale = float(massless)
-        return Body(name, scale * m_max, np.zeros(3), scale * max(i_max, 1e-300) * np.eye(3), points=points[name])
+        return Body(name, *stand_in(float(massless), scales[name]), points=points[name])
 
     bodies, fm_joints = [], []
     if base is not None:
@@ -326,16 +329,3 @@ def from_urdf(source, *, floating: str | None = None, fixed_links: str = "merge"
     g = NoGravity() if gravity is None else UniformGravity(gravity)
     return Scene(bodies, fm_joints, g).validated()
 
-
-def _combine(parts):
-    """Mass, centre of mass and inertia about it of rigidly joined parts ``(m, c, I_c)``
-    (parallel-axis theorem)."""
-    mass = sum(m for m, _, _ in parts)
-    if mass <= 0:
-        return 0.0, np.zeros(3), np.zeros((3, 3))
-    com = sum(m * c for m, c, _ in parts) / mass
-    inertia = np.zeros((3, 3))
-    for m, c, I in parts:
-        d = c - com
-        inertia += I + m * (d @ d * np.eye(3) - np.outer(d, d))
-    return mass, com, 0.5 * (inertia + inertia.T)
