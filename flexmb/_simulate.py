@@ -462,7 +462,7 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
         raise SceneError("simulate: projection=True needs cut joints (the scene has no closed loop)")
     if projection and concrete_span and not is_traced(ts) and float(ts[0]) != span[0]:
         raise SceneError("simulate: projection=True needs ts[0] == t0 (the segments start at saved times)")
-    traced = is_traced(state, model, ts, t0, t1, args)
+    traced = is_traced(state, model, ts, t0, t1, args, controls)
     n_keep = ts.shape[0]
     if not traced and not projection:  # saved times padded to a bucket: a new count in it never recompiles
         ts = np.concatenate([ts, np.full(save_bucket(n_keep) - n_keep, ts[-1], ts.dtype)])

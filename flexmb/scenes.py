@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .control import JointPD, Manoeuvre, SmoothStep
-from .model import Loads, State
+from .model import Loads, State, body_param
 from .scene import (
     Beam, Body, CentralGravity, Cut, Fixed, Free, General, NoGravity, Prismatic, Revolute, Scene, SceneError, Spherical,
     UniformGravity, Universal,
@@ -447,3 +447,41 @@ def mrms_manoeuvre(t1=60.0, n_save=301, orbit_radius=MRMS_ORBIT_RADIUS):
                      u0={"orbit": u0_orbit}, t1=t1, n_save=n_save,
                      description="slew the arm (shoulder 0->30 deg, elbow 90->45 deg), move the base 0.5 m, "
                                  "swing the small robots; settle")
+
+
+def mrms_outputs(model, traj, orbit_radius=MRMS_ORBIT_RADIUS) -> dict:
+    """What :func:`mrms_manoeuvre` is judged by, from a :class:`flexmb.Trajectory` on
+    :func:`mrms` (NumPy floats):
+
+    * ``platform_attitude_error_deg``: the largest angle between the platform's attitude and
+      the local-vertical frame (:func:`lvlh_attitude`) it started in, i.e. the attitude
+      disturbance the arm's motion causes (no attitude control on the platform);
+    * ``platform_rate_error``: the largest deviation (rad/s) of the platform's body angular
+      velocity from the orbital rate;
+    * ``momentum_exchange``: the largest change (N m s) of the platform's own angular momentum
+      ``R I omega`` about its centre of mass: what the arm and base took from it or gave it;
+    * ``final_tracking_error``: the largest joint coordinate's distance from its law's target
+      at the end (rad or m).
+    """
+    ts = np.asarray(traj.ts, float)
+    ok = np.all(np.isfinite(np.asarray(traj.q)), -1)
+    ts = ts[ok]
+    i = list(traj.body_names).index("platform")
+    R = np.asarray(traj.body_attitude)[ok, i]
+    dR = np.linalg.norm(R - lvlh_attitude(ts, orbit_radius), axis=(-2, -1))
+    angle = 2 * np.arcsin(np.clip(dR / (2 * np.sqrt(2)), 0.0, 1.0))  # |R - R'|_F = 2 sqrt(2) sin(angle / 2)
+    o0, nrot = traj.v_index[("orbit", "rotation")]
+    w = np.asarray(traj.u)[ok, o0:o0 + nrot]
+    n = np.sqrt(MU_EARTH / float(orbit_radius) ** 3)
+    I = np.asarray(body_param(model, "inertia", "platform"))
+    h = np.einsum("tij,jk,tk->ti", R, I, w)
+    out = {"platform_attitude_error_deg": float(np.degrees(angle.max())),
+           "platform_rate_error": float(np.abs(w - np.array([0.0, -n, 0.0])).max()),
+           "momentum_exchange": float(np.linalg.norm(h - h[0], axis=-1).max())}
+    man = mrms_manoeuvre()
+    errs = []
+    for law in man.laws:
+        (k, _), = [v for key, v in traj.q_index.items() if key[0] == law.joint]
+        errs.append(abs(float(law.target(ts[-1])) - float(np.asarray(traj.q)[ok][-1, k])))
+    out["final_tracking_error"] = float(max(errs))
+    return out

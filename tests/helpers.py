@@ -1,5 +1,9 @@
 """Comparisons and builders the test files share."""
 
+import contextlib
+
+import jax
+import jax.monitoring
 import jax.numpy as jnp
 import numpy as np
 
@@ -20,3 +24,31 @@ def random_loads(model, seed):
         point_force=jnp.asarray(rng.normal(size=(len(model.point_names), 3))),
         body_torque=jnp.asarray(rng.normal(size=(model.n_bodies, 3))),
     )
+
+
+BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"  # one event per XLA compile
+
+
+class _Compiles:
+    n = 0
+    active = False
+
+
+def _listener(event, duration, **kwargs):
+    if event == BACKEND_COMPILE and _Compiles.active:
+        _Compiles.n += 1
+
+
+jax.monitoring.register_event_duration_secs_listener(_listener)
+
+
+@contextlib.contextmanager
+def count_compiles():
+    """Counts XLA compiles inside the block (``box[0]`` afterwards)."""
+    box = [0]
+    _Compiles.n, _Compiles.active = 0, True
+    try:
+        yield box
+    finally:
+        _Compiles.active = False
+        box[0] = _Compiles.n

@@ -1,7 +1,6 @@
 """Latency: no hidden recompiles at the public entry points, and JAX's persistent compilation
 cache (``fm.compile_cache``) is hit by a second process (docs/performance.md, "Compile time")."""
 
-import contextlib
 import json
 import os
 import subprocess
@@ -15,33 +14,8 @@ import pytest
 
 import flexmb as fm
 from flexmb import scenes
+from helpers import count_compiles
 
-BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"  # one event per XLA compile
-
-
-class _Compiles:
-    n = 0
-    active = False
-
-
-def _listener(event, duration, **kwargs):
-    if event == BACKEND_COMPILE and _Compiles.active:
-        _Compiles.n += 1
-
-
-jax.monitoring.register_event_duration_secs_listener(_listener)
-
-
-@contextlib.contextmanager
-def count_compiles():
-    """Counts XLA compiles inside the block (``box[0]`` afterwards)."""
-    box = [0]
-    _Compiles.n, _Compiles.active = 0, True
-    try:
-        yield box
-    finally:
-        _Compiles.active = False
-        box[0] = _Compiles.n
 
 
 @pytest.fixture(scope="module")
