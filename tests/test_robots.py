@@ -396,3 +396,18 @@ def test_bad_mjcf():
             fio.from_mjcf(xml)
     with pytest.raises(fm.SceneError, match="MuJoCo cannot compile"):
         fio.from_mjcf("<mujoco><worldbody><body><joint type='nonsense'/></body></worldbody></mujoco>")
+
+
+def test_conversion_refuses_mismatched_models():
+    links = _link("base") + _link("a") + _link("b")
+    model = fm.compile_scene(fio.from_urdf(_urdf(links, _joint("j1", "revolute", "base", "a")
+                                                 + _joint("j2", "revolute", "a", "b"))))
+    state = model.state()
+    other = pin.buildModelFromXML(_urdf(links, _joint("j1", "prismatic", "base", "a")
+                                        + _joint("j2", "revolute", "a", "b")))
+    with pytest.raises(fm.SceneError, match="joint 'j1' is a revolute joint in flexmb but a prismatic"):
+        fio.to_pinocchio(model, other, state)
+    renamed = pin.buildModelFromXML(_urdf(links, _joint("j1", "revolute", "base", "a")
+                                          + _joint("k2", "revolute", "a", "b")))
+    with pytest.raises(fm.SceneError, match="Pinocchio joint 'k2' has no flexmb joint"):
+        fio.from_pinocchio(model, renamed, np.zeros(2), np.zeros(2))

@@ -41,14 +41,17 @@ import numpy as np
 from ..model import Model, State
 from ..scene import SceneError
 
-SCALAR, UNBOUNDED, FREE, BALL = "scalar", "unbounded", "free", "ball"
+REVOLUTE, PRISMATIC, UNBOUNDED, FREE, BALL = "revolute", "prismatic", "unbounded revolute", "free", "spherical"
 
 _PIN_KINDS = {
-    **{f"JointModel{k}": SCALAR for k in ("RX", "RY", "RZ", "RevoluteUnaligned", "PX", "PY", "PZ",
-                                          "PrismaticUnaligned")},
+    **{f"JointModel{k}": REVOLUTE for k in ("RX", "RY", "RZ", "RevoluteUnaligned")},
+    **{f"JointModel{k}": PRISMATIC for k in ("PX", "PY", "PZ", "PrismaticUnaligned")},
     **{f"JointModel{k}": UNBOUNDED for k in ("RUBX", "RUBY", "RUBZ", "RevoluteUnboundedUnaligned")},
     "JointModelFreeFlyer": FREE, "JointModelSpherical": BALL,
 }
+#: flexmb's one-coordinate joints by coordinate name (Revolute, Prismatic, one-axis General)
+_SCALAR_COORDS = {"angle": REVOLUTE, "rx": REVOLUTE, "ry": REVOLUTE, "rz": REVOLUTE,
+                  "disp": PRISMATIC, "x": PRISMATIC, "y": PRISMATIC, "z": PRISMATIC}
 
 
 # ---- quaternion helpers (w, x, y, z) ---------------------------------------------------------
@@ -120,8 +123,8 @@ def _flexmb_joints(model: Model):
             kind = FREE
         elif cs == ["rotation"]:
             kind = BALL
-        elif len(cs) == 1:
-            kind = SCALAR
+        elif len(cs) == 1 and cs[0] in _SCALAR_COORDS:
+            kind = _SCALAR_COORDS[cs[0]]
         else:
             raise SceneError(f"conversion: joint '{j}' has coordinates {cs}; only revolute, prismatic, "
                              "spherical (quaternion) and free (quaternion) joints have a counterpart")
@@ -142,7 +145,7 @@ def _match(model, other, what):
             raise SceneError(f"conversion: {what} joint '{name}' has no flexmb joint of that name with free "
                              f"coordinates (flexmb joints: {sorted(ours)})")
         fkind, fq, fu = ours[name]
-        if not (fkind == kind or (fkind == SCALAR and kind == UNBOUNDED)):
+        if not (fkind == kind or (fkind == REVOLUTE and kind == UNBOUNDED)):
             raise SceneError(f"conversion: joint '{name}' is a {fkind} joint in flexmb but a {kind} joint in {what}")
         entries.append(_Entry(name, kind, fq, fu, oq, ov, **extra))
     missing = sorted(set(ours) - set(other))
@@ -182,7 +185,7 @@ def _mj_map(model, mj_model):
         elif jtype == 1:  # mjJNT_BALL
             kind, nq, nv = BALL, 4, 3
         else:  # slide, hinge
-            kind, nq, nv = SCALAR, 1, 1
+            kind, nq, nv = (PRISMATIC if jtype == 2 else REVOLUTE), 1, 1
             extra = dict(q0=float(mj_model.qpos0[qa]))
         if not name:
             raise SceneError(f"conversion: MuJoCo joint {i} has no name (joints are matched by name)")

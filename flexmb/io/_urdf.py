@@ -106,11 +106,11 @@ def _numbers(elem, attr, n, default, where):
     return vals
 
 
-def _origin(elem, where):
+def _origin(elem, where, field="origin"):
     """``(xyz, R)`` of an ``<origin>`` child of ``elem`` (identity if absent)."""
     o = elem.find("origin")
-    xyz = _numbers(o, "xyz", 3, (0.0, 0.0, 0.0), f"{where}: field 'origin'")
-    rpy = _numbers(o, "rpy", 3, (0.0, 0.0, 0.0), f"{where}: field 'origin'")
+    xyz = _numbers(o, "xyz", 3, (0.0, 0.0, 0.0), f"{where}: field '{field}'")
+    rpy = _numbers(o, "rpy", 3, (0.0, 0.0, 0.0), f"{where}: field '{field}'")
     return xyz, rpy_matrix(rpy)
 
 
@@ -122,7 +122,7 @@ def _parse_link(elem) -> _Link:
     inertial = elem.find("inertial")
     if inertial is None:
         return _Link(name, 0.0, np.zeros(3), np.zeros((3, 3)))
-    xyz, R = _origin(inertial, f"{where}: field 'inertial'")
+    xyz, R = _origin(inertial, where, "inertial/origin")
     m_el = inertial.find("mass")
     if m_el is None:
         raise SceneError(f"{where}: field 'inertial' has no <mass>")
