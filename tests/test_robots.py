@@ -6,8 +6,9 @@ fixed links merged into the hand) and the solo12 quadruped (free-floating, 12 re
 feet merged into the legs), both from the example-robot-data package. Expected values come
 from Pinocchio (``aba``, ``rnea``, frame kinematics) and MuJoCo (``mj_forward``), never from
 flexmb. A small MJCF model (every MuJoCo joint type, anchors off the body origin, a body
-with two joints) checks flexmb.io.from_mjcf against MuJoCo. One compiled program per robot: forward dynamics, inverse dynamics and the points,
-vmapped over the random states of both libraries.
+with two joints) checks flexmb.io.from_mjcf against MuJoCo. One compiled program per robot:
+forward dynamics, inverse dynamics and the points, vmapped over the random states of both
+libraries.
 """
 
 import importlib.metadata
@@ -160,7 +161,9 @@ def test_inverse_dynamics_matches_pinocchio_rnea(robot):
     model, pm = robot["model"], robot["pm"]
     st = fm.State(robot["state"].q[:N], robot["state"].u[:N])
     tau = fio.to_pinocchio_effort(model, pm, st, robot["tau"][:N])
-    assert _rel(tau, robot["rnea"]) < RTOL
+    err = _rel(tau, robot["rnea"])
+    print(f"{robot['name']}: max relative difference to pin.rnea {err:.2e}")
+    assert err < RTOL
 
 
 def test_merged_link_points_match_pinocchio_frames(robot):
@@ -205,8 +208,8 @@ def test_round_trips(robot):
         qp, qv = fio.to_mujoco(model, mj["m"], s2)
         np.testing.assert_allclose(qp, mj["QP"], atol=1e-13)
         np.testing.assert_allclose(qv, mj["QV"], atol=1e-13)
-        np.testing.assert_allclose(fio.to_mujoco_effort(model, mj["m"], fio.from_mujoco_effort(model, mj["m"], mj["QF"])),
-                                   mj["QF"], atol=1e-13)
+        frc = fio.to_mujoco_effort(model, mj["m"], fio.from_mujoco_effort(model, mj["m"], mj["QF"]))
+        np.testing.assert_allclose(frc, mj["QF"], atol=1e-13)
 
 
 # ---- small hand-written URDFs: merging, massless links, bad input (no compiles) ----------------

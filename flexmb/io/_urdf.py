@@ -211,8 +211,9 @@ def from_urdf(source, *, floating: str | None = None, fixed_links: str = "merge"
         gravity: the uniform gravity vector (inertial frame), or ``None`` for none.
         mimic: ``"error"`` refuses ``<mimic>`` joints; ``"independent"`` imports them as
             independent joints (the coupling is dropped).
-        massless: mass and inertia given to a massless link on a moving joint, relative to the
-            robot's largest link mass and principal moment; ``None`` refuses such links.
+        massless: mass and inertia of the stand-in body of a massless link on a moving joint,
+            relative to the mass and the largest principal moment of the links it carries;
+            ``None`` refuses such links.
 
     Returns:
         The validated scene. Body names are link names, joint names URDF joint names.
