@@ -9,6 +9,9 @@ from ._conventions import (
 )
 from ._mjcf import from_mjcf
 from ._urdf import ROOT_JOINT, from_urdf, rpy_matrix
+from ._toml import (
+    FORMAT, ArgsProfile, SceneFile, SceneFileError, check_scene_file, dumps_scene, load_scene, loads_scene, save_scene,
+)
 
 __all__ = [
     "from_urdf", "from_mjcf", "ROOT_JOINT", "rpy_matrix",
@@ -16,4 +19,6 @@ __all__ = [
     "to_pinocchio_acceleration", "from_pinocchio_acceleration",
     "to_mujoco", "from_mujoco", "to_mujoco_effort", "from_mujoco_effort",
     "to_mujoco_acceleration", "from_mujoco_acceleration",
+    "save_scene", "dumps_scene", "load_scene", "loads_scene", "check_scene_file", "SceneFile", "SceneFileError",
+    "ArgsProfile", "FORMAT",
 ]
