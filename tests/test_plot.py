@@ -174,13 +174,20 @@ def test_beam_trajectory_tip_follows_the_saved_tip(beam_run):
 
 
 def test_carried_body_moves_with_the_exaggerated_deflection():
-    """A body clamped to a beam's end stays on the drawn (exaggerated) end."""
+    """A body clamped to a beam's end stays on the drawn (exaggerated) end, which is where
+    flexmb puts the beam's tip point and the tip body in the state with k times the modal
+    coordinates (the deflection is linear in them)."""
     model = fm.compile_scene(scenes.appendage())
-    state = model.state(q={"hub": {"angle": 0.4}, "beam": {"bend_y1": 0.05, "bend_y2": 0.01}})
+    modes = {"bend_y1": 0.05, "bend_y2": 0.01}
+    state = model.state(q={"hub": {"angle": 0.4}, "beam": modes})
     for k in (1.0, 4.0):
         g = fp.geometry(model, state, 0.0, scale_deflection=k)
         np.testing.assert_allclose(g.joints["tip"], g.lines["beam"][0][:, -1], atol=1e-9)
         np.testing.assert_allclose(g.joints["beam"][0], 0.5 * np.array([np.cos(0.4), np.sin(0.4), 0.0]), atol=1e-9)
+        bigger = model.state(q={"hub": {"angle": 0.4}, "beam": {m: k * v for m, v in modes.items()}})
+        tip = np.asarray(fm.points(model, bigger, 0.0)[0])[model.point_index("tip")]
+        np.testing.assert_allclose(g.joints["tip"][0], tip, atol=1e-9)
+        np.testing.assert_allclose(g.com["tip"][0], tip, atol=1e-9)  # the tip mass sits at its frame
 
 
 def test_plate_grid_corners():

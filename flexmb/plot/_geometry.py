@@ -17,7 +17,10 @@ Each body is drawn from a template in its own frame, built once per call from th
 Poses and modal coordinates come from the trajectory (``body_position``, ``body_attitude`` and
 ``q``, no computation), or, for a :class:`flexmb.State` or a trajectory simulated with
 ``outputs=False``, from :func:`flexmb.kinematics` mapped over the frames with ``jax.vmap``
-(one compiled program per model structure).
+(one compiled program per model structure and power-of-two batch size). An exaggerated
+deflection (``scale_deflection != 1``) also moves the bodies a flexible body carries: their
+poses are rebuilt root to leaf with the attachment's deflection and rotation
+(``attach_disp``, ``attach_rot``) scaled, in NumPy.
 """
 
 from __future__ import annotations
@@ -140,8 +143,11 @@ def _poses_from_kinematics(model, q, u, t):
         kin = kinematics(model, State(qi, ui), ti, accelerations=False)
         return kin.D, kin.T, kin.coords.q[:, 6:]
 
-    D, T, modes = jax.vmap(one)(q, u, t)
-    D, T, modes = (np.asarray(x, float) for x in (D, T, modes))
+    F = q.shape[0]
+    pad = max(16, 1 << max(0, F - 1).bit_length()) - F  # a few batch sizes: a few compiles
+    last = lambda x: np.concatenate([x, np.repeat(x[-1:], pad, 0)]) if pad else x  # noqa: E731
+    D, T, modes = jax.vmap(one)(last(q), last(u), last(t))
+    D, T, modes = (np.asarray(x, float)[:F] for x in (D, T, modes))
     return D[:, sb], T[:, sb], modes
 
 
@@ -188,6 +194,51 @@ def _source(model, source, index_or_t, frames):
     failed = int(np.asarray(source.status)) != 0
     failed_at = float(np.asarray(source.failed_at)) if failed else None
     return t, idx, D, T, delta, failed_at, (source.failure() if failed else ""), (q, u)
+
+
+def _rotvec(theta):
+    """``exp([theta]x)`` ``[..., 3, 3]`` (Rodrigues; the series near zero)."""
+    a2 = np.sum(theta * theta, -1)
+    small = a2 < 1e-8
+    a2s = np.where(small, 1.0, a2)
+    a = np.sqrt(a2s)
+    s1 = np.where(small, 1.0 - a2 / 6.0 + a2 * a2 / 120.0, np.sin(a) / a)
+    s2 = np.where(small, 0.5 - a2 / 24.0 + a2 * a2 / 720.0, (1.0 - np.cos(a)) / a2s)
+    x, y, z = theta[..., 0], theta[..., 1], theta[..., 2]
+    zero = np.zeros_like(x)
+    K = np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
+    return np.eye(3) + s1[..., None, None] * K + s2[..., None, None] * (K @ K)
+
+
+def _carried(model, D, T, delta, s):
+    """The poses with every flexible body's deflection ``s`` times larger, so that the bodies
+    it carries stay on it: a child's joint frame on a flexible parent moves by ``Phi_a delta``
+    and turns by ``exp([Psi_a delta]x)`` (docs/formulation.md §7); here by ``s`` times that,
+    the rest of each joint's relative pose (its own motion) kept, parents before children."""
+    topo = model.topo
+    names = model.body_names
+    slot_of_body = np.asarray(topo.names.slot_of_body)
+    body_of_slot = {int(sl): i for i, sl in enumerate(slot_of_body)}
+    parent_slot = np.asarray(topo.tree.parent)
+    disp = np.asarray(body_values(model, model.attach_disp), float)
+    rot = np.asarray(body_values(model, model.attach_rot), float)
+    D2, T2 = D.copy(), T.copy()
+    for c in sorted(range(len(names)), key=lambda i: int(slot_of_body[i])):  # parents first
+        p = body_of_slot.get(int(parent_slot[slot_of_body[c]]))
+        if p is None:
+            continue
+        Tp_t = np.swapaxes(T[:, p], -1, -2)
+        d = np.einsum("fij,fj->fi", Tp_t, D[:, c] - D[:, p])
+        R = Tp_t @ T[:, c]
+        dp = delta.get(names[p])
+        if dp is not None and dp.shape[-1]:
+            n = dp.shape[-1]
+            d = d + (s - 1.0) * np.einsum("in,fn->fi", disp[c][:, :n], dp)
+            psi = np.einsum("in,fn->fi", rot[c][:, :n], dp)
+            R = _rotvec(s * psi) @ np.swapaxes(_rotvec(psi), -1, -2) @ R
+        D2[:, c] = D2[:, p] + np.einsum("fij,fj->fi", T2[:, p], d)
+        T2[:, c] = T2[:, p] @ R
+    return D2, T2
 
 
 def _templates(model, bodies, stations, plate_lines):
@@ -316,15 +367,7 @@ def geometry(model, source, index_or_t=None, *, frames=None, bodies=None, scale_
         if not np.isfinite(s):
             raise SceneError(f"flexmb.plot: scale_deflection must be finite, got {scale_deflection!r}")
     if s != 1.0 and any(templates[b]["mounts"] for b in model.topo.flex.names):
-        # bodies carried by a flexible body move with its exaggerated deflection: the poses of
-        # the state with every modal coordinate times s
-        q = q.copy()
-        for b in model.topo.flex.names:
-            for mode in model.topo.flex.data[b].mode_names:
-                i0, _ = model.topo.state.q_index.get((b, mode), (None, 1))
-                if i0 is not None:
-                    q[:, i0] *= s
-        D, T, _ = _poses_from_kinematics(model, q, u, t)
+        D, T = _carried(model, D, T, delta, s)
     parent_slot = np.asarray(model.topo.tree.parent)
     slot_of_body = np.asarray(model.topo.names.slot_of_body)
     body_of_slot = {int(sl): i for i, sl in enumerate(slot_of_body)}

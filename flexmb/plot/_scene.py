@@ -64,12 +64,14 @@ def _centres(geom: Geometry, follow, model_names):
         return geom.joints[follow], follow
     if follow != "auto":
         raise SceneError(f"flexmb.plot: follow must be 'auto', a body name or None, got {follow!r}")
-    if geom.n_frames < 2 or allp.shape[1] == 0:
+    if allp.shape[1] == 0:
         return None, None
-    size = np.nanmax(np.nanmax(allp, 1) - np.nanmin(allp, 1))
-    travel = np.nanmax(np.nanmax(allp, (0, 1)) - np.nanmin(allp, (0, 1)))
-    if travel > 0 and size < FOLLOW_RATIO * travel:
-        return np.nanmean(allp, 1), "the scene's centre"
+    size = np.nanmax(np.nanmax(allp, 1) - np.nanmin(allp, 1))  # of the scene at one time
+    travel = np.nanmax(np.nanmax(allp, (0, 1)) - np.nanmin(allp, (0, 1)))  # over all frames
+    far = np.nanmax(np.abs(np.nanmean(allp, 1)))  # from the origin
+    if max(travel, far) > 0 and size < FOLLOW_RATIO * max(travel, far):
+        b = geom.bodies[0]
+        return geom.joints[b], b
     return None, None
 
 
@@ -77,11 +79,7 @@ def _limits(allp, centre, plane):
     """Axis limits ``[3, 2]`` holding every drawn point (relative to ``centre`` if following),
     padded; equal scaling is left to the axes."""
     rel = allp - centre[:, None] if centre is not None else allp
-    if centre is not None:
-        half = np.nanmax(np.abs(rel), (0, 1))
-        lo, hi = -half, half
-    else:
-        lo, hi = np.nanmin(rel, (0, 1)), np.nanmax(rel, (0, 1))
+    lo, hi = np.nanmin(rel, (0, 1)), np.nanmax(rel, (0, 1))
     span = hi - lo
     axes = list(plane) if plane is not None else [0, 1, 2]
     big = float(np.max(span[axes])) if np.isfinite(span[axes]).all() else 1.0
@@ -148,7 +146,7 @@ class _Painter:
         if legend:
             handles = [Line2D([], [], color=color[b], lw=2.6 if geom.kind[b] != "rigid" else 2.2,
                               label=f"{b} ({geom.kind[b]})" if geom.kind[b] != "rigid" else b)
-                       for b in geom.bodies[:10]]
+                       for b in [b for b in geom.bodies if geom.lines[b] or b in geom.samples][:10]]
             if len(geom.bodies) > 10:
                 handles.append(Line2D([], [], color="none", label=f"... {len(geom.bodies) - 10} more bodies"))
             handles += [Line2D([], [], marker="o", mfc="white", mec="0.15", ls="none", label="joint"),
@@ -314,6 +312,30 @@ def _shared_palette(images):
     return [im.quantize(palette=palette, dither=Image.Dither.NONE) for im in images]
 
 
+#: figure margins (inches): left, right without / with the legend, bottom, top (the title)
+MARGINS = (0.65, 0.3, 1.75, 0.5, 0.75)
+
+
+def _fit(figsize, geom, centre, plane, legend):
+    """``figsize`` with, in 2-D, the height fitted to the drawing's aspect (within 2.6 to 1.3
+    times the width), so that an equally scaled axes fills the figure."""
+    if plane is None:
+        return figsize
+    w, h = figsize
+    lim = _limits(geom.all_points(), centre, plane)
+    spans = lim[:, 1] - lim[:, 0]
+    aspect = spans[plane[1]] / spans[plane[0]]
+    left, right0, right1, bottom, top = MARGINS
+    width = w - left - (right1 if legend else right0)
+    return w, float(np.clip(width * aspect + bottom + top, 2.6, 1.3 * w))
+
+
+def _margins(fig, legend):
+    w, h = fig.get_size_inches()
+    left, right0, right1, bottom, top = MARGINS
+    fig.subplots_adjust(left=left / w, right=1 - (right1 if legend else right0) / w, bottom=bottom / h, top=1 - top / h)
+
+
 def _new_figure(three, figsize, pyplot=True):
     if pyplot:
         import matplotlib.pyplot as plt
@@ -352,8 +374,9 @@ def frame(model, source, index_or_t=None, ax=None, *, view="auto", scale_deflect
         view: ``"auto"`` (a 2-D projection for planar motion, else 3-D), ``"3d"``, two of
             ``"xyz"`` (``"xz"``: x across, z up) or ``(elev, azim)`` for 3-D.
         scale_deflection: factor on modal deflections (stated in the title), or ``"auto"``.
-        bodies: the bodies to draw (default all); follow: ``"auto"`` (centre on the scene
-            if it travels far compared with its size), a body name, or None (fixed view).
+        bodies: the bodies to draw (default all); follow: ``"auto"``: centre the view on the
+            first drawn body when the scene is small compared with how far it travels or how
+            far it is from the origin (an orbit); a body name; or None (a fixed view).
         points, labels, trail: draw the named points, label them (``None``: when at most six;
             or a list of names), draw their paths up to this time (trajectories).
         title: a line above the time.
@@ -368,11 +391,11 @@ def frame(model, source, index_or_t=None, ax=None, *, view="auto", scale_deflect
         geom, centre, cname, plane = _prepare(model, source, None, frames, view, bodies, follow,
                                               scale_deflection, stations)
     else:
-        geom, centre, cname, plane = _prepare(model, source, index_or_t, None, view, bodies, None,
+        geom, centre, cname, plane = _prepare(model, source, index_or_t, None, view, bodies, follow,
                                               scale_deflection, stations)
     if ax is None:
-        fig, ax = _new_figure(plane is None, figsize)
-        fig.subplots_adjust(left=0.1, right=0.72 if legend else 0.95, bottom=0.11, top=0.86)
+        fig, ax = _new_figure(plane is None, _fit(figsize, geom, centre, plane, legend))
+        _margins(fig, legend)
     else:
         three = getattr(ax, "name", "") == "3d"
         if three:
@@ -411,12 +434,12 @@ def animate(model, traj: Trajectory, path=None, *, fps: float = 20, frames=None,
         raise SceneError(f"flexmb.plot.animate: expected a flexmb.Trajectory, got {type(traj).__name__}")
     geom, centre, cname, plane = _prepare(model, traj, None, frames, view, bodies, follow,
                                           scale_deflection, stations)
-    fig, ax = _new_figure(plane is None, figsize, pyplot=path is None)
+    fig, ax = _new_figure(plane is None, _fit(figsize, geom, centre, plane, legend), pyplot=path is None)
     painter = _Painter(ax, geom, plane, centre, cname, points=points, labels=labels, trail=trail,
                        legend=legend, title=title)
     if plane is None and isinstance(view, (tuple, list)):
         ax.view_init(elev=float(view[0]), azim=float(view[1]))
-    fig.subplots_adjust(left=0.1, right=0.72 if legend else 0.95, bottom=0.11, top=0.86)
+    _margins(fig, legend)
     if path is None:
         return FuncAnimation(fig, painter.draw, frames=geom.n_frames, interval=1000.0 / fps, blit=True,
                              init_func=lambda: painter.animated, repeat=True)
