@@ -199,6 +199,13 @@ def test_prescribed_profiles_and_prescribed_args_round_trip():
     # the ArgsProfile reads its numbers from the args (here as NumPy: no JAX compile)
     fn = f.scene.joints[2].prescribed["ry"]
     assert float(fn(0.1, {"amp": 0.3, "f": 2.0})) == pytest.approx(0.3 * np.sin(2 * np.pi * 2.0 * 0.1))
+    disp = f.scene.joints[1].prescribed["disp"]
+    assert float(disp(1.0, {"stroke": {"values": np.array([0.0, 0.7, 0.1])}, "unused": 0.0})) == pytest.approx(0.7)
+    # traced args (as the model passes them): one tiny compile, value and rate in closed form
+    value, rate = jax.jit(lambda t, a: jax.jvp(lambda s: fn(s, a), (t,), (1.0,)))(0.1, {"amp": 0.3, "f": 2.0})
+    w = 2 * np.pi * 2.0
+    assert float(value) == pytest.approx(0.3 * np.sin(w * 0.1))
+    assert float(rate) == pytest.approx(0.3 * w * np.cos(w * 0.1))
 
 
 def test_manoeuvre_fields_round_trip():
