@@ -7,8 +7,12 @@ The package is laid out as its pipeline (docs/architecture.md):
 3. :mod:`flexmb.core` — kinematics, energies, forces, the order-N elimination (traced);
 4. dynamics, outputs, constraints and the dense reference (this namespace);
 5. integration (:func:`simulate`, Diffrax);
-6. applications: :mod:`flexmb.identify` (fitting parameters to measured motion) and
+6. applications: :mod:`flexmb.control` (motion profiles, joint PD laws, manoeuvres),
+   :mod:`flexmb.identify` (fitting parameters to measured motion) and
    :mod:`flexmb.montecarlo` (batched dispersed rollouts and their statistics);
+7. front doors: :mod:`flexmb.plot` (figures and animations), :mod:`flexmb.io` (scene files,
+   robot import from URDF/MJCF, Pinocchio and MuJoCo conventions) and :mod:`flexmb.cli` (the
+   ``flexmb`` command line);
 
 with the performance machinery apart in :mod:`flexmb.perf` (:func:`cpu_defaults`). Importing
 flexmb changes no global JAX or XLA state: call :func:`cpu_defaults` before the first JAX
@@ -39,8 +43,12 @@ from ._simulate import simulate, vector_field, Trajectory
 # performance settings
 from .perf import cpu_defaults, cpu_settings, compile_cache
 # 6. applications (on the public API above)
+from . import control
 from . import identify
 from . import montecarlo
+# 7. front doors (pictures, files and robots; the command line is flexmb.cli)
+from . import plot
+from . import io
 
 __all__ = [
     # 1. scene description
@@ -62,6 +70,8 @@ __all__ = [
     # performance settings
     "cpu_defaults", "cpu_settings", "compile_cache",
     # applications
-    "identify", "montecarlo",
+    "control", "identify", "montecarlo",
+    # front doors
+    "plot", "io",
 ]
 __version__ = "0.1.0"

@@ -8,8 +8,9 @@ import flexmb
 
 PACKAGE = pathlib.Path(flexmb.__file__).parent
 #: the pipeline's stages in import order: a module may import from its own stage and earlier ones
-#: (the applications, e.g. ``flexmb.identify``, last: they build on the public functions)
-STAGES = ("scene", "model", "perf", "core", "top", "identify", "montecarlo")
+#: (the applications, e.g. ``flexmb.identify``, after the core: they build on the public
+#: functions; the front doors last: pictures, files and robots, the command line)
+STAGES = ("scene", "model", "perf", "core", "top", "control", "identify", "montecarlo", "plot", "io", "cli")
 
 
 def _modules():

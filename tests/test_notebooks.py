@@ -1,26 +1,41 @@
-"""Execute every code cell of the notebooks in order (a notebook that does not run fails)."""
+"""Every notebook runs, in its own kernel (nbclient), at its small size; notebooks are kept
+without outputs and use public names only."""
 
 import glob
 import json
 import os
+import re
 
-import matplotlib
 import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+NOTEBOOKS = sorted(glob.glob(os.path.join(ROOT, "notebooks", "*.ipynb")))
 
 
-@pytest.mark.parametrize("path", sorted(glob.glob(os.path.join(ROOT, "notebooks", "*.ipynb"))))
-def test_notebook_runs(path, monkeypatch):
-    matplotlib.use("Agg")
-    # the notebooks turn on the persistent compile cache: not in the test process (it would
-    # change JAX's settings for the tests after this one and write to the user's cache folder)
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
+def test_notebook_runs(path, tmp_path, monkeypatch):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    # the notebooks turn on the persistent compile cache: not in the tests (it would write to
+    # the user's cache folder); they run at their small size (shorter records, fewer samples)
     monkeypatch.setenv("FLEXMB_COMPILE_CACHE", "off")
-    # and run at their small size (shorter records, fewer candidates)
     monkeypatch.setenv("FLEXMB_NOTEBOOK_SMALL", "1")
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    nb = nbformat.read(path, as_version=4)
+    client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()  # raises CellExecutionError, with the cell and its traceback, if a cell fails
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
+def test_notebook_is_clean(path):
+    """Outputs cleared in the repository, and no private names (``model.topo``, ``fm._x``)."""
     with open(path) as fh:
         nb = json.load(fh)
-    scope = {"__name__": "__notebook__"}
-    for cell in nb["cells"]:
-        if cell["cell_type"] == "code":
-            exec(compile("".join(cell["source"]), path, "exec"), scope)  # noqa: S102
+    for k, cell in enumerate(nb["cells"]):
+        if cell["cell_type"] != "code":
+            continue
+        assert not cell.get("outputs") and cell.get("execution_count") is None, f"cell {k} has outputs"
+        src = "".join(cell["source"])
+        private = re.findall(r"\.(topo|_[a-z]\w*)\b", src)
+        assert not private, f"cell {k} uses private names {private}"

@@ -17,7 +17,7 @@ from ..model import Model, State
 from ..scene import SceneError
 from .._simulate import Trajectory, simulate
 from ._pd import Controller, JointPD
-from ._profiles import _finite
+from ._profiles import finite_number
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,13 +45,13 @@ class Manoeuvre:
     description: str = ""
 
     def __post_init__(self):
-        t1 = _finite(self.t1, "manoeuvre: field 't1'")
+        t1 = finite_number(self.t1, "manoeuvre: field 't1'")
         if t1 <= 0:
             raise SceneError(f"manoeuvre: field 't1' must be > 0, got {t1}")
         if not isinstance(self.n_save, int) or self.n_save < 2:
             raise SceneError(f"manoeuvre: field 'n_save' must be an integer >= 2, got {self.n_save!r}")
         for f in ("rtol", "atol"):
-            v = _finite(getattr(self, f), f"manoeuvre: field '{f}'")
+            v = finite_number(getattr(self, f), f"manoeuvre: field '{f}'")
             if v < 0 or (f == "rtol" and v == 0):
                 raise SceneError(f"manoeuvre: field '{f}' must be positive, got {v}")
         for k, law in enumerate(self.laws):

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..model import Loads, Model
 from ..scene import SceneError
-from ._profiles import Hold, Profile, _finite
+from ._profiles import Hold, Profile, finite_number
 
 
 class JointPD(eqx.Module):
@@ -55,10 +55,10 @@ class JointPD(eqx.Module):
             raise SceneError(f"JointPD: field 'joint' must be a joint name, got {joint!r}")
         where = f"JointPD on joint '{joint}'"
         self.joint, self.coordinate = joint, coordinate
-        self.target = target if isinstance(target, Profile) else Hold(_finite(target, f"{where}: field 'target'"))
-        self.kp = _finite(kp, f"{where}: field 'kp'")
-        self.kd = _finite(kd, f"{where}: field 'kd'")
-        self.feedforward = _finite(feedforward, f"{where}: field 'feedforward'")
+        self.target = target if isinstance(target, Profile) else Hold(finite_number(target, f"{where}: field 'target'"))
+        self.kp = finite_number(kp, f"{where}: field 'kp'")
+        self.kd = finite_number(kd, f"{where}: field 'kd'")
+        self.feedforward = finite_number(feedforward, f"{where}: field 'feedforward'")
         self.limit = float(limit) if not isinstance(limit, jax.core.Tracer) else limit
         if not isinstance(self.kp, jax.core.Tracer) and (self.kp < 0 or self.kd < 0):
             raise SceneError(f"{where}: gains must be >= 0, got kp = {self.kp}, kd = {self.kd}")

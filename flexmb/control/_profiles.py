@@ -28,7 +28,9 @@ def smoothstep(s):
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
 
 
-def _finite(value, what):
+def finite_number(value, what):
+    """``float(value)``, or a :class:`flexmb.SceneError` saying ``what`` must be a finite
+    number (a traced value passes through unchecked)."""
     if isinstance(value, jax.core.Tracer):
         return value
     try:
@@ -63,7 +65,7 @@ class Hold(Profile):
     value: float = 0.0
 
     def __check_init__(self):
-        _finite(self.value, "Hold: field 'value'")
+        finite_number(self.value, "Hold: field 'value'")
 
     def __call__(self, t):
         return jnp.zeros_like(jnp.asarray(t, float)) + self.value
@@ -82,7 +84,7 @@ class SmoothStep(Profile):
 
     def __check_init__(self):
         for f in ("start", "end", "t0", "t1"):
-            _finite(getattr(self, f), f"SmoothStep: field '{f}'")
+            finite_number(getattr(self, f), f"SmoothStep: field '{f}'")
         if not isinstance(self.t1, jax.core.Tracer) and not float(self.t1) > float(self.t0):
             raise SceneError(f"SmoothStep: field 't1' ({self.t1}) must be after field 't0' ({self.t0})")
 
@@ -103,9 +105,9 @@ class Waypoints(Profile):
         if len(self.times) != len(self.values) or len(self.times) < 2:
             raise SceneError(f"Waypoints: fields 'times' and 'values' need the same length >= 2, got "
                              f"{len(self.times)} and {len(self.values)}")
-        ts = [_finite(x, f"Waypoints: field 'times'[{i}]") for i, x in enumerate(self.times)]
+        ts = [finite_number(x, f"Waypoints: field 'times'[{i}]") for i, x in enumerate(self.times)]
         for i, x in enumerate(self.values):
-            _finite(x, f"Waypoints: field 'values'[{i}]")
+            finite_number(x, f"Waypoints: field 'values'[{i}]")
         if any(b <= a for a, b in zip(ts, ts[1:])):
             raise SceneError(f"Waypoints: field 'times' must be strictly increasing, got {ts}")
 
@@ -133,7 +135,7 @@ class Sine(Profile):
 
     def __check_init__(self):
         for f in ("amplitude", "frequency", "phase", "offset", "t0"):
-            _finite(getattr(self, f), f"Sine: field '{f}'")
+            finite_number(getattr(self, f), f"Sine: field '{f}'")
 
     def __call__(self, t):
         t = jnp.clip(jnp.asarray(t, float), self.t0, self.t1)
