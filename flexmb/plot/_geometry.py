@@ -31,7 +31,10 @@ import math
 import jax
 import numpy as np
 
-from .. import SceneError, State, Trajectory, body_values, kinematics
+from .._outputs import kinematics
+from .._simulate import Trajectory
+from ..model import State, body_values
+from ..scene import SceneError
 
 #: stations along a beam, and grid lines per side of a plate (each sampled at ``stations``)
 STATIONS = 25

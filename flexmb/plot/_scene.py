@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import SceneError, State, Trajectory
+from .._simulate import Trajectory
+from ..model import State
+from ..scene import SceneError
 from ._geometry import Geometry, frame_indices, geometry, nearest_index
 
 #: per-body colours (matplotlib's tab10, body by body)

@@ -16,7 +16,8 @@ import re
 
 import numpy as np
 
-from .. import SceneError, Trajectory
+from .._simulate import Trajectory
+from ..scene import SceneError
 
 ANGLES = ("angle", "angle1", "angle2", "rx", "ry", "rz")
 TRANSLATIONS = ("x", "y", "z", "disp")
