@@ -16,13 +16,14 @@ from ..control import JointPD, Manoeuvre, SmoothStep
 class Case:
     """A named run: ``scene()`` and ``manoeuvre()`` build it; ``outputs(model, traj) -> dict``
     adds the scene's own numbers to the summary; ``view`` are keyword arguments of
-    :func:`flexmb.plot.animate`."""
+    :func:`flexmb.plot.animate` and ``plot`` of :func:`flexmb.plot.trajectory`."""
 
     description: str
     scene: Callable
     manoeuvre: Callable
     outputs: Callable | None = None
     view: dict = dataclasses.field(default_factory=dict)
+    plot: dict = dataclasses.field(default_factory=dict)
 
 
 def _chain_manoeuvre(t1=2.0):
@@ -57,8 +58,12 @@ CASES = {
     "mrms": Case("the space-station mobile remote manipulator (seed paper, Section IV): a 420 t platform in "
                  "orbit, a mobile base, a two-boom flexible arm, an end effector with two small robots",
                  scenes.mrms, scenes.mrms_manoeuvre, scenes.mrms_outputs,
+                 # the arm's plane is the platform's x-y plane: inertial y-z in the local-vertical frame
                  view={"bodies": ["base", "boom1", "boom2", "effector", "left1", "left2", "right1", "right2"],
-                       "follow": "base", "scale_deflection": 100.0}),
+                       "follow": "base", "scale_deflection": 100.0, "view": "yz"},
+                 # the orbit's coordinates and energy would swamp the arm's
+                 plot={"joints": ["rail", "shoulder", "elbow", "left_shoulder", "right_shoulder", "left_elbow",
+                                  "right_elbow", "boom1", "boom2"], "points": [], "energy": False}),
     "chain": Case("a 6-link pendulum under gravity", lambda: scenes.chain(6), _chain_manoeuvre),
     "appendage": Case("a 2 m flexible strip with a tip mass on a slewing hub", scenes.appendage,
                       _appendage_manoeuvre, view={"scale_deflection": 5.0}),

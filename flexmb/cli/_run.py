@@ -125,8 +125,11 @@ def run(target="mrms", *, t1=None, n_save=None, solver=None, rtol=None, atol=Non
     if (out / "scene.toml").exists():
         written.append("scene.toml")
     if plots:
-        fig = plot.trajectory(traj)
-        fig.savefig(out / "plots.png", dpi=110)
+        import matplotlib.pyplot as plt
+
+        fig = plot.trajectory(traj, **case.plot)
+        fig.savefig(out / "plots.png", dpi=90)
+        plt.close(fig)
         written.append("plots.png")
     if animation:
         plot.animate(model, traj, out / "animation.gif", frames=frames, **case.view)
