@@ -23,7 +23,7 @@ import jax
 from .. import compile_cache, cpu_defaults
 from ..io import check_scene_file
 from ..scene import SceneError
-from ._bench import bench
+from ._bench import bench, quick_experiments
 from ._cases import CASES, DEFAULT, Case
 from ._run import run
 
@@ -60,6 +60,8 @@ def _parser():
     b.add_argument("--links", type=int, default=32, help="chain length (default 32)")
     b.add_argument("--rounds", type=int, default=5, help="timing rounds (default 5)")
     b.add_argument("--out", default="flexmb-out", help="folder for bench.json (default flexmb-out)")
+    b.add_argument("--experiments", action="store_true",
+                   help="also run every experiments/*.py --quick of a source checkout (results under OUT/experiments)")
     return p
 
 
@@ -90,6 +92,8 @@ def main(argv=None) -> int:
                 plots=not a.no_plots, animation=not a.no_animation, frames=a.frames, progress=not a.no_progress)
         elif a.command == "bench":
             bench(a.links, out=a.out, rounds=a.rounds)
+            if a.experiments:
+                return quick_experiments(a.out)
     except SceneError as e:
         print(f"flexmb {a.command}: {e}", file=sys.stderr)
         return 2

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -75,17 +77,17 @@ def bench(n=32, out=None, rounds=5, echo=print) -> dict:
     res = {"robot": f"{n}-link chain (URDF)", "cpu_model": cpu_model(), "cpu_count": os.cpu_count(),
            "jax": jax.__version__, "backend": jax.default_backend(), "seconds": {}, "compile_s": {}}
     sec, comp = res["seconds"], res["compile_s"]
-    comp["forward_dynamics"] = _first(lambda: forward_dynamics(model, state).udot)
+    comp["forward_dynamics (public call)"] = _first(lambda: forward_dynamics(model, state).udot)
     sec["forward_dynamics (public call)"] = _time(lambda: forward_dynamics(model, state).udot.block_until_ready(), rounds)
     fd = jax.jit(lambda q, u: forward_dynamics(model, State(q, u)).udot)
-    comp["jitted closure"] = _first(lambda: fd(state.q, state.u))
+    comp["forward_dynamics (jitted closure)"] = _first(lambda: fd(state.q, state.u))
     sec["forward_dynamics (jitted closure)"] = _time(lambda: fd(state.q, state.u).block_until_ready(), rounds)
     dense = jax.jit(lambda q, u: dense_forward_dynamics(model, State(q, u)).udot)
-    comp["dense_forward_dynamics"] = _first(lambda: dense(state.q, state.u))
+    comp["dense_forward_dynamics (jitted)"] = _first(lambda: dense(state.q, state.u))
     sec["dense_forward_dynamics (jitted)"] = _time(lambda: dense(state.q, state.u).block_until_ready(), rounds)
     res["order_n_vs_dense"] = float(jnp.abs(fd(state.q, state.u) - dense(state.q, state.u)).max()
                                     / jnp.abs(dense(state.q, state.u)).max())
-    comp["simulate 1 s"] = _first(lambda: simulate(model, state, 1.0, n_save=11).q)
+    comp["simulate 1 s (public call)"] = _first(lambda: simulate(model, state, 1.0, n_save=11).q)
     sec["simulate 1 s (public call)"] = _time(lambda: simulate(model, state, 1.0, n_save=11).q.block_until_ready(),
                                               max(1, rounds // 2), 0.0)
     try:
@@ -109,8 +111,7 @@ def bench(n=32, out=None, rounds=5, echo=print) -> dict:
     echo(f"flexmb bench: {res['robot']}, {res['cpu_model']} ({res['cpu_count']} CPUs), JAX {res['jax']} "
          f"on {res['backend']}")
     for k, v in sec.items():
-        echo(f"  {k:38s} {v * 1e6:12.1f} us   (first call {comp.get(k.split(' (')[0], comp.get(k, float('nan'))):.1f} s)"
-             if k.split(" (")[0] in comp or k in comp else f"  {k:38s} {v * 1e6:12.1f} us")
+        echo(f"  {k:38s} {v * 1e6:12.1f} us" + (f"   (first call {comp[k]:.1f} s)" if k in comp else ""))
     echo(f"  order N vs dense: max rel. difference {res['order_n_vs_dense']:.1e}")
     if "order_n_vs_pinocchio" in res:
         echo(f"  order N vs Pinocchio ABA: max rel. difference {res['order_n_vs_pinocchio']:.1e}; "
@@ -125,3 +126,25 @@ def bench(n=32, out=None, rounds=5, echo=print) -> dict:
             json.dump(res, fh, indent=1)
         echo(f"  wrote {out / 'bench.json'}")
     return res
+
+
+def quick_experiments(out, echo=print) -> int:
+    """Run every ``experiments/*.py --quick`` of the source checkout this package sits in
+    (each writes its JSON and PNG under ``out/experiments``); returns the number that failed."""
+    root = Path(__file__).resolve().parents[2] / "experiments"
+    scripts = sorted(p for p in root.glob("*.py") if not p.name.startswith("_")) if root.is_dir() else []
+    if not scripts:
+        echo("flexmb bench --experiments: no experiments/ folder next to the package (a source checkout has one)")
+        return 1
+    dest = Path(out) / "experiments"
+    dest.mkdir(parents=True, exist_ok=True)
+    failed = 0
+    for script in scripts:
+        t0 = time.perf_counter()
+        r = subprocess.run([sys.executable, str(script), "--quick", "--out", str(dest)], capture_output=True, text=True)
+        ok = r.returncode == 0
+        failed += not ok
+        echo(f"  {script.name:22s} {'ok' if ok else 'FAILED'} in {time.perf_counter() - t0:.0f} s")
+        if not ok:
+            echo("    " + "\n    ".join((r.stderr or r.stdout).strip().splitlines()[-5:]))
+    return 1 if failed else 0
