@@ -1,4 +1,4 @@
-"""Scene files (flexmb.io._toml): Scene -> TOML -> Scene is exact (field by field, arrays bit for
+"""Scene files (flexmb.io._toml_*): Scene -> TOML -> Scene is exact (field by field, arrays bit for
 bit) and compiles to the same model; bad files are refused with messages that name the line,
 the entry and the field; the examples of docs/scene_files.md load; flexmb/data/mrms.toml is the
 file of scenes.mrms() and scenes.mrms_manoeuvre(). No JAX compile: compile_scene and the

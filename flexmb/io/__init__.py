@@ -1,4 +1,5 @@
-"""File and robot I/O (the scene's front doors): robot descriptions read into a
+"""File and robot I/O (the scene's front doors): scene files (TOML: :func:`save_scene`,
+:func:`load_scene`, :func:`check_scene_file`; docs/scene_files.md), robot descriptions read into a
 :class:`flexmb.Scene` (:func:`from_urdf`, :func:`from_mjcf`), and the conversion of states, efforts and
 accelerations between flexmb's conventions and Pinocchio's and MuJoCo's (docs/robots.md)."""
 
@@ -9,9 +10,9 @@ from ._conventions import (
 )
 from ._mjcf import from_mjcf
 from ._urdf import ROOT_JOINT, from_urdf, rpy_matrix
-from ._toml import (
-    FORMAT, ArgsProfile, SceneFile, SceneFileError, check_scene_file, dumps_scene, load_scene, loads_scene, save_scene,
-)
+from ._toml_read import check_scene_file, load_scene, loads_scene
+from ._toml_types import FORMAT, ArgsProfile, SceneFile, SceneFileError
+from ._toml_write import dumps_scene, save_scene
 
 __all__ = [
     "from_urdf", "from_mjcf", "ROOT_JOINT", "rpy_matrix",
