@@ -491,6 +491,14 @@ def test_manoeuvre_errors():
     assert "manoeuvre.laws[0]: gains must be >= 0" in msg
 
 
+def test_unknown_solver_is_refused_on_reading_with_its_line():
+    text = edit("t1 = 2.0\n", 't1 = 2.0\nsolver = "Tsit6"\n')
+    (msg,) = problems(text)
+    assert msg.startswith(f"line {line_of(text, 'Tsit6')}: manoeuvre.solver: unknown Diffrax solver 'Tsit6'")
+    assert io.loads_scene(edit("t1 = 2.0\n", 't1 = 2.0\nsolver = "Dopri8"\n')).manoeuvre.solver == "Dopri8"
+    assert io.loads_scene(edit("t1 = 2.0\n", 't1 = 2.0\nsolver = "auto"\n')).manoeuvre.solver == "auto"
+
+
 def test_gravity_and_format_errors():
     (msg,) = problems(edit('type = "uniform"', 'type = "lunar"'))
     assert "gravity.type: unknown gravity 'lunar' (types: none, uniform, central)" in msg

@@ -21,7 +21,7 @@ from ._toml_kinds import (
     BODY_KINDS, BODY_TYPES, EFFECT_FIELDS, FRAME_FIELDS, JOINT_FIELDS, JOINT_KINDS, LAW_KINDS, MANOEUVRE_KINDS,
     TUPLE_FIELDS, BadValue, fields_of, is_num, k_array, k_coord_values, k_number, k_pair, k_str,
 )
-from ._toml_messages import Problems, describe, path_str, scene_message, split_message
+from ._toml_messages import Problems, describe, path_str, scene_message
 from ._toml_types import FORMAT, ArgsProfile, SceneFile, SceneFileError, lookup_arg
 
 
@@ -344,6 +344,12 @@ class _Reader:
             return None
         allowed = ["description", "t1", "n_save", "rtol", "atol", "solver", "q0", "u0", "laws"]
         vals, ok = self.typed(("manoeuvre",), m, MANOEUVRE_KINDS, allowed, [], None, "the manoeuvre")
+        if "solver" in vals:
+            try:
+                solver_by_name(vals["solver"])
+            except SceneError as e:  # "manoeuvre: field 'solver': unknown Diffrax solver ..."
+                self.p.add_error(("manoeuvre",), e)
+                ok = False
         joints = {j.name: j for j in scene.joints}
         flexible = {b.name for b in scene.bodies if not isinstance(b, Body)}
         for f in ("q0", "u0"):
@@ -475,8 +481,8 @@ def check_scene_file(path) -> list[str]:
     naming the line, entry and field; never raises for a bad file. Besides reading it
     (:func:`load_scene`) this compiles the scene (:func:`flexmb.compile_scene`: flexible-body
     discretisation, layout) and binds the manoeuvre to the model (its controllers,
-    :class:`flexmb.control.Controller`; its initial state, :meth:`flexmb.Model.state`; its
-    solver name), which runs no JAX computation. Warnings (:class:`flexmb.PhysicsWarning`...)
+    :class:`flexmb.control.Controller`; its initial state, :meth:`flexmb.Model.state`), which
+    runs no JAX computation (the solver name is checked on reading). Warnings (:class:`flexmb.PhysicsWarning`...)
     are issued as usual, not listed."""
     try:
         with open(path, encoding="utf-8") as fh:
@@ -515,9 +521,4 @@ def check_scene_file(path) -> list[str]:
             entry = ("manoeuvre", field) + ((km.group(1),) if km else ())
             line = problems.locator.line(entry)
             out.append(f"{f'line {line}: ' if line else ''}{path_str(entry)}: {e}")
-    try:
-        solver_by_name(m.solver)
-    except SceneError as e:
-        line = problems.locator.line(("manoeuvre", "solver"))
-        out.append(f"{f'line {line}: ' if line else ''}manoeuvre.solver: {split_message(str(e))[1]}")
     return out
