@@ -5,8 +5,10 @@ file of scenes.mrms() and scenes.mrms_manoeuvre(). No JAX compile: compile_scene
 controller binding only build arrays."""
 
 import dataclasses
+import os
 import pathlib
 import re
+import stat
 import tomllib
 from collections.abc import Mapping
 
@@ -239,6 +241,21 @@ def test_save_scene_and_load_scene_files(tmp_path):
     same(scenes.four_bar(), f.scene)
     assert io.check_scene_file(p) == []
     assert f.manoeuvre is None and isinstance(f, io.SceneFile)
+
+
+@pytest.mark.skipif(os.name != "posix", reason="file modes and the umask are POSIX")
+def test_save_scene_gives_the_file_the_mode_of_the_umask(tmp_path):
+    p = tmp_path / "s.toml"
+    old = os.umask(0o022)
+    try:
+        io.save_scene(p, scenes.four_bar(), None)
+        assert stat.S_IMODE(p.stat().st_mode) == 0o644  # group and others may read it
+        os.umask(0o077)
+        io.save_scene(p, scenes.four_bar(), None)  # replacing it
+        assert stat.S_IMODE(p.stat().st_mode) == 0o600
+    finally:
+        os.umask(old)
+    assert [q.name for q in tmp_path.iterdir()] == ["s.toml"]  # no temporary file left
 
 
 # --------------------------------------------------------------------------------------------

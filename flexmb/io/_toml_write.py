@@ -361,9 +361,17 @@ def dumps_scene(scene: Scene, manoeuvre: Manoeuvre | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _umask() -> int:
+    """The process's umask (read by setting it, then setting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def save_scene(path, scene: Scene, manoeuvre: Manoeuvre | None = None) -> None:
     """Write ``scene`` (and ``manoeuvre``) to the scene file ``path`` (UTF-8 TOML,
-    :func:`dumps_scene`); the file is replaced whole (written beside it, then renamed)."""
+    :func:`dumps_scene`); the file is replaced whole (written beside it, then renamed), with the
+    mode of a newly created file (``0o666`` less the umask)."""
     text = dumps_scene(scene, manoeuvre)
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
@@ -371,6 +379,7 @@ def save_scene(path, scene: Scene, manoeuvre: Manoeuvre | None = None) -> None:
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
             fh.write(text)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates the file 0600
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
