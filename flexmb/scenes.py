@@ -302,7 +302,7 @@ SSRMS_BOOM = {"E": 1.0e11, "A": float(np.pi * 0.35 * 0.0045), "Iy": float(np.pi 
               "Iz": float(np.pi / 8 * 0.35**3 * 0.0045)}
 
 
-def mrms(bending=2, boom_length=7.0, orbit_radius=MRMS_ORBIT_RADIUS) -> Scene:
+def mrms(bending=2, boom_length=7.0) -> Scene:
     """The mobile remote manipulator system on a space station in orbit (the seed paper's
     Section IV and Fig. 3): a platform ``B1`` in a circular orbit (central gravity, gravity
     gradient included), a mobile base translating along it, a two-link manipulator with
@@ -347,7 +347,8 @@ def mrms(bending=2, boom_length=7.0, orbit_radius=MRMS_ORBIT_RADIUS) -> Scene:
 
     Points: ``"tip"`` (boom2's free end), ``"elbow_point"`` (boom1's free end) and
     ``"left_hand"``, ``"right_hand"`` (the small robots' ends). No joint springs; drive the
-    joints with :func:`mrms_manoeuvre`'s controllers.
+    joints with :func:`mrms_manoeuvre`'s controllers; the orbit is the initial state's
+    (:func:`mrms_orbit_state`).
     """
     L = float(boom_length)
     rod = 1.675
@@ -422,9 +423,15 @@ def mrms_manoeuvre(t1=60.0, n_save=301, orbit_radius=MRMS_ORBIT_RADIUS):
     0 -> 30 degrees and the elbow 90 -> 45 degrees, the base moves 0.5 m along the rail over
     ``0 .. 40 s`` (peak 2.3 cm/s, below the Mobile Transporter's 2.5 cm/s), and the small
     robots swing their shoulders +-30 degrees over ``10 .. 30 s``; then everything holds and
-    the structure settles until ``t1``. Each joint has a PD law tuned for a 0.3 rad/s
-    critically damped loop on the inertia it drives (1 rad/s on the small robots), with
-    actuator limits (rail 500 N, arm joints 2 000 N m, small robots 200 N m)."""
+    the structure settles until ``t1``. Each joint has a PD law ``kp = J w^2``,
+    ``kd = 2 J w`` (critically damped) for the rigid arm's inertia ``J`` about the joint in
+    the initial configuration and ``w = 0.3 rad/s`` (rail: 3 700 kg; shoulder:
+    1.9e5 kg m^2; elbow: 8.6e4 kg m^2), ``w = 1 rad/s`` on the small robots (600 and
+    140 kg m^2), with actuator limits (rail 500 N, arm joints 2 000 N m, small robots
+    200 N m). With the booms' modes free, the shoulder and elbow dampers also act on the
+    little inertia at each boom's root: a fast, strongly damped mode that sets an explicit
+    solver's step (the run is stiff; an implicit solver, e.g. ``solver="Kvaerno5"``, takes far
+    fewer steps but compiles much longer)."""
     q0_orbit, u0_orbit = mrms_orbit_state(orbit_radius)
     deg = np.pi / 180
     # PD gains for the loop frequency w (rad/s) and damping ratio zeta on the inertia J the
@@ -449,7 +456,7 @@ def mrms_manoeuvre(t1=60.0, n_save=301, orbit_radius=MRMS_ORBIT_RADIUS):
                                  "swing the small robots; settle")
 
 
-def mrms_outputs(model, traj, orbit_radius=MRMS_ORBIT_RADIUS) -> dict:
+def mrms_outputs(model, traj, manoeuvre=None, orbit_radius=MRMS_ORBIT_RADIUS) -> dict:
     """What :func:`mrms_manoeuvre` is judged by, from a :class:`flexmb.Trajectory` on
     :func:`mrms` (NumPy floats):
 
@@ -461,8 +468,12 @@ def mrms_outputs(model, traj, orbit_radius=MRMS_ORBIT_RADIUS) -> dict:
     * ``momentum_exchange``: the largest change (N m s) of the platform's own angular momentum
       ``R I omega`` about its centre of mass: what the arm and base took from it or gave it;
     * ``final_tracking_error``: the largest joint coordinate's distance from its law's target
-      at the end (rad or m).
+      at the end (rad or m), for the laws of ``manoeuvre`` (default :func:`mrms_manoeuvre`).
+
+    A failed run (``traj.status != 0``) is refused: its numbers would stop at the failure.
     """
+    if int(np.asarray(traj.status)):
+        raise SceneError(f"mrms_outputs: the run failed ({traj.failure()}); its outputs would stop there")
     ts = np.asarray(traj.ts, float)
     ok = np.all(np.isfinite(np.asarray(traj.q)), -1)
     ts = ts[ok]
@@ -478,7 +489,7 @@ def mrms_outputs(model, traj, orbit_radius=MRMS_ORBIT_RADIUS) -> dict:
     out = {"platform_attitude_error_deg": float(np.degrees(angle.max())),
            "platform_rate_error": float(np.abs(w - np.array([0.0, -n, 0.0])).max()),
            "momentum_exchange": float(np.linalg.norm(h - h[0], axis=-1).max())}
-    man = mrms_manoeuvre()
+    man = mrms_manoeuvre() if manoeuvre is None else manoeuvre
     errs = []
     for law in man.laws:
         (k, _), = [v for key, v in traj.q_index.items() if key[0] == law.joint]

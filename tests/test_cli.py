@@ -1,14 +1,19 @@
 """The command line: help everywhere, `check` on good and bad files, `run` writing a results
 folder whose numbers agree with independent computations, `bench` on a tiny chain."""
 
+import dataclasses
 import json
 
+import equinox as eqx
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import flexmb as fm
 from flexmb import cli
+from flexmb import scenes
 from flexmb.cli import CASES
+from flexmb.cli._report import settling_time
 from flexmb.io import load_scene
 
 
@@ -55,10 +60,10 @@ def test_run_writes_the_results_folder(appendage_run):
     PIL = pytest.importorskip("PIL.Image")
     with PIL.open(out / "animation.gif") as gif:
         assert gif.n_frames == 5
-    # the scene file holds the same scene and manoeuvre
+    # the scene file holds the case's scene and the manoeuvre run (t1 and n_save overridden)
     f = load_scene(out / "scene.toml")
-    assert f.scene == fm.Scene(**{k: getattr(f.scene, k) for k in ("bodies", "joints", "gravity", "cuts")})
-    assert f.manoeuvre.t1 == 1.0 and len(f.manoeuvre.laws) == 1
+    man = dataclasses.replace(CASES["appendage"].manoeuvre(), t1=1.0, n_save=21)
+    assert fm.io.dumps_scene(f.scene, f.manoeuvre) == fm.io.dumps_scene(CASES["appendage"].scene(), man)
 
 
 def test_run_numbers_agree_with_independent_computations(appendage_run):
@@ -92,3 +97,35 @@ def test_bench_on_a_tiny_chain(tmp_path):
     res = cli.bench(3, out=tmp_path, rounds=1, echo=lambda *a: None)
     assert res["order_n_vs_pinocchio"] < 1e-10 and res["order_n_vs_dense"] < 1e-10
     assert (tmp_path / "bench.json").exists() and res["cpu_model"]
+
+
+def test_settling_time_closed_forms():
+    """``|x - x_final| <= 5 % of its largest excursion`` from then on."""
+    ts = np.linspace(0.0, 20.0, 20001)
+    # an offset plus a decaying exponential: e^{-t} = 0.05 (1 - e^{-20}) at t = ln 20 (to 1e-8)
+    x = 1.0 + np.exp(-ts)
+    assert settling_time(ts, x) == pytest.approx(np.log(20.0), abs=1.5e-3)
+    # a vector signal settles as its norm; a constant signal at once; an undamped one never
+    v = np.stack([np.exp(-2 * ts) * np.cos(ts), np.exp(-2 * ts) * np.sin(ts)], -1)
+    assert settling_time(ts, v) == pytest.approx(np.log(20.0) / 2, abs=1.5e-3)
+    assert settling_time(ts, np.full_like(ts, 3.0)) == 0.0
+    assert np.isnan(settling_time(ts, np.sin(3 * ts)))
+
+
+def test_mrms_runs_from_the_command_line(tmp_path):
+    """The default case end to end at a tiny size: its own outputs are in the summary."""
+    summary = cli.run("mrms", t1=0.5, n_save=3, frames=2, out=tmp_path, progress=False, echo=lambda *a: None)
+    assert summary["status"] == "ok" and summary["run"]["scene"] == "mrms"
+    s = summary["scene"]
+    assert set(s) == {"platform_attitude_error_deg", "platform_rate_error", "momentum_exchange",
+                      "final_tracking_error"}
+    assert all(np.isfinite(v) for v in s.values())
+    assert (tmp_path / "animation.gif").exists() and (tmp_path / "scene.toml").exists()
+    # the same run from Python (the compiled solve is reused), then marked failed: refused
+    model = fm.compile_scene(scenes.mrms())
+    man = dataclasses.replace(scenes.mrms_manoeuvre(), t1=0.5, n_save=3)
+    traj = man.simulate(model, throw=False, progress=False)
+    assert scenes.mrms_outputs(model, traj, man) == pytest.approx(s, rel=1e-12)
+    with pytest.raises(fm.SceneError, match="the run failed"):
+        scenes.mrms_outputs(model, eqx.tree_at(lambda t: t.reason, eqx.tree_at(
+            lambda t: t.status, traj, jnp.asarray(1, jnp.int32)), jnp.asarray(1, jnp.int32)), man)

@@ -134,7 +134,34 @@ def test_mrms_manoeuvre_binds_to_the_scene():
     assert np.linalg.norm(v) == pytest.approx(np.sqrt(scenes.MU_EARTH / np.linalg.norm(r)), rel=1e-12)
     assert abs(r @ v) < 1e-6
     n = np.sqrt(scenes.MU_EARTH / np.linalg.norm(r) ** 3)
-    assert np.linalg.norm(d["u"]["orbit"]["rotation"]) == pytest.approx(n, rel=1e-12)
+    # body angular velocity: the orbital rate about the orbit normal r x v, in body axes
     R0 = scenes.lvlh_attitude(0.0)
+    h = np.cross(r, v)
+    assert np.allclose(np.asarray(d["u"]["orbit"]["rotation"]), n * R0.T @ (h / np.linalg.norm(h)), atol=1e-15)
+    # the platform's attitude in the state is the local-vertical frame
+    w, x, y, z = np.asarray(d["q"]["orbit"]["rotation"])
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    assert np.allclose(R, R0, atol=1e-14)
     assert np.allclose(R0[:, 2], -r / np.linalg.norm(r))  # body z to the Earth
     assert np.allclose(R0[:, 0], v / np.linalg.norm(v))  # body x along the velocity
+
+
+def test_profiles_and_laws_built_under_transformations():
+    """Built inside jit, vmap or grad: checks skipped for traced numbers, values exact."""
+    # d/d end of SmoothStep(0, end, 0, 1) at t = 1/2 is h(1/2) = 1/2
+    assert float(jax.grad(lambda e: fc.SmoothStep(0.0, e, 0.0, 1.0)(0.5))(2.0)) == pytest.approx(0.5, abs=1e-15)
+    # moving the start time t0 by dt shifts the value by -rate dt
+    p = fc.SmoothStep(0.0, 1.0, 0.0, 2.0)
+    g = jax.grad(lambda t0: fc.SmoothStep(0.0, 1.0, t0, 2.0)(0.7))(0.0)
+    assert float(g) == pytest.approx(-float(p.rate(0.7)) * (2.0 - 0.7) / 2.0, rel=1e-12)
+    w = jax.jit(lambda v: fc.Waypoints([0.0, 1.0, 2.0], v)(1.5))(jnp.array([0.0, 1.0, 3.0]))
+    assert float(w) == pytest.approx(1.0 + 2.0 * float(fc.smoothstep(0.5)), abs=1e-14)
+    kds = jnp.array([0.5, 1.0, 2.0])
+    taus = jax.vmap(lambda kd: fc.JointPD("hinge", 1.0, kp=2.0, kd=kd).effort(0.0, 0.5, 1.0))(kds)
+    assert np.allclose(np.asarray(taus), 2.0 * 0.5 - np.asarray(kds) * 1.0, atol=1e-15)
+    with pytest.raises(fm.SceneError, match="field 't1'"):
+        fc.Sine(1.0, 1.0, t1=float("nan"))
+    with pytest.raises(fm.SceneError, match="field 't1'"):
+        fc.Sine(1.0, 1.0, t0=2.0, t1=1.0)

@@ -1,5 +1,6 @@
 """Every notebook runs, in its own kernel (nbclient), at its small size; notebooks are kept
-without outputs and use public names only."""
+without outputs and use public names only. The applications' notebooks (the long ones) run
+in tests/test_notebooks_applications.py, so that the two files go to different workers."""
 
 import glob
 import json
@@ -10,10 +11,11 @@ import pytest
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 NOTEBOOKS = sorted(glob.glob(os.path.join(ROOT, "notebooks", "*.ipynb")))
+#: run by tests/test_notebooks_applications.py
+APPLICATIONS = ("fit_modes.ipynb", "monte_carlo.ipynb")
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)
-def test_notebook_runs(path, tmp_path, monkeypatch):
+def run_notebook(path, tmp_path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
     # the notebooks turn on the persistent compile cache: not in the tests (it would write to
@@ -25,6 +27,12 @@ def test_notebook_runs(path, tmp_path, monkeypatch):
     client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
                                      resources={"metadata": {"path": str(tmp_path)}})
     client.execute()  # raises CellExecutionError, with the cell and its traceback, if a cell fails
+
+
+@pytest.mark.parametrize("path", [p for p in NOTEBOOKS if os.path.basename(p) not in APPLICATIONS],
+                         ids=os.path.basename)
+def test_notebook_runs(path, tmp_path, monkeypatch):
+    run_notebook(path, tmp_path, monkeypatch)
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=os.path.basename)

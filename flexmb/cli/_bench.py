@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import (State, compile_scene, dense_forward_dynamics, forward_dynamics, simulate)
 from ..io import from_urdf, to_pinocchio, to_pinocchio_acceleration
-from ._run import cpu_model
+from ..perf import cpu_model
 
 
 def chain_urdf(n: int, length=1.0, mass=1.0, radius=0.05) -> str:

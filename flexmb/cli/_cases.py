@@ -14,7 +14,8 @@ from ..control import JointPD, Manoeuvre, SmoothStep
 
 @dataclasses.dataclass(frozen=True)
 class Case:
-    """A named run: ``scene()`` and ``manoeuvre()`` build it; ``outputs(model, traj) -> dict``
+    """A named run: ``scene()`` and ``manoeuvre()`` build it; ``outputs(model, traj,
+    manoeuvre) -> dict``
     adds the scene's own numbers to the summary; ``view`` are keyword arguments of
     :func:`flexmb.plot.animate` and ``plot`` of :func:`flexmb.plot.trajectory`."""
 

@@ -15,23 +15,31 @@ import jax
 from .. import deflections
 from ..model import State
 
-#: a deflection has settled when it stays below this fraction of its peak (and the time after
-#: which it does is its settling time)
+#: a signal has settled when it stays within this fraction of its largest excursion from its
+#: final value (and the time after which it does is its settling time)
 SETTLING_FRACTION = 0.05
+#: the final value is the mean over this last fraction of the record, and a signal must stay
+#: in its band at least that long to count as settled
+SETTLING_TAIL = 0.1
 
 
-def settling_time(ts, x, fraction=SETTLING_FRACTION, floor=0.0):
-    """The first saved time after which ``|x|`` (``[T]`` or ``[T, k]``: the norm of each row)
-    stays below ``max(fraction * peak, floor)``; ``ts[0]`` if it always does, NaN if it has not
-    settled by the last saved time."""
+def settling_time(ts, x, fraction=SETTLING_FRACTION, tail=SETTLING_TAIL):
+    """The first saved time after which ``x`` (``[T]``, or ``[T, k]``: rows as vectors) stays
+    within ``fraction`` of its largest excursion from its final value ``x_f``:
+    ``|x(t) - x_f| <= fraction * max_t |x(t) - x_f|`` from then on, with ``x_f`` the mean of
+    the last ``tail`` of the record. A signal that settles to an offset (a static deflection
+    under a steady load) settles to that offset. ``ts[0]`` for a constant signal; NaN if it
+    leaves the band within the last ``tail`` of the record (not settled within the run)."""
     ts = np.asarray(ts, float)
     a = np.asarray(x, float)
-    a = np.linalg.norm(a, axis=-1) if a.ndim > 1 else np.abs(a)
-    band = max(fraction * float(np.max(a, initial=0.0)), floor)
-    out = np.nonzero(a > band)[0]
+    a = a.reshape(a.shape[0], -1)
+    n_tail = max(1, int(round(tail * a.shape[0])))
+    dev = np.linalg.norm(a - a[-n_tail:].mean(0), axis=-1)
+    band = fraction * float(dev.max(initial=0.0))
+    out = np.nonzero(dev > band)[0]
     if out.size == 0:
         return float(ts[0])
-    if out[-1] == a.size - 1:
+    if out[-1] >= a.shape[0] - n_tail:
         return float("nan")
     return float(ts[out[-1] + 1])
 
@@ -90,7 +98,7 @@ def format_summary(s: dict, units: dict | None = None) -> str:
     for p, d in s.get("deflection", {}).items():
         st = d["settling_time"]
         lines.append(f"  deflection at '{p}': peak {d['peak'] * 1e3:.3g} mm at t = {d['at']:.3g} s, "
-                     f"final {d['final'] * 1e3:.3g} mm, settled (5 % of peak) "
+                     f"final {d['final'] * 1e3:.3g} mm, settled (within 5 % of its excursion) "
                      + ("not by the end" if st != st else f"at t = {st:.3g} s"))
     if s["peak_effort"]:
         top = sorted(s["peak_effort"].items(), key=lambda kv: -kv[1])[:6]

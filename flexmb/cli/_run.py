@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.metadata
+import importlib.util
 import json
 import os
-import platform
 import time
 from pathlib import Path
 
@@ -28,21 +28,22 @@ import numpy as np
 from .. import compile_scene, plot
 from ..control import Manoeuvre
 from ..io import load_scene, save_scene
+from ..perf import cpu_model
 from ..scene import SceneError
 from . import _report
 from ._cases import CASES, Case
 
 
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``, else ``platform.processor()``)."""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+#: the files a run writes (an earlier run's are removed first)
+OUTPUTS = ("trajectory.npz", "summary.json", "scene.toml", "plots.png", "animation.gif")
+
+
+def _atomic(path, write, binary=False):
+    """Write ``path`` whole or not at all: into a temporary file beside it, then renamed."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb" if binary else "w") as fh:
+        write(fh)
+    os.replace(tmp, path)
 
 
 def flexmb_version() -> str:
@@ -103,40 +104,47 @@ def run(target="mrms", *, t1=None, n_save=None, solver=None, rtol=None, atol=Non
     t0 = time.perf_counter()
     summary = _report.summary(model, traj)
     if case.outputs is not None and not int(np.asarray(traj.status)):
-        summary["scene"] = case.outputs(model, traj)
+        summary["scene"] = case.outputs(model, traj, man)
     info = {"scene": name, "description": case.description, "manoeuvre": man.description,
             "t1": man.t1, "n_save": man.n_save, "solver": str(man.solver), "rtol": man.rtol, "atol": man.atol,
             "bodies": len(model.body_names), "nq": model.nq, "nv": model.nv,
             "first_result_s": t_first, "flexmb": flexmb_version(), "jax": jax.__version__, "cpu_model": cpu_model(),
             "cpu_count": os.cpu_count()}
     summary = {"run": info, **summary}
+    # the results first (the trajectory, then the summary, each written whole), then the
+    # pictures; files of an earlier run in the folder are removed, so nothing stale is left
+    for name in OUTPUTS:
+        (out / name).unlink(missing_ok=True)
     arrays = {f.name: np.asarray(getattr(traj, f.name)) for f in dataclasses.fields(traj)
               if isinstance(getattr(traj, f.name), (jax.Array, np.ndarray))}
-    np.savez_compressed(out / "trajectory.npz", **arrays,
-                        q_names=np.array([f"{j}.{c}" for j, c in model.q_names()]),
-                        u_names=np.array([f"{j}.{c}" for j, c in model.coordinate_names()]),
-                        body_names=np.array(model.body_names), point_names=np.array(model.point_names),
-                        joint_names=np.array(model.joint_names))
+    _atomic(out / "trajectory.npz", lambda fh: np.savez_compressed(
+        fh, **arrays, q_names=np.array([f"{j}.{c}" for j, c in model.q_names()]),
+        u_names=np.array([f"{j}.{c}" for j, c in model.coordinate_names()]),
+        body_names=np.array(model.body_names), point_names=np.array(model.point_names),
+        joint_names=np.array(model.joint_names)), binary=True)
+    _atomic(out / "summary.json", lambda fh: json.dump(_jsonable(summary), fh, indent=1))
+    written = ["trajectory.npz", "summary.json"]
     try:
         save_scene(out / "scene.toml", scene, man)
+        written.append("scene.toml")
     except SceneError as e:
         echo(f"  (scene.toml not written: {e})")
-    written = ["trajectory.npz", "summary.json"]
-    if (out / "scene.toml").exists():
-        written.append("scene.toml")
-    if plots:
+    pictures = plots or animation
+    if pictures and importlib.util.find_spec("matplotlib") is None:
+        echo("  (plots and animation skipped: matplotlib is not installed; pip install 'flexmb[plot]')")
+        pictures = False
+    if pictures and plots:
         import matplotlib.pyplot as plt
 
         fig = plot.trajectory(traj, **case.plot)
         fig.savefig(out / "plots.png", dpi=90)
         plt.close(fig)
         written.append("plots.png")
-    if animation:
+    if pictures and animation:
         plot.animate(model, traj, out / "animation.gif", frames=frames, **case.view)
         written.append("animation.gif")
     info["outputs_s"] = time.perf_counter() - t0
-    with open(out / "summary.json", "w") as fh:
-        json.dump(_jsonable(summary), fh, indent=1)
+    _atomic(out / "summary.json", lambda fh: json.dump(_jsonable(summary), fh, indent=1))
     echo(f"  first result in {t_first:.1f} s (compile + run), outputs in {info['outputs_s']:.1f} s")
     echo(_report.format_summary(summary))
     echo(f"  wrote {out}/: {', '.join(written)}")

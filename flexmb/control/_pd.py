@@ -26,7 +26,7 @@ import numpy as np
 
 from ..model import Loads, Model
 from ..scene import SceneError
-from ._profiles import Hold, Profile, finite_number
+from ._profiles import Hold, Profile, finite_number, traced
 
 
 class JointPD(eqx.Module):
@@ -59,10 +59,11 @@ class JointPD(eqx.Module):
         self.kp = finite_number(kp, f"{where}: field 'kp'")
         self.kd = finite_number(kd, f"{where}: field 'kd'")
         self.feedforward = finite_number(feedforward, f"{where}: field 'feedforward'")
-        self.limit = float(limit) if not isinstance(limit, jax.core.Tracer) else limit
-        if not isinstance(self.kp, jax.core.Tracer) and (self.kp < 0 or self.kd < 0):
-            raise SceneError(f"{where}: gains must be >= 0, got kp = {self.kp}, kd = {self.kd}")
-        if not isinstance(self.limit, jax.core.Tracer) and not self.limit > 0:
+        self.limit = limit if traced(limit) else float(limit)
+        for f in ("kp", "kd"):
+            if not traced(getattr(self, f)) and getattr(self, f) < 0:
+                raise SceneError(f"{where}: gains must be >= 0, got {f} = {getattr(self, f)}")
+        if not traced(self.limit) and not self.limit > 0:  # (NaN is refused too)
             raise SceneError(f"{where}: field 'limit' must be > 0, got {self.limit}")
 
     def effort(self, t, q, qdot):

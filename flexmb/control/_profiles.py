@@ -28,6 +28,12 @@ def smoothstep(s):
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
 
 
+def traced(*values) -> bool:
+    """Whether any of ``values`` is a JAX tracer (a profile or law built inside ``jit``,
+    ``vmap`` or a derivative: its checks are skipped for those values)."""
+    return any(isinstance(v, jax.core.Tracer) for v in jax.tree.leaves(values))
+
+
 def finite_number(value, what):
     """``float(value)``, or a :class:`flexmb.SceneError` saying ``what`` must be a finite
     number (a traced value passes through unchecked)."""
@@ -85,7 +91,7 @@ class SmoothStep(Profile):
     def __check_init__(self):
         for f in ("start", "end", "t0", "t1"):
             finite_number(getattr(self, f), f"SmoothStep: field '{f}'")
-        if not isinstance(self.t1, jax.core.Tracer) and not float(self.t1) > float(self.t0):
+        if not traced(self.t0, self.t1) and not float(self.t1) > float(self.t0):
             raise SceneError(f"SmoothStep: field 't1' ({self.t1}) must be after field 't0' ({self.t0})")
 
     def __call__(self, t):
@@ -102,6 +108,8 @@ class Waypoints(Profile):
     values: tuple[float, ...]
 
     def __check_init__(self):
+        if traced(self.times, self.values):
+            return
         if len(self.times) != len(self.values) or len(self.times) < 2:
             raise SceneError(f"Waypoints: fields 'times' and 'values' need the same length >= 2, got "
                              f"{len(self.times)} and {len(self.values)}")
@@ -112,8 +120,12 @@ class Waypoints(Profile):
             raise SceneError(f"Waypoints: field 'times' must be strictly increasing, got {ts}")
 
     def __init__(self, times, values):
-        self.times = tuple(np.asarray(times, float).reshape(-1).tolist())
-        self.values = tuple(np.asarray(values, float).reshape(-1).tolist())
+        if traced(times, values):  # built inside jit/vmap/grad: keep the traced entries
+            self.times = tuple(jnp.reshape(jnp.asarray(times, float), (-1,)))
+            self.values = tuple(jnp.reshape(jnp.asarray(values, float), (-1,)))
+        else:
+            self.times = tuple(np.asarray(times, float).reshape(-1).tolist())
+            self.values = tuple(np.asarray(values, float).reshape(-1).tolist())
 
     def __call__(self, t):
         t = jnp.asarray(t, float)
@@ -136,6 +148,9 @@ class Sine(Profile):
     def __check_init__(self):
         for f in ("amplitude", "frequency", "phase", "offset", "t0"):
             finite_number(getattr(self, f), f"Sine: field '{f}'")
+        if not traced(self.t0, self.t1):
+            if math.isnan(float(self.t1)) or not float(self.t1) > float(self.t0):
+                raise SceneError(f"Sine: field 't1' ({self.t1}) must be after field 't0' ({self.t0}) (inf: forever)")
 
     def __call__(self, t):
         t = jnp.clip(jnp.asarray(t, float), self.t0, self.t1)

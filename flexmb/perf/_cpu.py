@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import platform
 import warnings
 
 import jax
@@ -100,3 +101,16 @@ def cpu_defaults(*, sync_dispatch: bool = True, devices: int | None = None) -> C
     if set_dispatch:
         jax.config.update("jax_cpu_enable_async_dispatch", False)
     return cpu_settings()
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``, else ``platform.processor()``): what every
+    timing is quoted with."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
