@@ -13,6 +13,8 @@ libraries.
 
 import importlib.metadata
 import pathlib
+import subprocess
+import sys
 import xml.etree.ElementTree as ET
 
 import jax
@@ -399,6 +401,12 @@ def test_bad_mjcf():
             fio.from_mjcf(xml)
     with pytest.raises(fm.SceneError, match="MuJoCo cannot compile"):
         fio.from_mjcf("<mujoco><worldbody><body><joint type='nonsense'/></body></worldbody></mujoco>")
+
+
+def test_import_flexmb_does_not_load_mujoco():
+    """``mujoco`` (and its GL modules) is imported by from_mjcf when called, not by ``import flexmb``."""
+    code = "import flexmb, sys; assert 'mujoco' not in sys.modules, 'import flexmb loaded mujoco'"
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 
 def test_conversion_refuses_mismatched_models():

@@ -24,6 +24,8 @@ The scene is read from the *compiled* ``mujoco.MjModel`` (MuJoCo resolves defaul
 Not read: contacts, joint limits, ``frictionloss``, actuators, tendons; refused: equality
 constraints, armature (``dof_armature``; ``armature="ignore"`` drops it), springs or dampers
 on ball and free joints, unnamed moving joints.
+
+``mujoco`` is imported by :func:`from_mjcf` when called, not with the package.
 """
 
 from __future__ import annotations
@@ -36,11 +38,6 @@ from ..scene import (Body, Free, NoGravity, Prismatic, Revolute, Scene, SceneErr
                      UniformGravity)
 from ._mass import combine_mass_properties, stand_in, subtree_scales
 
-try:  # optional dependency
-    import mujoco
-except ImportError:  # pragma: no cover - exercised only without mujoco
-    mujoco = None
-
 _FREE, _BALL, _SLIDE, _HINGE = 0, 1, 2, 3
 
 
@@ -51,9 +48,17 @@ def _quat(q):
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
-def _load(source):
-    if mujoco is None:
-        raise ImportError("flexmb.io.from_mjcf needs the mujoco package (pip install mujoco)")
+def _mujoco():
+    """The optional ``mujoco`` module, imported when first needed (so that ``import flexmb``
+    does not load MuJoCo and its GL modules)."""
+    try:
+        import mujoco
+    except ImportError:  # pragma: no cover - exercised only without mujoco
+        raise ImportError("flexmb.io.from_mjcf needs the mujoco package (pip install mujoco)") from None
+    return mujoco
+
+
+def _load(mujoco, source):
     if isinstance(source, mujoco.MjModel):
         return source
     try:
@@ -69,7 +74,8 @@ def from_mjcf(source, *, armature: str = "error", massless: float = 1e-9) -> Sce
     docstring: the mapping). Body, joint and site names are MuJoCo's."""
     if armature not in ("error", "ignore"):
         raise SceneError(f"from_mjcf: argument 'armature' must be 'error' or 'ignore', got {armature!r}")
-    m = _load(source)
+    mujoco = _mujoco()
+    m = _load(mujoco, source)
     if m.neq:
         raise SceneError(f"MJCF: equality constraints {[m.equality(i).name for i in range(m.neq)]} are not "
                          "supported (flexmb's loops are cut joints: build them with flexmb.Cut)")
