@@ -23,6 +23,7 @@ from ._kinematics import (
     point_kinematics, poses, position_derivative,
 )
 from ._loops import CutTerms, cut_terms, cut_wrench, loop_residual_from_poses, row_accelerations, row_gains, unit_forces
+from ._rotation import quat_multiply, quat_to_matrix
 from ._tree import Blocks
 
 __all__ = [
@@ -37,5 +38,6 @@ __all__ = [
     "Factors", "factor", "sweep", "tree_solve", "free_basis", "cut_solve",
     "CutTerms", "cut_terms", "cut_wrench", "loop_residual_from_poses", "row_accelerations",
     "row_gains", "unit_forces",
+    "quat_to_matrix", "quat_multiply",
     "Blocks",
 ]

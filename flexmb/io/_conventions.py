@@ -38,6 +38,7 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
+from ..core import quat_multiply, quat_to_matrix
 from ..model import Model, State
 from ..scene import SceneError
 
@@ -54,22 +55,7 @@ _SCALAR_COORDS = {"angle": REVOLUTE, "rx": REVOLUTE, "ry": REVOLUTE, "rz": REVOL
                   "disp": PRISMATIC, "x": PRISMATIC, "y": PRISMATIC, "z": PRISMATIC}
 
 
-# ---- quaternion helpers (w, x, y, z) ---------------------------------------------------------
-
-def _quat_matrix(q):
-    q = q / jnp.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    rows = [[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]]
-    return jnp.stack([jnp.stack(r, -1) for r in rows], -2)
-
-
-def _quat_multiply(p, q):
-    pw, pv, qw, qv = p[..., :1], p[..., 1:], q[..., :1], q[..., 1:]
-    return jnp.concatenate([pw * qw - jnp.sum(pv * qv, -1, keepdims=True),
-                            pw * qv + qw * pv + jnp.cross(pv, qv)], -1)
-
+# ---- quaternion helpers (w, x, y, z; flexmb.core's quat_to_matrix and quat_multiply) ----------
 
 def _matrix_quat(R):
     """``(w, x, y, z)`` of a concrete rotation matrix (NumPy; for constant joint frames)."""
@@ -219,7 +205,7 @@ def to_pinocchio(model: Model, pin_model, state: State):
     for e in _pin_map(model, pin_model):
         if e.kind == FREE:
             t, quat = _translation_quat(q, e)
-            R = _quat_matrix(quat)
+            R = quat_to_matrix(quat)
             qp.append((e.oq, jnp.concatenate([t, quat[..., 1:], quat[..., :1]], -1)))
             vp.append((e.ov, jnp.concatenate([_mtv(R, u[..., e.fu[:3]]), u[..., e.fu[3:]]], -1)))
         elif e.kind == BALL:
@@ -247,7 +233,7 @@ def from_pinocchio(model: Model, pin_model, q, v) -> State:
             quat = jnp.concatenate([xyzw[..., 3:], xyzw[..., :3]], -1)
             quat = quat / jnp.linalg.norm(quat, axis=-1, keepdims=True)
             if e.kind == FREE:
-                R = _quat_matrix(quat)
+                R = quat_to_matrix(quat)
                 fq.append((e.fq, jnp.concatenate([qq[..., :3], quat], -1)))
                 fu.append((e.fu, jnp.concatenate([_mv(R, v[..., e.ov[:3]]), v[..., e.ov[3:]]], -1)))
             else:
@@ -273,7 +259,7 @@ def _pin_dual(model, pin_model, quat_of, x, to_pin, accel=None):
         if e.kind != FREE:
             out.append((dst, x[..., src]))
             continue
-        R = _quat_matrix(quat_of(e))
+        R = quat_to_matrix(quat_of(e))
         lin, ang = x[..., src[:3]], x[..., src[3:]]
         if to_pin:
             lin = _mtv(R, lin)
@@ -311,7 +297,7 @@ def to_pinocchio_acceleration(model: Model, pin_model, state: State, udot):
     q, u = _arr(state.q), _arr(state.u)
 
     def accel(e):
-        R = _quat_matrix(q[..., e.fq[3:]])
+        R = quat_to_matrix(q[..., e.fq[3:]])
         return u[..., e.fu[3:]], _mtv(R, u[..., e.fu[:3]])
 
     return _pin_dual(model, pin_model, lambda e: q[..., e.fq[3:]], udot, True, accel)
@@ -334,7 +320,7 @@ def to_mujoco(model: Model, mj_model, state: State):
         if e.kind == FREE:
             t, quat = _translation_quat(q, e)
             pos = e.p_J + _mv(e.R_J, t)
-            quat = _quat_multiply(jnp.broadcast_to(e.q_J, quat.shape), quat)
+            quat = quat_multiply(jnp.broadcast_to(e.q_J, quat.shape), quat)
             qp.append((e.oq, jnp.concatenate([pos, quat], -1)))
             vp.append((e.ov, jnp.concatenate([_mv(e.R_J, u[..., e.fu[:3]]), u[..., e.fu[3:]]], -1)))
         elif e.kind == BALL:
@@ -357,7 +343,7 @@ def from_mujoco(model: Model, mj_model, qpos, qvel) -> State:
             if e.kind == FREE:
                 t = _mtv(e.R_J, qpos[..., e.oq[:3]] - e.p_J)
                 conj = e.q_J * jnp.array([1.0, -1.0, -1.0, -1.0])
-                quat = _quat_multiply(jnp.broadcast_to(conj, quat.shape), quat)
+                quat = quat_multiply(jnp.broadcast_to(conj, quat.shape), quat)
                 fq.append((e.fq, jnp.concatenate([t, quat], -1)))
                 fu.append((e.fu, jnp.concatenate([_mtv(e.R_J, qvel[..., e.ov[:3]]), qvel[..., e.ov[3:]]], -1)))
             else:

@@ -42,6 +42,9 @@ _FREE, _BALL, _SLIDE, _HINGE = 0, 1, 2, 3
 
 
 def _quat(q):
+    """The rotation matrix of MuJoCo's ``(w, x, y, z)``, in NumPy float64: the map of
+    :func:`flexmb.core.quat_to_matrix` (agreeing to 1e-15), which is jax.numpy and so float32
+    without ``jax_enable_x64``; scene data are float64 always (as in :mod:`flexmb.scene`)."""
     w, x, y, z = (float(v) for v in q / np.linalg.norm(q))
     return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
                      [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
