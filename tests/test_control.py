@@ -165,3 +165,38 @@ def test_profiles_and_laws_built_under_transformations():
         fc.Sine(1.0, 1.0, t1=float("nan"))
     with pytest.raises(fm.SceneError, match="field 't1'"):
         fc.Sine(1.0, 1.0, t0=2.0, t1=1.0)
+
+
+def test_mrms_joint_torques_exchange_momentum_but_conserve_it():
+    """The manipulator's actuators are internal: in free space (the scene without gravity,
+    platform at rest at the origin) the total linear and angular momentum stay zero while
+    the arm slews, the base moves and the booms vibrate. Momentum from the Lagrangian: the
+    rates of the root's free joint are a rigid motion of the whole tree, so their conjugate
+    momenta ``dK/du`` are the total linear momentum (inertial axes) and the total angular
+    momentum about the platform's origin (platform axes)."""
+    scene = dataclasses.replace(scenes.mrms(), gravity=fm.NoGravity())
+    model = fm.compile_scene(scene)
+    man = dataclasses.replace(scenes.mrms_manoeuvre(t1=12.0, n_save=7), q0={"elbow": {"angle": np.pi / 2}},
+                              u0={}, rtol=1e-10, atol=1e-10)
+    traj = man.simulate(model)
+    lin, rot = model.u_slice("orbit", "x"), model.u_slice("orbit", "rotation")
+    lin = slice(lin.start, lin.start + 3)
+
+    @jax.jit
+    @jax.vmap
+    def momenta(q, u):
+        p = jax.grad(lambda u: fm.energy(model, fm.State(q, u)).kinetic)(u)
+        return p[lin], p[rot]
+
+    P, Hb = (np.asarray(x) for x in momenta(traj.q, traj.u))
+    Rp = np.asarray(traj.body_attitude[:, model.body_names.index("platform")])
+    x = np.asarray(traj.q[:, lin])  # the platform origin (the free joint's translation)
+    H = np.einsum("tij,tj->ti", Rp, Hb) + np.cross(x, P)  # about the inertial origin, inertial axes
+    # the scale of what is exchanged: the platform's own angular momentum R I omega
+    I = np.asarray(fm.body_param(model, "inertia", "platform"))
+    w = np.asarray(traj.u[:, rot])
+    h_platform = np.einsum("tij,jk,tk->ti", Rp, I, w)
+    exchanged = np.linalg.norm(h_platform, axis=-1).max()
+    assert exchanged > 100.0  # N m s: the arm does turn the platform
+    assert np.abs(H).max() < 1e-7 * exchanged
+    assert np.abs(P).max() < 1e-7 * np.abs(np.asarray(traj.effort)).max()
