@@ -271,6 +271,30 @@ def test_massless_links():
                             _joint("j1", "revolute", "base", "dummy") + _joint("j2", "revolute", "dummy", "arm")))
 
 
+def test_zero_mass_with_an_inertia_is_a_massless_link():
+    """Exported URDFs have dummy links of zero mass and a nonzero inertia (Pinocchio accepts
+    them): read as massless (the inertia dropped, a PhysicsWarning naming the link), on a moving
+    joint (a stand-in body) and on a fixed one (merged, adding nothing); a negative mass is refused."""
+    dummy = _link("dummy", 0.0, "0.1 0 0", inertia=(1e-3, 0, 0, 2e-3, 0, 3e-3))
+    joints = _joint("j1", "revolute", "base", "dummy") + _joint("j2", "revolute", "dummy", "arm", axis="1 0 0")
+    with pytest.warns(fm.PhysicsWarning, match="link 'dummy': field 'inertial': zero mass with a nonzero "
+                                               "inertia .*read as massless"):
+        scene = fio.from_urdf(_urdf(_link("base") + dummy + _link("arm"), joints))
+    ref = fio.from_urdf(_urdf(_link("base") + _link("dummy", None) + _link("arm"), joints))
+    for b, r in zip(scene.bodies, ref.bodies):
+        assert b.name == r.name and b.mass == r.mass
+        np.testing.assert_array_equal(b.com, r.com)
+        np.testing.assert_array_equal(b.inertia, r.inertia)
+    with pytest.warns(fm.PhysicsWarning, match="link 'dummy'"):
+        welded = fio.from_urdf(_urdf(_link("base") + _link("arm") + dummy,
+                                     _joint("j1", "revolute", "base", "arm") + _joint("w", "fixed", "arm", "dummy")))
+    plain = fio.from_urdf(_urdf(_link("base") + _link("arm"), _joint("j1", "revolute", "base", "arm")))
+    assert welded.bodies[0].mass == plain.bodies[0].mass
+    np.testing.assert_array_equal(welded.bodies[0].inertia, plain.bodies[0].inertia)
+    with pytest.raises(fm.SceneError, match="link 'dummy': field 'inertial/mass' is negative"):
+        fio.from_urdf(_urdf(_link("base") + _link("dummy", -1e-3) + _link("arm"), joints))
+
+
 def test_floating_root_and_damping():
     xml = _urdf(_link("base") + _link("arm"),
                 _joint("j1", "revolute", "base", "arm", extra="<dynamics damping='0.25' friction='1'/>"))

@@ -25,7 +25,9 @@ Mapping (URDF -> flexmb):
 * **The root link** is the inertial frame (a fixed-base robot, ``floating=None``), or with
   ``floating="free"`` a body on a :func:`~flexmb.Free` joint named ``"root_joint"`` (the name
   Pinocchio gives its free-flyer root joint), parent the inertial frame, identity joint frame.
-* **Massless links** (no ``<inertial>``, or zero mass): merged like any link when fixed. A
+* **Massless links** (no ``<inertial>``, or zero mass; a zero mass with a nonzero inertia is
+  read as massless, its inertia dropped, with a :class:`~flexmb.PhysicsWarning` naming the
+  link; a negative mass is refused): merged like any link when fixed. A
   massless link on a moving joint whose subtree has mass (a dummy link between two hinges) is a
   stand-in body, since a flexmb body needs a positive mass: ``massless`` times the mass of the
   links it carries, and ``massless`` times their largest principal moment as an isotropic
@@ -44,11 +46,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from ..scene import Body, Free, NoGravity, Prismatic, Revolute, Scene, SceneError, UniformGravity
+from ..scene import Body, Free, NoGravity, PhysicsWarning, Prismatic, Revolute, Scene, SceneError, UniformGravity
 from ._mass import combine_mass_properties, stand_in, subtree_scales
 
 #: Name of the free joint ``floating="free"`` puts on the root link (Pinocchio's name).
@@ -140,8 +143,11 @@ def _parse_link(elem) -> _Link:
     if ev[0] < -tol:
         raise SceneError(f"{where}: field 'inertial/inertia' is not positive semi-definite "
                          f"(principal moments {ev.tolist()})")
-    if mass == 0 and ev[-1] > 0:
-        raise SceneError(f"{where}: field 'inertial': zero mass with a nonzero inertia {ev.tolist()}")
+    if mass == 0:
+        if ev[-1] > 0:  # a dummy link of exported files; Pinocchio accepts it
+            warnings.warn(f"{where}: field 'inertial': zero mass with a nonzero inertia (principal moments "
+                          f"{ev.tolist()}); read as massless, the inertia dropped", PhysicsWarning, stacklevel=3)
+        return _Link(name, 0.0, np.zeros(3), np.zeros((3, 3)))
     return _Link(name, mass, xyz, R @ J @ R.T)
 
 
