@@ -38,6 +38,7 @@ from ._dynamics import Dynamics, forward_dynamics, inverse_dynamics, mass_matrix
 from ._outputs import Energy, energy, points, deflections, modal_energies, beam_strain, plate_strain
 from ._constraints import assemble, project, loop_residual, loop_velocity
 from ._dense import dense_forward_dynamics, dense_mass_matrix, dense_bias
+from ._linear import Linearization, Modes, linearize, equilibrium, modes
 # 5. integration
 from ._simulate import simulate, vector_field, Trajectory
 # performance settings
@@ -65,6 +66,7 @@ __all__ = [
     "Energy", "energy", "points", "deflections", "modal_energies", "beam_strain", "plate_strain",
     "assemble", "project", "loop_residual", "loop_velocity",
     "dense_forward_dynamics", "dense_mass_matrix", "dense_bias",
+    "Linearization", "Modes", "linearize", "equilibrium", "modes",
     # 5. integration
     "simulate", "vector_field", "Trajectory",
     # performance settings
