@@ -1,4 +1,4 @@
-"""Linearisation and modal analysis (docs/formulation.md, "Linearisation and modes").
+"""Linearisation and modal analysis (docs/formulation.md §10).
 
 About a reference ``(q0, u0)`` at time ``t`` — a static equilibrium, a steady spin, or any state
 of a trajectory — the motion is written in **minimal coordinates** ``x = [dq; du]``, ``nv``

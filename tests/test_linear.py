@@ -37,7 +37,7 @@ def _rayleigh_southwell():
 
 def _fe_rotating_beam(omega, n_el=40):
     """First transverse frequency of a spinning uniform cantilever by Hermite-cubic finite
-    elements (independent of flexmb): ``EI w'''' - (N w')' = rho A w_tt`` with the centrifugal
+    elements (independent of flexmb): ``EI w'''' - (N w')' + rho A w_tt = 0`` with the centrifugal
     tension ``N = rho A Omega^2 (L^2 - x^2)/2``; in-plane (chordwise) motion adds the softening
     ``-rho A Omega^2 v``. Returns (flapwise, chordwise) in rad/s."""
     h = L / n_el
