@@ -34,6 +34,7 @@ SCRIPTS = sorted(glob.glob(os.path.join(EXPERIMENTS, "*.py")))
     ("mode_cost.py", ["--quick", "--modes", "1", "2", "--rounds", "1"]),
     ("identify.py", ["--quick", "--p"]),
     ("montecarlo.py", ["--quick"]),
+    ("campbell.py", ["--quick"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]
