@@ -35,6 +35,7 @@ SCRIPTS = sorted(glob.glob(os.path.join(EXPERIMENTS, "*.py")))
     ("identify.py", ["--quick", "--p"]),
     ("montecarlo.py", ["--quick"]),
     ("campbell.py", ["--quick"]),
+    ("pictures.py", ["--quick"]),
 ])
 def test_experiment_smoke(tmp_path, script, args):
     name = script[:-3]
