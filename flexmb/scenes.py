@@ -421,7 +421,8 @@ def mrms_manoeuvre(t1=60.0, n_save=301, orbit_radius=MRMS_ORBIT_RADIUS):
     """The default manoeuvre of :func:`mrms` (a :class:`flexmb.control.Manoeuvre`): in orbit,
     the arm starts with the elbow bent 90 degrees; over ``5 s .. 35 s`` the shoulder slews
     0 -> 30 degrees and the elbow 90 -> 45 degrees, the base moves 0.5 m along the rail over
-    ``0 .. 40 s`` (peak 2.3 cm/s, below the Mobile Transporter's 2.5 cm/s), and the small
+    ``0 .. 40 s`` (the commanded move peaks at 2.3 cm/s, the Mobile Transporter's top speed being
+    2.5 cm/s; the arm's reaction on the base makes the base's own peak faster), and the small
     robots swing their shoulders +-30 degrees over ``10 .. 30 s``; then everything holds and
     the structure settles until ``t1``. Each joint has a PD law ``kp = J w^2``,
     ``kd = 2 J w`` (critically damped) for the rigid arm's inertia ``J`` about the joint in
