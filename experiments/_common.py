@@ -61,15 +61,10 @@ def parser(doc: str, description: str | None = None, quick_help: str = "small si
 # machine info
 # ---------------------------------------------------------------------------------------------
 def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``, else ``platform.processor()``)."""
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+    """The CPU's model name (:func:`flexmb.perf.cpu_model`)."""
+    from flexmb.perf import cpu_model as model
+
+    return model()
 
 
 #: the CPU features XLA:CPU's code generation depends on (vector width, fused multiply-add)

@@ -52,3 +52,15 @@ def count_compiles():
     finally:
         _Compiles.active = False
         box[0] = _Compiles.n
+
+
+def bisect_root(f, a, b, n=200):
+    """A root of ``f`` in ``[a, b]`` (a sign change there) by ``n`` bisections."""
+    fa = f(a)
+    for _ in range(n):
+        m = 0.5 * (a + b)
+        if fa * f(m) <= 0:
+            b = m
+        else:
+            a, fa = m, f(m)
+    return 0.5 * (a + b)

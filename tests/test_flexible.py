@@ -11,20 +11,10 @@ from flexmb.core import deformed_mass_properties, flexible_kinetic_energy, gravi
 from flexmb.core._rotation import quat_to_matrix, skew
 from flexmb.model import Gravity
 from flexmb.scene._flexible import invariants
+from helpers import bisect_root
 
 L, E, G, RHO, A, I = 2.0, 7e10, 2.6e10, 2700.0, 1e-4, 1e-9
 CF_BETA_L = np.array([1.8751040687, 4.6940911330, 7.8547574382])
-
-
-def _bisect(f, a, b, n=200):
-    fa = f(a)
-    for _ in range(n):
-        m = 0.5 * (a + b)
-        if fa * f(m) <= 0:
-            b = m
-        else:
-            a, fa = m, f(m)
-    return 0.5 * (a + b)
 
 
 def _linearised(model, q, u, t=0.0):
@@ -94,7 +84,7 @@ def _tip_mass_beta(M, J, m_beam):
         rows = np.array([E * I * d2 - lam * J * dw, E * I * d3 + lam * M * w])
         return np.linalg.det(rows) / ch**2
 
-    return _bisect(det, 0.5, 1.87) / L
+    return bisect_root(det, 0.5, 1.87) / L
 
 
 def test_tip_body_frequency_needs_the_slope_attachment():

@@ -13,6 +13,7 @@ import pytest
 
 import flexmb as fm
 from flexmb import scenes
+from helpers import bisect_root
 
 # ---------------------------------------------------------------------------------------------
 # rotating cantilever
@@ -158,17 +159,6 @@ def test_equilibrium_errors(rotor):
 # ---------------------------------------------------------------------------------------------
 # tip mass
 # ---------------------------------------------------------------------------------------------
-def _bisect(f, a, b, n=200):
-    fa = f(a)
-    for _ in range(n):
-        m = 0.5 * (a + b)
-        if fa * f(m) <= 0:
-            b = m
-        else:
-            a, fa = m, f(m)
-    return 0.5 * (a + b)
-
-
 def test_tip_mass_cantilever_frequency_equation():
     """Cantilever with a tip point mass M: first root of 1 + cos bL cosh bL + (M bL / m_beam)
     (cos bL sinh bL - sin bL cosh bL) = 0, w = b^2 sqrt(EI / rho A); within 0.1 % with eight
@@ -180,7 +170,7 @@ def test_tip_mass_cantilever_frequency_equation():
     model = fm.compile_scene(fm.Scene([beam, tip], [fm.Fixed("clamp", None, "beam"),
                                                     fm.Fixed("weld", "beam", "tip", position=(L, 0, 0))]))
     f = lambda x: 1 + np.cos(x) * np.cosh(x) + ratio * x * (np.cos(x) * np.sinh(x) - np.sin(x) * np.cosh(x))  # noqa: E731
-    bL = _bisect(f, 0.5, BETA1)
+    bL = bisect_root(f, 0.5, BETA1)
     w_exact = (bL / L) ** 2 * np.sqrt(E * I / (RHO * A))
     md = fm.modes(model, model.state())
     assert abs(md.omega[0] / w_exact - 1) < 1e-3, (md.omega[0], w_exact)
