@@ -95,6 +95,7 @@ def main(argv=None) -> int:
             if a.experiments:
                 return quick_experiments(a.out)
     except SceneError as e:
-        print(f"flexmb {a.command}: {e}", file=sys.stderr)
+        msg = str(e)
+        print(msg if msg.startswith("flexmb") else f"flexmb {a.command}: {msg}", file=sys.stderr)
         return 2
     return 0
