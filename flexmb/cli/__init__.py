@@ -3,7 +3,8 @@
 * ``flexmb run [SCENE|FILE.toml]`` — integrate a named scene (default ``mrms``, the seed
   paper's space-station manipulator) or a scene file, with a progress bar, and write
   ``trajectory.npz``, ``summary.json``, ``scene.toml``, ``plots.png`` and ``animation.gif``
-  to an output folder (:mod:`flexmb.cli._run`);
+  to an output folder (:mod:`flexmb.cli._run`); exit status 1 if the solve failed (its
+  partial results are written, with the reason in the summary);
 * ``flexmb scenes`` — list the named scenes;
 * ``flexmb check FILE.toml`` — validate a scene file and print every problem, naming the entry
   and field (exit status 1 if there are any);
@@ -88,8 +89,10 @@ def main(argv=None) -> int:
     compile_cache()
     try:
         if a.command == "run":
-            run(a.target, t1=a.t1, n_save=a.n_save, solver=a.solver, rtol=a.rtol, atol=a.atol, out=a.out,
-                plots=not a.no_plots, animation=not a.no_animation, frames=a.frames, progress=not a.no_progress)
+            summary = run(a.target, t1=a.t1, n_save=a.n_save, solver=a.solver, rtol=a.rtol, atol=a.atol,
+                          out=a.out, plots=not a.no_plots, animation=not a.no_animation, frames=a.frames,
+                          progress=not a.no_progress)
+            return 0 if summary["status"] == "ok" else 1  # a failed solve: its results are written
         elif a.command == "bench":
             bench(a.links, out=a.out, rounds=a.rounds)
             if a.experiments:

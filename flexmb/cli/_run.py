@@ -113,8 +113,8 @@ def run(target="mrms", *, t1=None, n_save=None, solver=None, rtol=None, atol=Non
     summary = {"run": info, **summary}
     # the results first (the trajectory, then the summary, each written whole), then the
     # pictures; files of an earlier run in the folder are removed, so nothing stale is left
-    for name in OUTPUTS:
-        (out / name).unlink(missing_ok=True)
+    for fname in OUTPUTS:
+        (out / fname).unlink(missing_ok=True)
     arrays = {f.name: np.asarray(getattr(traj, f.name)) for f in dataclasses.fields(traj)
               if isinstance(getattr(traj, f.name), (jax.Array, np.ndarray))}
     _atomic(out / "trajectory.npz", lambda fh: np.savez_compressed(
