@@ -121,6 +121,15 @@ def _table_of(kind):
     return check
 
 
+def k_attachment_shapes(v):
+    """A beam's ``attachment_shapes``: ``"auto"``, ``true``, ``false`` or an array of stations."""
+    if isinstance(v, (str, bool)):
+        return v
+    if isinstance(v, list) and all(is_num(x) for x in v):
+        return tuple(v)
+    raise BadValue(f'expected "auto", true, false or an array of stations x, got {describe(v)}')
+
+
 k_points = _table_of(k_number_or_array)
 k_coord_numbers = _table_of(k_number)
 k_coord_values = _table_of(k_number_or_array)
@@ -131,6 +140,7 @@ BODY_KINDS = {
     "length": k_number, "E": k_number, "G": k_number, "rho": k_number, "A": k_number, "Iy": k_number,
     "Iz": k_number, "J": k_number, "bending_y": k_int, "bending_z": k_int, "axial": k_int, "torsion": k_int,
     "boundary": k_str, "strain": k_str, "damping_ratio": k_numbers, "rayleigh": k_pair, "quadrature": k_int,
+    "attachment_shapes": k_attachment_shapes,
     "a": k_number, "b": k_number, "h": k_number, "nu": k_number, "modes_x": k_int, "modes_y": k_int,
     "membrane_x": k_int, "membrane_y": k_int, "positions": k_array, "masses": k_array, "shapes": k_array,
     "stiffness": k_array, "rotation_shapes": k_array, "mode_names": k_strings,

@@ -3,7 +3,8 @@
 
 1. :func:`_slots` — tree levels, chunks of wide levels, each body's slot (:mod:`._layout`);
 2. :func:`_body_arrays` — inertia and, for flexible bodies, modal invariants and strain
-   quadrature (:mod:`flexmb.scene` discretises them);
+   quadrature (:mod:`flexmb.scene` discretises them, beams with their attachment shapes at the
+   scene's :meth:`~flexmb.Scene.attachment_points`);
 3. :func:`_joint_arrays` — joint frames, axes, springs, dampers and the coordinates' kinds;
 4. :func:`_state_index` — how ``(q, u)`` maps onto the slots' coordinates;
 5. :func:`_point_arrays`, :func:`_gravity` and :func:`compile_cuts` (:mod:`._cuts`), and the
@@ -240,7 +241,9 @@ def compile_scene(scene: Scene, dtype=None, rigid_terms: str = "closed-form", le
     if one_kernel not in (True, False, "auto"):
         raise SceneError(f"compile_scene: field 'one_kernel' must be True, False or 'auto', got {one_kernel!r}")
     dtype = dtype or jnp.result_type(float)
-    flex = {b.name: b.discretize() for b in scene.bodies if isinstance(b, FLEXIBLE_TYPES)}
+    attached = scene.attachment_points()  # beams' attachment shapes go there (§7.5)
+    flex = {b.name: b.discretize(attachments=attached.get(b.name, ()))
+            for b in scene.bodies if isinstance(b, FLEXIBLE_TYPES)}
     n = max((fd.n_modes for fd in flex.values()), default=0)
     L, W, chunked, slot_of = _slots(scene, level_width)
     S = L * W

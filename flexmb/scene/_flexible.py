@@ -31,6 +31,7 @@ translate with the axis, no rotary inertia of bending) are all exact for the qua
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import sys
 import warnings
@@ -39,7 +40,10 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 from ._errors import PhysicsWarning, SceneError, body_where, finite_array, positive
-from ._shapes import BOUNDARY, axial_family, bending_shapes, harmonic_shapes
+from ._shapes import (
+    BOUNDARY, LOADS, attachment_combination, axial_family, bending_shapes, harmonic_shapes, rigid_shapes,
+    static_bending_shapes, static_harmonic_shapes,
+)
 
 Property = float | Callable[[np.ndarray], np.ndarray]
 
@@ -272,6 +276,63 @@ def _damping_matrix(M, K, ratio, rayleigh, names, where):
     return M @ V @ np.diag(2 * z * w) @ V.T @ M
 
 
+#: ``attachment_shapes="auto"`` gives a family attachment shapes only where at least this many
+#: of its eigenfunctions remain: with fewer, the third frequency (of the first three the basis
+#: should resolve) can come out worse than with the eigenfunctions they replace (docs/formulation.md
+#: §7.5).
+AUTO_MIN_EIGENFUNCTIONS = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class _FamilyBasis:
+    """A beam family's shapes (docs/formulation.md §7.5): the first ``m`` base shapes,
+    then the attachment shapes ``table(x, order) @ C`` for the static ``loads``
+    ``((a, "force" | "moment"), ...)``, where ``table`` holds the rigid motions the joint
+    supplies, the ``m`` base shapes and the static shapes of ``loads``."""
+
+    kind: str
+    boundary: str
+    stretch: bool
+    m: int
+    length: float
+    loads: tuple = ()
+    C: np.ndarray | None = None
+
+    def table(self, x, order):
+        """``[len(x), r + m + len(loads)]``: rigid motions, base shapes, static shapes."""
+        L, bc = self.length, self.boundary
+        x = np.atleast_1d(np.asarray(x, float))
+        if self.kind in ("bend_y", "bend_z"):
+            cols = [rigid_shapes(bc, L, x, order), bending_shapes(bc, self.m, L, x, order),
+                    static_bending_shapes(bc, self.loads, L, x, order)]
+        else:
+            fam = axial_family(bc)
+            base = (_stretch_and_fixed_free(self.m, L, x, order) if self.kind == "axial" and self.stretch
+                    else harmonic_shapes(fam, self.m, L, x, order))
+            cols = [rigid_shapes(fam, L, x, order, bending=False), base,
+                    static_harmonic_shapes(fam, [a for a, _ in self.loads], L, x, order)]
+        return np.concatenate(cols, 1)
+
+
+@functools.lru_cache(maxsize=256)
+def _family_basis(kind, boundary, stretch, n, L, stations, fewest):
+    """The :class:`_FamilyBasis` of a family of ``n`` shapes with loads at ``stations``: a force
+    and a moment per station (bending) or a force (axial, torsion). Loads the kept base shapes
+    already represent are dropped and the rest tried again with one more base shape each, until
+    every load left has an attachment shape; plain (``m = n``) if fewer than ``fewest`` base
+    shapes would remain."""
+    loads = [(a, load) for a in stations for load in (LOADS if kind in ("bend_y", "bend_z") else LOADS[:1])]
+    while loads and fewest and n - len(loads) >= fewest:
+        fb = _FamilyBasis(kind, boundary, stretch, n - len(loads), L, tuple(loads))
+        n_fixed = fb.table(np.array([0.0]), 0).shape[1] - len(loads)
+        kept, C = attachment_combination(fb.table, n_fixed, len(loads), L, stations)
+        if len(kept) == len(loads):
+            C.setflags(write=False)
+            return dataclasses.replace(fb, C=C)
+        loads = [loads[i] for i in kept]
+    return _FamilyBasis(kind, boundary, stretch, n, L)
+
+
 @dataclasses.dataclass(frozen=True)
 class Beam:
     """A slender beam along the body ``x`` axis, by assumed modes (Euler-Bernoulli bending in
@@ -295,7 +356,40 @@ class Beam:
         damping_ratio: modal damping ratio (one number or one per mode), or ``rayleigh``:
             ``(alpha, beta)`` for ``C = alpha M + beta K``.
         points: named stations: a number ``x`` (on the axis) or a body-frame point ``(x, y, z)``.
-        quadrature: Gauss points along the beam (default ``max(24, 4 n + 12)``).
+        quadrature: Gauss points along the beam (default ``max(24, 4 n + 12)``); with attachment
+            shapes at interior stations the rule is cut there (a Gauss rule per piece, its share
+            of the points and at least 8), so the kinks of those shapes are integrated exactly.
+        attachment_shapes: static correction shapes where the scene mounts joints on the beam
+            (docs/formulation.md §7.5): ``"auto"`` (default), ``True``,
+            ``False``, or a sequence of stations ``x`` (numbers in ``[0, L]``) to use instead of
+            the scene's.
+
+    Attachment shapes. A body mounted on the beam (by any joint whose parent is the beam, or a
+    cut joint's frame on it) loads it with a force and a moment at its station ``x = a``. Every
+    clamped-free eigenfunction has ``phi''(L) = phi'''(L) = 0`` and is smooth at ``a``, so the
+    plain basis converges slowly where a moment acts (a tip body of rotary inertia
+    ``0.02 m L^2`` leaves the second frequency 5 % off with 6 shapes). The attachment shapes
+    are the beam's static deflections under a unit force and a unit moment at each station (a
+    unit axial force for ``axial``, a unit torque for ``torsion``), less their components along
+    the kept shapes and the rigid motions (in the mass inner product of the uniform beam),
+    normalised like the others. The counts stay totals: a family of ``n`` shapes with ``k``
+    loads (two per station in each bending direction, one in axial or torsion) holds the first
+    ``n - k`` eigenfunctions, then the ``k`` attachment shapes (still named ``bend_y1 ...
+    bend_yn``: the last ``k`` are attachment shapes). A load the kept shapes represent already
+    is left out (an axial tip force with the nonlinear strain's stretch shape; a station at a
+    clamped end). With ``"auto"`` a family uses them only where at least
+    :data:`AUTO_MIN_EIGENFUNCTIONS` = 3 eigenfunctions remain (``n >= k + 3``: five shapes per
+    bending direction for one station, seven for two) and keeps its eigenfunctions otherwise;
+    ``True`` and explicit stations need only one eigenfunction to remain (and keep the
+    eigenfunctions where not even that does); ``False`` keeps the eigenfunctions always. A beam that carries nothing has the plain eigenfunctions unless
+    stations are given. The beam's own joint (``x = 0``) is described by ``boundary``, not by
+    attachment shapes; named points are not attachments (give their stations explicitly to add
+    shapes for loads there). Tethers have none (``"auto"`` or ``False`` only). Measured against
+    the exact frequency equations (``python tests/test_attachment_shapes.py``): with six shapes
+    per bending direction the first three frequencies of a cantilever carrying a body at the tip
+    or at 0.4 L are within 0.0008 % (the eigenfunctions alone: up to 17 %), with seven for
+    bodies at two stations within 0.008 % (13 %), and five axial or torsion shapes with a tip
+    body within 0.04 % (4 %).
 
     Checks (at validation, so also in :meth:`Scene.validated`): a family of modes whose
     stiffness is zero all along the beam is a :class:`SceneError` naming the field, since its
@@ -335,6 +429,7 @@ class Beam:
     rayleigh: Sequence[float] | None = None
     points: Mapping[str, float | Sequence[float]] = dataclasses.field(default_factory=dict)
     quadrature: int | None = None
+    attachment_shapes: str | bool | Sequence[float] = "auto"
 
     _string = False  # tethers: no bending stiffness, string shapes
     _boundaries = BOUNDARY
@@ -359,9 +454,36 @@ class Beam:
             if not (-1e-12 <= p[0] <= L * (1 + 1e-12)):
                 raise SceneError(f"{where}: point '{pname}' at x = {p[0]} is off the beam [0, {L}]")
             pts[pname] = p
-        b = dataclasses.replace(self, length=L, points=pts)
+        b = dataclasses.replace(self, length=L, points=pts,
+                                attachment_shapes=self._checked_attachment_shapes(where, L))
         b._check_sections(where)
         return b
+
+    def _checked_attachment_shapes(self, where, L):
+        """``"auto"``, ``True``, ``False``, or the explicit stations as a sorted tuple of floats."""
+        v = self.attachment_shapes
+        field = f"{where}: field 'attachment_shapes'"
+        expected = "must be 'auto', True, False or a sequence of stations x"
+        if isinstance(v, (bool, np.bool_)):
+            v = bool(v)
+        elif isinstance(v, str):
+            if v != "auto":
+                raise SceneError(f"{field} {expected}, got {v!r}")
+        else:
+            try:
+                x = np.asarray(v, float)
+            except (TypeError, ValueError):
+                raise SceneError(f"{field} {expected}, got {v!r}") from None
+            if x.ndim != 1:
+                raise SceneError(f"{field} {expected} (a flat sequence of numbers), got {v!r}")
+            x = finite_array(x, None, field)
+            off = x[(x < -1e-12 * L) | (x > L * (1 + 1e-12))]
+            if off.size:
+                raise SceneError(f"{field}: station x = {off[0]} is off the beam [0, {L}]")
+            v = tuple(sorted(set(np.clip(x, 0.0, L).tolist())))
+        if self._string and v not in ("auto", False):
+            raise SceneError(f"{field}: a tether has no attachment shapes ('auto' or False only)")
+        return v
 
     def _check_sections(self, where):
         """Refuse a mode family that has no stiffness anywhere along the beam (at every Gauss
@@ -391,13 +513,12 @@ class Beam:
                 f"inertia rho*(Iy + Iz) for its torsion = {self.torsion} modes (their mass matrix would "
                 "be singular). Give Iy + Iz > 0, or set torsion=0")
 
-    def _sections(self, where):
+    def _sections(self, where, cuts=()):
         """Gauss stations ``xq``, weights ``wq`` and the section properties there (finite;
         ``E, G, rho, A`` positive; ``Iy, Iz, J`` non-negative): a dict of ``rho, A, EA, EIy,
-        EIz, GJ`` and the mass points' offsets ``ay, az``."""
-        L = self.length
-        xq, wq = np.polynomial.legendre.leggauss(self._quadrature_points())
-        xq, wq = 0.5 * L * (xq + 1), 0.5 * L * wq
+        EIz, GJ`` and the mass points' offsets ``ay, az``. With interior ``cuts`` (the stations
+        of attachment shapes) the rule is one Gauss rule per piece between them."""
+        xq, wq = self._gauss_rule(cuts)
         rho, A = _prop(self.rho, xq, where, "rho"), _prop(self.A, xq, where, "A")
         E = _prop(self.E, xq, where, "E")
         if self._string:
@@ -440,35 +561,94 @@ class Beam:
         nq = self._quadrature_points()
         return _cost_seconds(nb, len(self._mode_layout()[0]), 4 * nq, nq)
 
+    def _gauss_rule(self, cuts=()):
+        """Stations and weights along ``[0, L]``: one Gauss rule of :meth:`_quadrature_points`
+        points, or, cut at the interior ``cuts``, a rule per piece with its share of them (in
+        proportion to its length, at least 8): the attachment shapes are piecewise polynomials
+        whose second or third derivative jumps at their station, integrated exactly by a rule
+        whose pieces end there."""
+        L, nq = self.length, self._quadrature_points()
+        ends = np.unique(np.concatenate([[0.0, L], [c for c in cuts if 0.0 < c < L]]))
+        xs, ws = [], []
+        for a, b in zip(ends[:-1], ends[1:]):
+            g, wg = np.polynomial.legendre.leggauss(nq if ends.size == 2 else max(8, int(np.ceil(nq * (b - a) / L))))
+            xs.append(0.5 * (b - a) * (g + 1) + a)
+            ws.append(0.5 * (b - a) * wg)
+        return np.concatenate(xs), np.concatenate(ws)
+
     def _quadrature_points(self):
         """Gauss points along the beam: ``quadrature``, by default ``max(24, 4 n + 12)``."""
         return int(self.quadrature or max(24, 4 * len(self._mode_layout()[0]) + 12))
 
     # -- modal data ----------------------------------------------------------------------------
-    def _fields(self, x, order):
-        """Per mode kind, shapes ``[len(x), n_kind]`` of u, v, w, theta (the others zero)."""
+    def _base_shapes(self, kind, n, x, order):
+        """The first ``n`` shapes of a family without attachment shapes: bending eigenfunctions
+        (string modes for tethers), axial (:meth:`_axial_shapes`) or torsion harmonics."""
         L, bc = self.length, self.boundary
         fam = axial_family(bc) if not self._string else bc
+        if not n:
+            return np.zeros((np.size(x), 0))
+        if kind in ("bend_y", "bend_z"):
+            return harmonic_shapes(fam, n, L, x, order) if self._string else bending_shapes(bc, n, L, x, order)
+        return self._axial_shapes(fam, n, x, order) if kind == "axial" else harmonic_shapes(fam, n, L, x, order)
+
+    def _fields(self, x, order, basis=None):
+        """Per mode kind, shapes ``[len(x), n_kind]`` of u, v, w, theta (the others zero): the
+        family's first ``m`` base shapes, then its attachment shapes (``basis``: from
+        :meth:`_basis`; default the beam's own, without scene stations)."""
+        basis = self._basis() if basis is None else basis
+        x = np.atleast_1d(np.asarray(x, float))
         # one table serves both bending families: the first k shapes of a family of n are the
         # family of k (neither the eigenvalue search nor the normalisation depends on n); the
         # eigenvalue search itself is cached by _shapes, once per (boundary, n, L)
-        nb = max(self.bending_y, self.bending_z)
-        bend = None if not nb else harmonic_shapes(fam, nb, L, x, order) if self._string else \
-            bending_shapes(bc, nb, L, x, order)
-        return {"axial": self._axial_shapes(fam, x, order) if self.axial else None,
-                "bend_y": bend[:, :self.bending_y] if self.bending_y else None,
-                "bend_z": bend[:, :self.bending_z] if self.bending_z else None,
-                "torsion": harmonic_shapes(fam, self.torsion, L, x, order) if self.torsion else None}
+        nb = max(basis["bend_y"].m, basis["bend_z"].m)
+        bend = self._base_shapes("bend_y", nb, x, order)
+        out = {}
+        for kind, n in self._families():
+            fb = basis[kind]
+            if not n:
+                out[kind] = None
+                continue
+            base = bend[:, :fb.m] if kind in ("bend_y", "bend_z") else self._base_shapes(kind, fb.m, x, order)
+            out[kind] = base if not fb.loads else np.concatenate([base, fb.table(x, order) @ fb.C], 1)
+        return out
 
-    def _axial_shapes(self, fam, x, order):
+    def _families(self):
+        return (("axial", self.axial), ("bend_y", self.bending_y), ("bend_z", self.bending_z),
+                ("torsion", self.torsion))
+
+    def _attachment_stations(self, attachments=()):
+        """Stations ``x`` of the attachment shapes (sorted, distinct) and the fewest base shapes a
+        family must keep to use them: ``attachments`` (body-frame points or stations where the
+        scene mounts joint frames; those on the beam) for ``"auto"`` (3) and ``True`` (1), the
+        explicit stations (1), none for ``False`` and tethers."""
+        mode, L = self.attachment_shapes, self.length
+        if self._string or mode is False:
+            return (), 0
+        if not isinstance(mode, (str, bool)):
+            return tuple(sorted({float(a) for a in mode})), 1
+        xs = [float(np.ravel(p)[0]) for p in attachments]
+        on = sorted(min(max(a, 0.0), L) for a in xs if -1e-12 * L <= a <= L * (1 + 1e-12))
+        distinct = [a for i, a in enumerate(on) if i == 0 or a - on[i - 1] > 1e-9 * L]
+        return tuple(distinct), AUTO_MIN_EIGENFUNCTIONS if mode == "auto" else 1
+
+    def _basis(self, attachments=()):
+        """``{kind: _FamilyBasis}``: each family's base-shape count and attachment shapes for the
+        scene's ``attachments`` (see :meth:`_attachment_stations`; docs/formulation.md §7.5)."""
+        stations, fewest = self._attachment_stations(attachments)
+        stretch = self.strain == "nonlinear" and not self._string and axial_family(self.boundary) == "fixed-free"
+        return {kind: _family_basis(kind, self.boundary, stretch, n, self.length, stations, fewest)
+                for kind, n in self._families()}
+
+    def _axial_shapes(self, fam, n, x, order):
         """Axial shapes. With the nonlinear strain and a free far end the first one is the
         uniform stretch ``sqrt(3) x / L`` and the rest are eigenfunctions: the eigenfunctions all
         have ``u'(L) = 0``, but the nonlinear strain's natural condition is
         ``u' + (v'^2 + w'^2)/2 = 0`` there, and a basis that cannot foreshorten the tip locks the
         beam (a cantilever with one axial eigenfunction is twice too stiff at 1 % deflection)."""
         if self.strain != "nonlinear" or fam != "fixed-free":
-            return harmonic_shapes(fam, self.axial, self.length, x, order)
-        return _stretch_and_fixed_free(self.axial, self.length, x, order)
+            return harmonic_shapes(fam, n, self.length, x, order)
+        return _stretch_and_fixed_free(n, self.length, x, order)
 
     def _mode_layout(self):
         names, kinds = [], []
@@ -479,12 +659,13 @@ class Beam:
                 kinds.append(kind)
         return tuple(names), kinds
 
-    def _centerline(self, x, order):
-        """``(u, v, w, theta)`` shape derivatives of every mode at stations x: ``[len(x), 4, n]``."""
+    def _centerline(self, x, order, basis=None):
+        """``(u, v, w, theta)`` shape derivatives of every mode at stations x: ``[len(x), 4, n]``
+        (``basis``: as for :meth:`_fields`)."""
         names, kinds = self._mode_layout()
         x = np.atleast_1d(np.asarray(x, float))
         out = np.zeros((x.size, 4, len(names)))
-        fields = self._fields(x, order)
+        fields = self._fields(x, order, basis)
         col = {"axial": 0, "bend_y": 1, "bend_z": 2, "torsion": 3}
         j = 0
         for kind in ("axial", "bend_y", "bend_z", "torsion"):
@@ -495,18 +676,23 @@ class Beam:
             j += f.shape[1]
         return out
 
-    def discretize(self) -> FlexData:
+    def discretize(self, attachments=()) -> FlexData:
+        """The beam reduced to :class:`FlexData`. ``attachments``: the body-frame points (or
+        stations ``x``) where the scene mounts joint frames on the beam
+        (:meth:`flexmb.Scene.attachment_points`), which ``attachment_shapes="auto"`` or ``True``
+        puts attachment shapes at."""
         b = self.validated()
         where = f"body '{b.name}'"
         names, _ = b._mode_layout()
         n = len(names)
         L = b.length
         _warn_many_shapes(b)
-        xq, wq, sec = b._sections(where)
+        basis = b._basis(attachments)
+        xq, wq, sec = b._sections(where, sorted({a for fb in basis.values() for a, _ in fb.loads}))
         EA, EIy, EIz, GJ = sec["EA"], sec["EIy"], sec["EIz"], sec["GJ"]
-        c0 = b._centerline(xq, 0)  # [nq, 4, n]
-        c1 = b._centerline(xq, 1)
-        c2 = b._centerline(xq, 2)
+        c0 = b._centerline(xq, 0, basis)  # [nq, 4, n]
+        c1 = b._centerline(xq, 1, basis)
+        c2 = b._centerline(xq, 2, basis)
         r, m, offs = b._mass_points(xq, wq, sec)
         Phi = np.concatenate([np.stack([c0[:, 0], c0[:, 1] - z[:, None] * c0[:, 3],
                                         c0[:, 2] + y[:, None] * c0[:, 3]], 1) for y, z in offs])
@@ -522,8 +708,8 @@ class Beam:
         fd = FlexData(
             name=b.name, mode_names=names, r=r, m=m, Phi=Phi, stiffness=0.5 * (K + K.T),
             damping=np.zeros((n, n)), strain_weight=sw, strain_axial=sa, strain_slope=ss,
-            strain_quad=BEAM_STRAIN_QUAD, nonlinear=nonlinear, shape_at=b.shape_at,
-            strain_shapes=b.strain_shapes, length=L, kind="beam",
+            strain_quad=BEAM_STRAIN_QUAD, nonlinear=nonlinear, shape_at=lambda r: b._shape_at(r, basis),
+            strain_shapes=lambda x: b._strain_shapes(x, basis), length=L, kind="beam",
         )
         M = fd.mass_matrix()
         if n and np.linalg.eigvalsh(M)[0] <= 0:
@@ -532,18 +718,26 @@ class Beam:
         return dataclasses.replace(fd, damping=C)
 
     def shape_at(self, r):
-        """``Phi(r)``, ``Psi(r)`` ``[3, n]`` at body-frame point ``r = (x, y, z)``."""
+        """``Phi(r)``, ``Psi(r)`` ``[3, n]`` at body-frame point ``r = (x, y, z)`` (the beam's
+        shapes without scene stations; those of a compiled model are its ``FlexData.shape_at``)."""
+        return self._shape_at(r, self._basis())
+
+    def _shape_at(self, r, basis):
         x, y, z = float(r[0]), float(r[1]), float(r[2])
-        c0 = self._centerline([x], 0)[0]
-        c1 = self._centerline([x], 1)[0]
+        c0 = self._centerline([x], 0, basis)[0]
+        c1 = self._centerline([x], 1, basis)[0]
         Phi = np.stack([c0[0], c0[1] - z * c0[3], c0[2] + y * c0[3]])
         Psi = np.stack([c0[3], -c1[2], c1[1]])
         return Phi, Psi
 
     def strain_shapes(self, x):
-        """At station x: ``u', v', w', v'', w'', theta'`` of every mode (``[n]`` each)."""
-        c1 = self._centerline([x], 1)[0]
-        c2 = self._centerline([x], 2)[0]
+        """At station x: ``u', v', w', v'', w'', theta'`` of every mode (``[n]`` each; the beam's
+        shapes without scene stations, as :meth:`shape_at`)."""
+        return self._strain_shapes(x, self._basis())
+
+    def _strain_shapes(self, x, basis):
+        c1 = self._centerline([x], 1, basis)[0]
+        c2 = self._centerline([x], 2, basis)[0]
         return {"du": c1[0], "dv": c1[1], "dw": c1[2], "ddv": c2[1], "ddw": c2[2], "dtheta": c1[3]}
 
 
@@ -769,7 +963,9 @@ class Plate:
         nq = self._quadrature_points()
         return _cost_seconds(max(nx, 0) + max(ny, 0), len(self._products()), nq * nq, nq)
 
-    def discretize(self) -> FlexData:
+    def discretize(self, attachments=()) -> FlexData:
+        """The plate reduced to :class:`FlexData` (``attachments``: accepted as for
+        :meth:`Beam.discretize` and not used: plates have no attachment shapes)."""
         p = self.validated()
         modes = p._products()
         n = len(modes)
@@ -888,7 +1084,9 @@ class ModalBody:
         i = self._sample(np.asarray(r, float), "a joint or point")
         return self.shapes[i], self.rotation_shapes[i]
 
-    def discretize(self) -> FlexData:
+    def discretize(self, attachments=()) -> FlexData:
+        """The body as :class:`FlexData`, its modes as given (``attachments``: accepted as for
+        :meth:`Beam.discretize` and not used)."""
         b = self.validated()
         n = b.shapes.shape[2]
         fd = FlexData(

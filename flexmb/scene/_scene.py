@@ -222,6 +222,22 @@ class Scene:
             raise SceneError(f"gravity: unknown model {g!r}")
         return Scene(bodies, joints, g, tuple(cuts))
 
+    def attachment_points(self) -> dict[str, tuple[np.ndarray, ...]]:
+        """Where joint frames sit on each body: ``{body: (point, ...)}``, body-frame points of the
+        joints it carries (their ``position``) and of the cut-joint frames on it (a cut's
+        ``joint.position`` on its parent, ``position`` on its child). Beams put their attachment
+        shapes there (``Beam(attachment_shapes="auto")``, docs/formulation.md §7.5); the body's own
+        joint and named points are not included."""
+        out = {}
+        for j in self.joints:
+            if j.parent is not None:
+                out.setdefault(j.parent, []).append(np.asarray(j.position, float))
+        for c in self.cuts:
+            for body, r in ((c.joint.parent, c.joint.position), (c.joint.child, c.position)):
+                if body is not None:
+                    out.setdefault(body, []).append(np.asarray(r, float))
+        return {b: tuple(v) for b, v in out.items()}
+
 
 #: A joint's free directions need the subtree's inertia there above this fraction of its scale.
 FREE_INERTIA_RTOL = 1e-12
