@@ -20,12 +20,16 @@ error of every run at no extra cost; ``error_estimate=True`` also runs the solve
 answer cannot be trusted, when tolerances are loose (above 1e-3) or below what the dtype
 reaches, and (once) when it runs in float32.
 
-Solvers are data (any ``diffrax.AbstractSolver``). The rule of ``solver="auto"``: ``Tsit5``
-(explicit, 5th order) for every scene, rigid or flexible. Stiff axial modes do limit an explicit
-solver's step, but on the spin-up benchmark (``experiments/spinup.py``, docs/performance.md) an
-implicit solver with autodiff Jacobians cost more than it saved. Pass an implicit solver
-explicitly for scenes that are stiffer still. Steps are adaptive (PID controller) unless
-``dt0`` is given with ``adaptive=False``.
+Solvers are data: any ``diffrax.AbstractSolver``, or its name (:func:`flexmb.solver_by_name`:
+``"tsit5"``, ``"dopri8"``, ``"kvaerno5"``, ``"kencarp4"``, ``"rk4"``...). The IMEX solvers
+(KenCarp) integrate each flexible body's linear modal oscillator implicitly and the rest of the
+dynamics explicitly (:mod:`flexmb._solvers`); the fully implicit ones (Kvaerno) take the
+Jacobian of the whole vector field by forward-mode autodiff, once per step. ``solver="auto"``
+takes Tsit5 unless a stiffness estimate (highest modal frequency x the step the tolerance
+needs, over the explicit solver's stability reach) says stability would cut its step more than
+tenfold, and then KenCarp4; the choice and its reason are ``Trajectory.solver`` and
+``Trajectory.solver_reason`` (docs/accuracy.md has the work-precision evidence). Steps are
+adaptive (PID controller) unless ``dt0`` is given with ``adaptive=False``.
 
 Failure is loud: a failed solve raises :class:`SimulationError` saying when and why (the step
 limit, a step-size collapse, or which input went NaN or inf: the state, a control effort, a
@@ -38,6 +42,7 @@ says it in words). Inside ``jit``/``vmap`` an error is raised through ``equinox.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import warnings
 from collections.abc import Callable
 
@@ -51,6 +56,7 @@ from ._checks import SimulationError, check_table, first_code, input_flags, runt
 from ._constraints import project
 from ._dynamics import forward_dynamics, forward_dynamics_unchecked
 from ._outputs import beam_strain, energy, energy_from_kinematics
+from ._solvers import choose_solver, imex_terms, is_imex, solver_by_name, solver_name, with_modal_newton
 from .core import (
     body_velocities, joint_coordinates, kinematics, loop_residual_from_poses, point_kinematics,
     position_derivative, rayleigh_power,
@@ -118,6 +124,8 @@ class Trajectory(eqx.Module):
         status: 0 on success, else a Diffrax result code (``len(diffrax.RESULTS)``: the saved
             state went NaN or inf); reason: index into ``reasons`` of why it failed (0: it did
             not; :meth:`failure` in words); failed_at: time reached.
+        solver, solver_reason: the solver's name and why it was used (``solver="auto"``: the
+            stiffness estimate, :func:`flexmb._solvers.choose_solver`).
         body_names, joint_names, point_names, cut_names: the model's names (scene order);
         q_index, v_index: ``{(joint, coordinate): (offset, size)}`` into ``q`` and ``u``.
     """
@@ -154,6 +162,8 @@ class Trajectory(eqx.Module):
     q_index: dict = eqx.field(static=True)
     v_index: dict = eqx.field(static=True)
     reasons: tuple = eqx.field(static=True, default=())
+    solver: str = eqx.field(static=True, default="")
+    solver_reason: str = eqx.field(static=True, default="")
 
     @property
     def total(self):
@@ -378,7 +388,8 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
             the initial state).
         ts: times to save (default ``n_save >= 2`` evenly spaced from ``t0`` to ``t1``); they
             must run from ``t0`` towards ``t1`` without leaving ``[t0, t1]``.
-        solver: a Diffrax solver, or ``"auto"`` (see module docstring).
+        solver: a Diffrax solver, its name (``"tsit5"``, ``"kencarp4"``, ``"rk4"``...), or
+            ``"auto"`` (see module docstring; the choice is ``Trajectory.solver_reason``).
         dt0, adaptive: initial step; ``adaptive=False`` uses the fixed step ``dt0``.
         rtol, atol, dtmin: PID controller tolerances and the smallest step before failure.
         max_steps: the step limit (at least 1).
@@ -403,10 +414,10 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
     """
     check_state(model, state)
     dtype = state.u.dtype
-    if solver == "auto":
-        solver = diffrax.Tsit5()
-    elif not isinstance(solver, diffrax.AbstractSolver):
-        raise SceneError(f"simulate: unknown solver {solver!r} (give a diffrax solver or 'auto')")
+    try:
+        solver = solver_by_name(solver)
+    except SceneError as exc:
+        raise SceneError(f"simulate: argument 'solver': {exc}") from None
     adjoints = {"checkpoint": diffrax.RecursiveCheckpointAdjoint, "forward": diffrax.ForwardMode,
                 "direct": diffrax.DirectAdjoint, "backsolve": diffrax.BacksolveAdjoint}
     if isinstance(adjoint, str):
@@ -430,6 +441,10 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
         if float(dt0) == 0 or (float(dt0) < 0) != backwards:
             raise SceneError(f"simulate: argument 'dt0' must be non-zero with the sign of t1 - t0, got {float(dt0)}")
     _check_tolerances(rtol, atol, dtype, adaptive)
+    if isinstance(solver, str):  # "auto"
+        solver, solver_reason = choose_solver(model, rtol)
+    else:
+        solver_reason = "given"
     # times and tolerances as arrays: new values never recompile (filter_jit keeps Python
     # floats static)
     span = (float(t0), float(t1)) if concrete_span else None
@@ -488,7 +503,8 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
             raise SimulationError(msg[msg.find("simulate: joint"):].strip()) from None
 
     traj, last = checked_run(rtol, atol)
-    traj = _first_samples(traj, n_keep)
+    traj = dataclasses.replace(_first_samples(traj, n_keep), solver=solver_name(solver),
+                               solver_reason=solver_reason)
     if error_estimate:
         ref = _first_samples(checked_run(rtol / 100, atol / 100)[0], n_keep)
         traj = eqx.tree_at(lambda tr: (tr.q_error, tr.u_error), traj, (traj.q - ref.q, traj.u - ref.u))
@@ -565,7 +581,9 @@ def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, control
     dtype = state.u.dtype
     zero = jnp.zeros((), dtype)
     y0 = (state.q, state.u, zero) + ((zero,) if audit else ())
-    term = diffrax.ODETerm(vector_field(model, controls, audit, lock_stop=gimbal))
+    field = vector_field(model, controls, audit, lock_stop=gimbal)
+    term = imex_terms(model, field, state, t0) if is_imex(solver) else diffrax.ODETerm(field)
+    solver = with_modal_newton(model, solver, state, t0)
     event = _gimbal_event(model) if gimbal else None
     if projection:
         sol_ts, ys, t_reached, result_code, num_steps, y_last = _solve_projected(

@@ -223,7 +223,7 @@ def test_gimbal_lock_is_a_simulation_error():
     (dict(t1=1.0, ts=[0.0, 2.0]), "argument 'ts' has times outside"),
     (dict(t1=1.0, ts=[0.5, 0.2]), "argument 'ts' must run from t0"),
     (dict(t1=1.0, dt0=-0.1), "argument 'dt0' must be non-zero with the sign"),
-    (dict(t1=1.0, solver="rk4"), "unknown solver"),
+    (dict(t1=1.0, solver="rk5"), "argument 'solver': unknown Diffrax solver 'rk5'"),
     (dict(t1=1.0, controls=3.0), "argument 'controls' must be a function"),
 ])
 def test_simulate_argument_errors(m, s, kw, match):

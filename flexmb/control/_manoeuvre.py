@@ -11,11 +11,11 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping, Sequence
 
-import diffrax
 
 from ..model import Model, State
 from ..scene import SceneError
 from .._simulate import Trajectory, simulate
+from .._solvers import solver_by_name as _solver_by_name
 from ._pd import Controller, JointPD
 from ._profiles import finite_number
 
@@ -78,13 +78,9 @@ class Manoeuvre:
 
 
 def solver_by_name(name):
-    """A Diffrax solver from its class name (``"Tsit5"``, ``"Dopri8"``, ``"Kvaerno5"``...) or
-    ``"auto"``; a solver instance passes through."""
-    if not isinstance(name, str):
-        return name
-    if name == "auto":
-        return "auto"
-    cls = getattr(diffrax, name, None)
-    if not (isinstance(cls, type) and issubclass(cls, diffrax.AbstractSolver)):
-        raise SceneError(f"manoeuvre: field 'solver': unknown Diffrax solver {name!r} (e.g. 'Tsit5', 'Dopri8', 'Kvaerno5')")
-    return cls()
+    """A solver from its name (Diffrax's class names in any case, ``"rk4"``:
+    :func:`flexmb._solvers.solver_by_name`) or ``"auto"``; a solver instance passes through."""
+    try:
+        return _solver_by_name(name)
+    except SceneError as exc:
+        raise SceneError(f"manoeuvre: field 'solver': {exc}") from None
