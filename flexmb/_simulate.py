@@ -27,9 +27,10 @@ dynamics explicitly (:mod:`flexmb._solvers`); the fully implicit ones (Kvaerno) 
 Jacobian of the whole vector field by forward-mode autodiff, once per step. ``solver="auto"``
 takes Tsit5 unless a stiffness estimate (highest modal frequency x the step the tolerance
 needs, over the explicit solver's stability reach) says stability would cut its step more than
-tenfold, and then KenCarp4; the choice and its reason are ``Trajectory.solver`` and
-``Trajectory.solver_reason`` (docs/accuracy.md has the work-precision evidence). Steps are
-adaptive (PID controller) unless ``dt0`` is given with ``adaptive=False``.
+tenfold, the stiff modes are damped and the tolerance is loose (rtol >= 1e-4), and then KenCarp4; the choice and its reason are
+``Trajectory.solver`` and ``Trajectory.solver_reason`` (the work-precision evidence:
+docs/performance.md, "Speed against accuracy"). Steps are adaptive (PID controller) unless
+``dt0`` is given with ``adaptive=False``.
 
 Failure is loud: a failed solve raises :class:`SimulationError` saying when and why (the step
 limit, a step-size collapse, or which input went NaN or inf: the state, a control effort, a
@@ -56,7 +57,7 @@ from ._checks import SimulationError, check_table, first_code, input_flags, runt
 from ._constraints import project
 from ._dynamics import forward_dynamics, forward_dynamics_unchecked
 from ._outputs import beam_strain, energy, energy_from_kinematics
-from ._solvers import choose_solver, imex_terms, is_imex, solver_by_name, solver_name, with_modal_newton
+from ._solvers import choose_solver, imex_terms, is_imex, solver_by_name, solver_name
 from .core import (
     body_velocities, joint_coordinates, kinematics, loop_residual_from_poses, point_kinematics,
     position_derivative, rayleigh_power,
@@ -583,7 +584,6 @@ def _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, control
     y0 = (state.q, state.u, zero) + ((zero,) if audit else ())
     field = vector_field(model, controls, audit, lock_stop=gimbal)
     term = imex_terms(model, field, state, t0) if is_imex(solver) else diffrax.ODETerm(field)
-    solver = with_modal_newton(model, solver, state, t0)
     event = _gimbal_event(model) if gimbal else None
     if projection:
         sol_ts, ys, t_reached, result_code, num_steps, y_last = _solve_projected(

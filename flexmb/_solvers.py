@@ -1,5 +1,5 @@
 """Solvers by name, the IMEX split of a scene's modal oscillators, and the rule of
-``simulate(solver="auto")`` (docs/accuracy.md).
+``simulate(solver="auto")`` (docs/performance.md, "Speed against accuracy").
 
 **Names.** :func:`solver_by_name` accepts Diffrax's class names in any case (``"tsit5"``,
 ``"Dopri8"``, ``"kvaerno5"``, ``"kencarp4"``...) and ``"rk4"``, the classical fixed-step
@@ -27,12 +27,15 @@ mode's eigenvalue (``c ~ 0.5`` for Tsit5 on undamped modes: :func:`stability_rea
 ``T`` it takes at least ``omega_max T / c`` steps. The tolerance alone needs steps of about
 ``h_tol = rtol^(1/5) 2 pi / omega_1`` to follow the slowest flexible mode ``omega_1`` (a
 5th-order method's steps per period). When stability, not accuracy, sets the step by more than
-:data:`STIFF_RATIO` (``omega_max h_tol / c``) and the stiff mode is damped (damping ratio at least
-:data:`STIFF_DAMPING`, e.g. stiffness-proportional damping), ``"auto"`` takes the IMEX solver
-:data:`AUTO_IMPLICIT`; otherwise Tsit5. A lightly damped stiff mode that the manoeuvre excites
-above the tolerance must be resolved by any solver, and an implicit one's error estimate then
-holds it to smaller steps than the explicit stability limit (docs/accuracy.md). Rigid scenes are never stiff by this measure (joint
-springs are not estimated). The choice and its reason are on the trajectory
+:data:`STIFF_RATIO` (``omega_max h_tol / c``), the stiff mode is damped (damping ratio at least
+:data:`STIFF_DAMPING`, e.g. stiffness-proportional damping) and the tolerance is loose (``rtol``
+at least :data:`IMEX_TIGHTEST_RTOL`), ``"auto"`` takes the IMEX solver :data:`AUTO_IMPLICIT`;
+otherwise Tsit5. The work-precision runs (docs/performance.md, "Speed against accuracy") say
+why: a lightly damped stiff mode that the manoeuvre excites above the tolerance must be
+resolved by any solver, and at tight tolerances the implicit solvers' error estimates (order
+reduction on the stiff components) hold them to more steps than Tsit5's stability limit, which
+is itself then far more accurate than asked. Rigid scenes are never stiff by this measure (joint springs are not
+estimated). The choice and its reason are on the trajectory
 (``Trajectory.solver``, ``Trajectory.solver_reason``).
 """
 
@@ -43,7 +46,6 @@ import functools
 from typing import ClassVar
 
 import diffrax
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -58,12 +60,15 @@ from .scene import SceneError
 AUTO_EXPLICIT = "tsit5"
 AUTO_IMPLICIT = "kencarp4"
 #: ``"auto"`` goes implicit when stability would cut the explicit step below what the tolerance
-#: needs by more than this factor (docs/accuracy.md: where the work-precision runs cross)
+#: needs by more than this factor (docs/performance.md, "Speed against accuracy")
 STIFF_RATIO = 10.0
 #: ... and the stiff modes are damped at least this much: lightly damped stiff modes that a
 #: manoeuvre excites above the tolerance must be resolved by an implicit solver too, whose
-#: error estimate then holds it to smaller steps than the explicit one (docs/accuracy.md)
+#: error estimate then holds it to smaller steps than the explicit one
 STIFF_DAMPING = 0.3
+#: ... and the tolerance is no tighter than this: below it the IMEX solver's error estimate
+#: (order reduction on the stiff components) takes more steps than the explicit stability limit
+IMEX_TIGHTEST_RTOL = 1e-4
 
 _RK4_TABLEAU = diffrax.ButcherTableau(
     a_lower=(np.array([0.5]), np.array([0.0, 0.5]), np.array([0.0, 0.0, 1.0])),
@@ -263,7 +268,8 @@ class Stiffness:
             damping_ratio: that mode's damping ratio;
         reach: the explicit solver's stability reach ``c`` on that mode;
         step_tolerance: ``h_tol`` [s]; ratio: ``omega_max h_tol / c``; stiff: ``ratio > STIFF_RATIO``;
-        implicit_pays: stiff, and the stiff mode damped at least :data:`STIFF_DAMPING`.
+        implicit_pays: stiff, the stiff mode damped at least :data:`STIFF_DAMPING` and ``rtol``
+            no tighter than :data:`IMEX_TIGHTEST_RTOL`.
     """
 
     omega_max: float
@@ -277,7 +283,7 @@ class Stiffness:
     implicit_pays: bool
 
 
-def stiffness(model: Model, rtol: float, explicit=diffrax.Tsit5) -> Stiffness | None:
+def stiffness_estimate(model: Model, rtol: float, explicit=diffrax.Tsit5) -> Stiffness | None:
     """The stiffness estimate of a scene's modal oscillators at tolerance ``rtol`` (module
     docstring); None for a rigid scene or traced parameters."""
     if is_traced(model.modal_B, model.modal_stiffness, model.modal_damping, rtol):
@@ -304,12 +310,13 @@ def stiffness(model: Model, rtol: float, explicit=diffrax.Tsit5) -> Stiffness | 
     h_tol = float(rtol) ** 0.2 * 2 * np.pi / lo
     ratio = hi * h_tol / reach
     stiff = ratio > STIFF_RATIO
-    return Stiffness(hi, lo, body, zeta, reach, h_tol, ratio, stiff, stiff and zeta >= STIFF_DAMPING)
+    pays = stiff and zeta >= STIFF_DAMPING and float(rtol) >= IMEX_TIGHTEST_RTOL
+    return Stiffness(hi, lo, body, zeta, reach, h_tol, ratio, stiff, pays)
 
 
 def choose_solver(model: Model, rtol) -> tuple[diffrax.AbstractSolver, str]:
     """``(solver, reason)`` of ``solver="auto"`` (module docstring)."""
-    est = stiffness(model, rtol)
+    est = stiffness_estimate(model, rtol)
     explicit = SOLVERS[AUTO_EXPLICIT]()
     if est is None:
         why = ("traced parameters or tolerance: no stiffness estimate" if model.topo.flex.n_modes
@@ -321,49 +328,12 @@ def choose_solver(model: Model, rtol) -> tuple[diffrax.AbstractSolver, str]:
     if est.implicit_pays:
         return SOLVERS[AUTO_IMPLICIT](), (f"auto: {AUTO_IMPLICIT} (stiff: {detail} > {STIFF_RATIO:g}; "
                                           "the modal oscillators are integrated implicitly)")
-    if est.stiff:
+    if est.stiff and est.damping_ratio < STIFF_DAMPING:
         return explicit, (f"auto: {AUTO_EXPLICIT} (stiff: {detail} > {STIFF_RATIO:g}, but the stiff mode's "
                           f"damping ratio {est.damping_ratio:.2g} is below {STIFF_DAMPING:g}: an implicit solver "
                           "would have to resolve it as well)")
+    if est.stiff:
+        return explicit, (f"auto: {AUTO_EXPLICIT} (stiff: {detail} > {STIFF_RATIO:g}, but rtol {float(rtol):g} is "
+                          f"tighter than {IMEX_TIGHTEST_RTOL:g}, where the IMEX solver takes more steps than "
+                          f"{AUTO_EXPLICIT}'s stability limit)")
     return explicit, f"auto: {AUTO_EXPLICIT} (not stiff: {detail} <= {STIFF_RATIO:g})"
-
-
-# -- Newton matrices from the modal oscillators ------------------------------------------------
-class ModalChord(diffrax.VeryChord):
-    """Diffrax's chord root finder of the implicit stages, with the Newton matrix of the
-    modal oscillators: for the stage relation ``F(f) = f - vf(t_i, y_i + gamma h f)`` it
-    factorises ``I - gamma h J_I``, ``J_I`` the Jacobian of :func:`implicit_term`, instead of
-    differentiating the whole order-N dynamics (``n`` forward-mode products per step and the
-    largest part of an implicit solve's compile). The residual is still the whole vector field,
-    so the stages converge to the same solution (at the rate ``gamma h |J - J_I|``: the slow
-    coupling) and gradients through the solve are unchanged (Optimistix differentiates the
-    root by the implicit function theorem with the true residual). Used for Diffrax's fully
-    implicit solvers (Kvaerno) on flexible scenes; a stage relation of another form falls back
-    to the full Jacobian."""
-
-    modal_field: object = None
-
-    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
-        if "init_state" not in options and self.modal_field is not None and _stage_args(args):
-            args = (args[0], args[1], self.modal_field) + tuple(args[3:])
-        return super().init(fn, y, args, options, f_struct, aux_struct, tags)
-
-
-def _stage_args(args) -> bool:
-    """Whether ``args`` has the layout of Diffrax's ``f``-form stage relation
-    ``(stage, diagonal, vf, prod, t_i, y_i, args, control)`` (diffrax 0.6-0.7)."""
-    return isinstance(args, tuple) and len(args) == 8 and callable(args[2]) and callable(args[3])
-
-
-def with_modal_newton(model: Model, solver, state: State, t0):
-    """``solver`` with :class:`ModalChord` as its root finder (a fully implicit Diffrax solver
-    whose root finder is the default chord method; others are returned unchanged)."""
-    if not is_implicit(solver) or is_imex(solver) or not isinstance(solver.root_finder, diffrax.VeryChord) \
-            or isinstance(solver.root_finder, ModalChord):
-        return solver
-    osc = modal_oscillators(model)
-    if not osc.blocks:
-        return solver
-    fi = implicit_term(model, osc, modal_mass_inverse(model, osc, state, t0))
-    rf = diffrax.with_stepsize_controller_tols(ModalChord)(modal_field=fi)
-    return eqx.tree_at(lambda s: s.root_finder, solver, rf)

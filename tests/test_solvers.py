@@ -1,5 +1,5 @@
 """Solvers by name, the classical RK4, the IMEX split of the modal oscillators and the rule of
-``solver="auto"`` (flexmb._solvers, docs/accuracy.md)."""
+``solver="auto"`` (flexmb._solvers, docs/performance.md, "Speed against accuracy")."""
 
 import diffrax
 import jax
@@ -139,7 +139,7 @@ def test_imex_takes_far_fewer_steps_and_agrees(tube):
         return np.asarray(jax.vmap(lambda q, u, t: fm.deflections(m, fm.State(q, u), t)[0][tip, 1])(tr.q, tr.u, tr.ts))
     d_ref, d = tip_y(ref), tip_y(imex)
     assert np.max(np.abs(d - d_ref)) < 1e-2 * np.max(np.abs(d_ref))
-    est = solvers.stiffness(m, 1e-4)
+    est = solvers.stiffness_estimate(m, 1e-4)
     assert int(explicit.num_steps) > 0.7 * est.omega_max * 0.6 / est.reach
     assert int(imex.num_steps) < int(explicit.num_steps) / 5
     assert imex.solver == "kencarp4" and imex.solver_reason == "given"
@@ -154,29 +154,20 @@ def test_auto_chooses_by_the_stiffness_estimate(tube, pendulum):
     # the same tube with light modal damping: stiff, but an implicit solver would resolve the
     # excited axial vibration as well
     light = fm.compile_scene(slewed_tube(damping_ratio=0.005))
-    est = solvers.stiffness(light, 1e-4)
+    est = solvers.stiffness_estimate(light, 1e-4)
     assert est.stiff and not est.implicit_pays
     solver, why = solvers.choose_solver(light, 1e-4)
     assert isinstance(solver, diffrax.Tsit5) and "damping ratio 0.005 is below" in why
+    # the damped tube at a tight tolerance: Tsit5's stability-limited steps are cheaper
+    solver, why = solvers.choose_solver(m, 1e-6)
+    assert isinstance(solver, diffrax.Tsit5) and "rtol 1e-06 is tighter than 0.0001" in why
     # no axial shapes: the highest bending frequency does not hold the explicit step
     soft = fm.compile_scene(slewed_tube(axial=0))
-    assert not solvers.stiffness(soft, 1e-4).stiff
+    assert not solvers.stiffness_estimate(soft, 1e-4).stiff
     assert solvers.choose_solver(soft, 1e-4)[1].startswith("auto: tsit5 (not stiff")
     mp, sp = pendulum
     tr = fm.simulate(mp, sp, 0.05, n_save=3, outputs=False)
     assert (tr.solver, tr.solver_reason) == ("tsit5", "auto: tsit5 (rigid scene: no modal stiffness)")
-
-
-def test_kvaerno_with_modal_newton_matrix_agrees(tube):
-    """Kvaerno3 with :class:`ModalChord` (Newton matrix of the modal oscillators, no Jacobian
-    of the order-N dynamics) reaches the same tip history as Tsit5 to its tolerance."""
-    m, s = tube
-    tip = m.point_index("tip")
-    ref = fm.simulate(m, s, 0.3, solver="tsit5", n_save=4, rtol=1e-9, atol=1e-11, outputs=False)
-    tr = fm.simulate(m, s, 0.3, solver="kvaerno3", n_save=4, rtol=1e-5, atol=1e-7, outputs=False)
-    d = [float(fm.deflections(m, x.state(-1), x.ts[-1])[0][tip, 1]) for x in (ref, tr)]
-    assert abs(d[1] - d[0]) < 1e-3 * abs(d[0])
-    assert int(tr.num_steps) < int(ref.num_steps)
 
 
 def test_stiffness_estimate_matches_the_beam_frequencies():
@@ -184,7 +175,7 @@ def test_stiffness_estimate_matches_the_beam_frequencies():
     higher Ritz frequency of the axial basis (the uniform stretch and sin(pi x / 2L), with the
     nonlinear strain), integrated here by hand (undamped)."""
     m = fm.compile_scene(slewed_tube(rayleigh=(0.0, 0.0)))
-    est = solvers.stiffness(m, 1e-6)
+    est = solvers.stiffness_estimate(m, 1e-6)
     E, rho, L = 2.1e11, 7850.0, 4.0
     r_o, r_i = 0.03, 0.027
     A, I = np.pi * (r_o**2 - r_i**2), np.pi * (r_o**4 - r_i**4) / 4
