@@ -41,6 +41,7 @@ from ._dense import dense_forward_dynamics, dense_mass_matrix, dense_bias
 from ._linear import Linearization, Modes, linearize, equilibrium, modes
 # 5. integration
 from ._simulate import simulate, vector_field, Trajectory
+from ._solvers import RK4, Stiffness, solver_by_name, stiffness_estimate
 from ._model_size import select_modes, ModeSelection  # how many modes a scene needs
 # performance settings
 from .perf import cpu_defaults, cpu_settings, compile_cache
@@ -70,6 +71,7 @@ __all__ = [
     "Linearization", "Modes", "linearize", "equilibrium", "modes",
     # 5. integration
     "simulate", "vector_field", "Trajectory", "select_modes", "ModeSelection",
+    "RK4", "Stiffness", "solver_by_name", "stiffness_estimate",
     # performance settings
     "cpu_defaults", "cpu_settings", "compile_cache",
     # applications
