@@ -43,7 +43,7 @@ fm.cpu_defaults()
 
 ADAPTIVE = ("tsit5", "dopri5", "dopri8", "bosh3", "heun", "kvaerno5", "kencarp4")
 REFERENCE = {"solver": "dopri8", "rtol": 1e-12, "atol": 1e-14}
-IMPLICIT_MAX_STEPS = 10_000  # a step of an implicit solver costs 5-50 explicit ones
+IMPLICIT_MAX_STEPS = 20_000  # a step of an implicit solver costs 5-50 explicit ones
 STIFF_SLEW, STIFF_T, STIFF_T1, STIFF_BETA = np.deg2rad(30.0), 5.0, 8.0, 1e-4
 SPIN_W, SPIN_T = 6.0, 15.0
 
@@ -142,7 +142,7 @@ def sweep(name, t1, tolerances, dts, solvers, rk4=True):
         compile_s = None
         for dt in dts:
             tr, first, wall = run(model, state, t1, "rk4", dt=dt, warm=compile_s is None,
-                                  max_steps=int(np.ceil(t1 / dt)) + 10)
+                                  max_steps=int(np.ceil(t1 / min(dts))) + 10)  # one program for all
             compile_s = first - wall if compile_s is None else compile_s
             ok = int(tr.status) == 0 and bool(np.all(np.isfinite(np.asarray(tr.q))))
             err = error(out(model, tr), ref) if ok else None
@@ -217,10 +217,12 @@ def plot(data, path):
               "kvaerno5": "P--", "kencarp4": "X--", "rk4": "k*:"}
     for ax, sc in zip(axes[0], scenes):
         for solver in dict.fromkeys(r["solver"] for r in sc["runs"]):
-            pts = [(r["wall_s"], r["error"]) for r in sc["runs"] if r["solver"] == solver and r["ok"]
-                   and r["error"] is not None and r["error"] > 0]
+            # in the order of the sweep (tolerance or step): wall times are noisy, errors are not
+            pts = [(r["wall_s"], r["error"]) for r in sorted(
+                (r for r in sc["runs"] if r["solver"] == solver), key=lambda r: -r.get("rtol", r.get("dt", 0)))
+                if r["ok"] and r["error"] is not None and r["error"] > 0]
             if pts:
-                x, y = zip(*sorted(pts))
+                x, y = zip(*pts)
                 ax.loglog(x, y, styles.get(solver, "o-"), label=solver, ms=5)
         ax.set_xlabel("wall time of fm.simulate [s]")
         ax.set_ylabel("relative error of the output")
@@ -228,7 +230,8 @@ def plot(data, path):
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=7)
     ref = data["reference"]
-    fig.suptitle(f"Work-precision (reference: {ref['solver']} at rtol {ref['rtol']:g}); "
+    fig.suptitle(f"Work-precision (reference: {ref['solver']} at rtol {ref['rtol']:g}; lines in tolerance order; "
+                 f"runs over the step cap left out); "
                  f"{data['machine']['cpu_model']}\npython experiments/work_precision.py{' --quick' if data['quick'] else ''}",
                  fontsize=9)
     fig.tight_layout()
@@ -240,10 +243,15 @@ def main():
     ap.add_argument("--spin-t1", type=float, default=3.0, help="horizon of the spin-up scene [s]")
     ap.add_argument("--scenes", nargs="+", default=None, help="run only these scenes")
     ap.add_argument("--solvers", nargs="+", default=None, help="run only these solvers ('rk4' included)")
+    ap.add_argument("--replot", action="store_true", help="redraw the figure from the JSON")
     ap.add_argument("--gradient", action="store_true", help="with --scenes: measure the gradient too")
     ap.add_argument("--merge", action="store_true",
                     help="replace the runs of the given scenes and solvers in the existing JSON, keep the rest")
     args = ap.parse_args()
+    if args.replot:
+        import json
+        plot(json.loads((Path(args.out) / "work_precision.json").read_text()), Path(args.out) / "work_precision.png")
+        return
     if args.quick:  # the rigid chain, Tsit5 and RK4 only; reference Tsit5; no gradient
         REFERENCE.update(solver="tsit5", rtol=1e-10, atol=1e-12)
         tolerances, dts = (1e-4, 1e-6), (1e-2,)
@@ -258,12 +266,17 @@ def main():
         plan = [(n, t, tuple(s for s in solvers if s in args.solvers)) for n, t, solvers in plan]
     rk4 = not args.solvers or "rk4" in args.solvers
     out = Path(args.out)
+    kept_gradient = []
+    if args.merge:
+        import json
+        kept_gradient = json.loads((out / "work_precision.json").read_text()).get("gradient", [])
     scenes = []
     for name, t1, solvers in plan:
         scenes.append(sweep(name, t1, tolerances, dts, solvers, rk4))
         so_far = merged(out / "work_precision.json", scenes) if args.merge else scenes
         common.write_json(out / "work_precision.json", {"quick": args.quick, "partial": True,
-                          "reference": REFERENCE, "scenes": so_far, "machine": common.machine_info()})
+                          "reference": REFERENCE, "scenes": so_far, "gradient": kept_gradient,
+                          "machine": common.machine_info()})
     if args.merge:
         scenes = merged(out / "work_precision.json", scenes)
     targets = {}
@@ -280,6 +293,8 @@ def main():
         st = targets.get("stiff", {})
         best_two = list(dict.fromkeys([st.get("best_implicit") or "kencarp4", "tsit5"]))
         grads = gradient_cost(best_two, (1e-3, 1e-4, 1e-5), None)
+    elif args.merge:
+        grads = kept_gradient
     data = {"quick": args.quick, "reference": REFERENCE, "scenes": scenes, "targets_1e-6": targets,
             "gradient": grads, "machine": common.machine_info()}
     common.write_json(out / "work_precision.json", data)
