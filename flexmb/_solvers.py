@@ -141,10 +141,6 @@ def is_imex(solver) -> bool:
     return isinstance(solver, _IMEX)
 
 
-def is_implicit(solver) -> bool:
-    return isinstance(solver, diffrax.AbstractImplicitSolver)
-
-
 # -- the modal oscillators ---------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class ModalOscillators:
