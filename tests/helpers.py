@@ -27,6 +27,7 @@ def random_loads(model, seed):
 
 
 BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"  # one event per XLA compile
+CACHE_HIT = "/jax/compilation_cache/cache_hits"   # a program loaded from the persistent cache instead
 
 
 class _Compiles:
@@ -39,12 +40,19 @@ def _listener(event, duration, **kwargs):
         _Compiles.n += 1
 
 
+def _hit_listener(event, **kwargs):
+    if event == CACHE_HIT and _Compiles.active:   # the test run's shared cache (conftest): a build all the same
+        _Compiles.n += 1
+
+
 jax.monitoring.register_event_duration_secs_listener(_listener)
+jax.monitoring.register_event_listener(_hit_listener)
 
 
 @contextlib.contextmanager
 def count_compiles():
-    """Counts XLA compiles inside the block (``box[0]`` afterwards)."""
+    """Counts XLA compiles inside the block (``box[0]`` afterwards), a program loaded from the
+    persistent compilation cache included (it was built, not reused from memory)."""
     box = [0]
     _Compiles.n, _Compiles.active = 0, True
     try:

@@ -18,9 +18,9 @@ APPLICATIONS = ("fit_modes.ipynb", "monte_carlo.ipynb")
 def run_notebook(path, tmp_path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
-    # the notebooks turn on the persistent compile cache: not in the tests (it would write to
-    # the user's cache folder); they run at their small size (shorter records, fewer samples)
-    monkeypatch.setenv("FLEXMB_COMPILE_CACHE", "off")
+    # the notebooks turn on the persistent compile cache: in the tests it is the run's own folder
+    # (FLEXMB_COMPILE_CACHE, set by conftest); they run at their small size (shorter records,
+    # fewer samples)
     monkeypatch.setenv("FLEXMB_NOTEBOOK_SMALL", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(path, as_version=4)
