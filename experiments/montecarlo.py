@@ -141,11 +141,13 @@ def sweep(case, batches, all_max, t1, n_save):
     return rows, rows_all
 
 
-def python_loop(case, t1, n_save, count) -> dict:
-    """A user's loop: ``fm.simulate`` per sample (warm: the first call compiles and is left out)."""
+def python_loop(case, t1, n_save, count, outputs=None) -> dict:
+    """A user's loop: ``fm.simulate`` per sample (warm: the first call compiles and is left out).
+    ``outputs``: ``simulate``'s kinematic outputs (default: the case's ``kinematics``, on)."""
     model, sample, _, opts = case
     opts = dict(opts)
     sim_outputs = opts.pop("kinematics", True)
+    sim_outputs = sim_outputs if outputs is None else outputs
     base = jax.random.key(0)
     draws = []
     for i in range(count + 1):
@@ -292,8 +294,10 @@ def waste(manifest, steps_by_id, chunk) -> float:
     return float(total / np.sum(steps_by_id))
 
 
-def adaptive_batches(args) -> dict:
-    case = appendage_case(args.flex_bending, wide=True)
+def adaptive_batches(args, case=None) -> dict:
+    """``case``: the wide appendage case (default: a new one; the quick run passes part 1's, whose
+    one-at-a-time chunk program it then reuses)."""
+    case = case or appendage_case(args.flex_bending, wide=True)
     model, sample, outputs, opts = case
     n, chunk = args.adaptive_n, args.adaptive_chunk
     # warm-ups: mc.run reuses a compiled chunk program for the same model, functions and options,
@@ -435,7 +439,9 @@ def main():
     if args.part == "devices-worker":
         return devices_worker(args)
     args.chain_batches = (4,) if q else (1, 16, 64, 256, 1024)
-    args.flex_batches = (2,) if q else (1, 16, 64, 256)
+    # (quick: part 1's appendage is part 4's wide case, at part 4's chunk, so that part 4's
+    # one-at-a-time run reuses part 1's compiled chunk program)
+    args.flex_batches = (4,) if q else (1, 16, 64, 256)
     args.flex_t1 = 0.5 if q else 8.0
     args.flex_bending = 1 if q else 2
     args.device_chunk = 4 if q else 256
@@ -455,11 +461,13 @@ def main():
                              "hand_jitted": hand_jitted(chain, args.hand_batch, args.t1, 11)}
     save()
     print(f"   appendage(bending={args.flex_bending})", flush=True)
-    flex = appendage_case(args.flex_bending)
+    flex = appendage_case(args.flex_bending, wide=q)
     rows, rows_all = sweep(flex, args.flex_batches, args.all_max, args.flex_t1, 81)
     doc["batch"]["appendage"] = {"label": f"appendage(bending={args.flex_bending}), {args.flex_t1:g} s", "public": rows,
                                  "public_vmap_all": rows_all,
-                                 "python_loop": python_loop(flex, args.flex_t1, 81, 2 if q else 6)}
+                                 # (quick: without simulate's kinematic outputs, a smaller compile)
+                                 "python_loop": python_loop(flex, args.flex_t1, 81, 2 if q else 6,
+                                                            outputs=False if q else None)}
     save()
     print("2. device count", flush=True)
     doc["devices"] = device_sweep(args, args.devices)
@@ -471,7 +479,7 @@ def main():
         doc["mujoco"] = mujoco_compare(args, chain, args.chain_batches[-1])
         save()
     print("4. adaptive steps in a batch", flush=True)
-    doc["adaptive"] = adaptive_batches(args)
+    doc["adaptive"] = adaptive_batches(args, flex if q else None)
     common.finish(doc, t_start, save, lambda: draw(doc, args.out / "montecarlo.png"), summary,
                   [args.out / "montecarlo.json", args.out / "montecarlo.png"])
 
