@@ -52,6 +52,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
 from ._checks import SimulationError, check_table, first_code, input_flags, runtime_checks
 from ._constraints import project
@@ -492,7 +493,7 @@ def simulate(model: Model, state: State, t1: float, *, t0: float = 0.0, ts=None,
             controller = diffrax.ConstantStepSize()
         return _solve(model, state, ts, t0, t1, solver, dt0, controller, max_steps, controls, args,
                       adjoint, meter, throw and traced, outputs, projection, audit,
-                      throw and runtime_checks.enabled(), not traced)
+                      runtime_checks.enabled(), not traced)
 
     def checked_run(rtol, atol):
         if traced:
@@ -688,20 +689,28 @@ def _diffrax_input_errors_off(off: bool):
 
 
 def _gimbal_event(model: Model):
-    """A Diffrax event that stops the solve where an Euler-angle joint is within
-    :data:`GIMBAL_TOL` of gimbal lock (``|cos(middle angle)|``), checked at every step; the
-    failure probe then names the joint. An event, not an ``equinox.error_if`` in the vector
+    """A Diffrax event that stops the solve at gimbal lock of an Euler-angle joint, so that the
+    failure probe names the joint: where ``|cos(middle angle)|`` is within :data:`GIMBAL_TOL`
+    of zero at the end of a step, or where it changed sign during one (an adaptive step can
+    jump over the narrow window; the root of the cosine on the step's dense output is then
+    found, and the solve ends there). An event, not an ``equinox.error_if`` in the vector
     field: a host callback would keep the compiled solve out of JAX's persistent cache. None
     for a scene without Euler joints."""
     slots = np.array([s for s, _ in model.topo.state.euler_joints], int)
     if not slots.size:
         return None
 
-    def locked(t, y, args, **kwargs):
-        coords = joint_coordinates(model, State(y[0], y[1]), t)
-        return jnp.any(jnp.abs(jnp.cos(coords.q[slots, 4])) < GIMBAL_TOL)
+    def cosines(t, y):
+        return jnp.cos(joint_coordinates(model, State(y[0], y[1]), t).q[slots, 4])
 
-    return diffrax.Event(locked)
+    def locked(t, y, args, **kwargs):
+        return jnp.any(jnp.abs(cosines(t, y)) < GIMBAL_TOL)
+
+    def crossing(k):
+        return lambda t, y, args, **kwargs: cosines(t, y)[k]
+
+    root = optx.Newton(rtol=GIMBAL_TOL * 1e-3, atol=GIMBAL_TOL * 1e-3)
+    return diffrax.Event((locked,) + tuple(crossing(k) for k in range(slots.size)), root_finder=root)
 
 
 def _probe(model: Model, controls, args, t, q, u, state0):

@@ -208,6 +208,17 @@ def test_gimbal_lock_is_a_simulation_error():
     with pytest.raises(fm.SimulationError, match="^simulate: joint 'float': the Euler-angle attitude is singular"):
         fm.simulate(sat, spin, np.pi / 2, ts=jnp.array([0.0, np.pi / 2]), adaptive=False, dt0=np.pi / 200,
                     outputs=False)
+    # adaptive steps that jump over the narrow window around 90 degrees: the sign change of the
+    # middle angle's cosine stops the solve at its root, the quarter turn t = pi / 4 (2 rad/s)
+    ball = model.state(u={"ball": {"ry": 2.0}})
+    with pytest.raises(fm.SimulationError, match=r"joint 'ball': the Euler-angle attitude is singular.*t = 0\.785398"):
+        fm.simulate(model, ball, 2.0, n_save=5, outputs=False)
+    # with throw=False: the partial trajectory, its status and reason, no exception
+    tr = fm.simulate(model, ball, 2.0, n_save=5, outputs=False, throw=False)
+    assert int(tr.status) != 0 and "gimbal lock" in tr.reasons[int(tr.reason)]
+    assert abs(float(tr.failed_at) - np.pi / 4) < 1e-9
+    np.testing.assert_allclose(np.asarray(tr.q)[:2, 1], [0.0, 1.0], atol=1e-9)   # saved before the lock
+    assert np.all(np.isnan(np.asarray(tr.q)[2:]))
 
 
 # ---- simulate -------------------------------------------------------------------------------
