@@ -110,15 +110,12 @@ def convergence(prob, truth, x0, args, doc, save):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", fid.IdentifiabilityWarning)
         # every LM fit here is one start with per-iteration times: one compiled program for all
-        # (quick: compiled with fid.FAST_COMPILE, seconds instead of minutes)
-        lm_opts = fid.FAST_COMPILE if args.quick else None
         t = time.perf_counter()
-        plain = fid.fit(start, max_iter=args.lm_iter, timing=True, compiler_options=lm_opts)
+        plain = fid.fit(start, max_iter=args.lm_iter, timing=True)
         runs["lm_from_x0"] = record(plain, truth, {"wall_s": time.perf_counter() - t})
         print(f"LM from x0: rms {plain.rms:.3f} after {plain.iterations} iterations", flush=True)
         t = time.perf_counter()
-        screened = fid.fit(start, starts=1, screen=args.screen, max_iter=args.lm_iter, timing=True,
-                           compiler_options=lm_opts)
+        screened = fid.fit(start, starts=1, screen=args.screen, max_iter=args.lm_iter, timing=True)
         runs["lm_screened"] = record(screened, truth, {"wall_s": time.perf_counter() - t, "screen": args.screen})
         sc = screened.starts["screened"]
         best = sc["x"][int(np.nanargmin(sc["rms"]))]
@@ -268,10 +265,7 @@ def main():
     # one LM iteration against one primal residual (simulation + sensors) of the same problem
     # (the target: <= p + 2 of them)
     primal = jax.jit(lambda x_: prob.residual_x(x_, prob.data, "checkpoint"))
-    if q:  # (a smoke run: the quick compile)
-        compiled = primal.lower(jnp.asarray(truth)).compile(fid.FAST_COMPILE)
-    else:
-        compiled, _ = common.compile_timed(primal, jnp.asarray(truth))
+    compiled, _ = common.compile_timed(primal, jnp.asarray(truth))
     doc["primal"] = common.time_calls(common.blocking(compiled, jnp.asarray(truth)), repeats=args.repeats,
                                       min_time=0.2, budget=10)
     lm = doc["convergence"].get("lm_screened")
