@@ -35,6 +35,26 @@ RESULTS = HERE / "results"
 # ---------------------------------------------------------------------------------------------
 # setup and command line
 # ---------------------------------------------------------------------------------------------
+#: XLA options of a ``--quick`` run (a smoke run: its timings mean nothing, its compiles dominate
+#: its wall time): the unoptimised LLVM back end, as ``flexmb.identify.FAST_COMPILE``; several
+#: times faster compiles of the same programs, slower code
+QUICK_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_llvm_disable_expensive_passes=true")
+
+
+def quick_compile() -> None:
+    """Add :data:`QUICK_XLA_FLAGS` to ``XLA_FLAGS`` (each unless its option is there already);
+    before JAX creates its CPU backend. Done on import of this module when the command line holds
+    ``--quick`` (the full runs are untouched; a script's worker processes inherit it)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    missing = [f for f in QUICK_XLA_FLAGS if f.split("=")[0] not in flags]
+    if missing:
+        os.environ["XLA_FLAGS"] = " ".join([flags] + missing).strip()
+
+
+if "--quick" in sys.argv[1:]:
+    quick_compile()
+
+
 def float64() -> None:
     """Turn on float64 (every experiment runs in it); before the first JAX computation."""
     jax.config.update("jax_enable_x64", True)
