@@ -47,6 +47,13 @@ FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive
 #: iterations in a row (the noise floor: further steps only wander along flat directions)
 STALL_RTOL = 1e-6
 STALL_ITERATIONS = 5
+#: ... or in STALL_TRIALS iterations in a row, rejected LM trials included: each rejection shrinks
+#: the trust region four-fold, so this many in a row find no better point along the Gauss-Newton
+#: direction within a millionth of the region; at the noise floor of the solve's own error the
+#: trials are rejected this way, and before this test a fit could spend two thirds of its
+#: iterations there (the appendage of tests/test_identify.py: 39 iterations, the RMS unchanged
+#: to 1e-6 after the 13th)
+STALL_TRIALS = 10
 #: the model-form test: with the right model and sigma, ``(m - p) s^2`` is chi-square with
 #: ``m - p`` degrees of freedom; a residual variance above its upper ``3e-5`` quantile (the normal
 #: quantile MODEL_FORM_Z through the Wilson-Hilferty approximation: a false alarm about once in
@@ -248,7 +255,7 @@ def _loop(init, step, final, data_axis, max_iter, clocked):
             return (c[0] < max_iter) & ~c[4] & ~c[5]
 
         def body(c):
-            it, z, s, hist, _, _, best, stall = c
+            it, z, s, hist, _, _, best, stall, idle = c
             z, s, rms, done, accepted = step(z, d, eqx.combine(s, static))
             s, new_static = eqx.partition(s, eqx.is_array)
             assert eqx.tree_equal(static, new_static) is True
@@ -257,12 +264,15 @@ def _loop(init, step, final, data_axis, max_iter, clocked):
             # a stall: accepted steps that no longer lower the RMS (a rejected LM trial is not one)
             better = rms < best * (1 - STALL_RTOL)
             stall = jnp.where(better, 0, jnp.where(accepted, stall + 1, stall))
+            idle = jnp.where(better, 0, idle + 1)
             best = jnp.where(better, rms, best)
-            return it + 1, z, s, hist.at[it].set(rms), done, stall >= STALL_ITERATIONS, best, stall
+            stalled = (stall >= STALL_ITERATIONS) | (idle >= STALL_TRIALS)
+            return it + 1, z, s, hist.at[it].set(rms), done, stalled, best, stall, idle
 
         false = jnp.asarray(False)
-        carry = (jnp.asarray(0), z0, s0, hist0, false, false, jnp.asarray(jnp.inf, z0.dtype), jnp.asarray(0))
-        _, z, s, hist, done, stalled, _, _ = jax.lax.while_loop(cond, body, carry)
+        carry = (jnp.asarray(0), z0, s0, hist0, false, false, jnp.asarray(jnp.inf, z0.dtype), jnp.asarray(0),
+                 jnp.asarray(0))
+        _, z, s, hist, done, stalled, _, _, _ = jax.lax.while_loop(cond, body, carry)
         r, J = final(z, d, eqx.combine(s, static))
         return z, hist, jnp.where(done, 1, jnp.where(stalled, 2, 0)), r, J
 
@@ -412,7 +422,8 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
         max_iter: iterations (default 50 for LM, 500 for the optax methods).
         rtol, atol: LM's convergence test (Cauchy, on the parameters and the residual). Any
             fit also stops when its RMS fell by less than :data:`STALL_RTOL` over
-            :data:`STALL_ITERATIONS` accepted steps (the optax methods' only test).
+            :data:`STALL_ITERATIONS` accepted steps (the optax methods' only test) or over
+            :data:`STALL_TRIALS` iterations, rejected LM trials included.
         learning_rate: Adam's step.
         data: another dataset of :attr:`Problem.data`'s layout (default the problem's).
         progress: a tqdm progress bar over iterations.
