@@ -33,6 +33,11 @@ from flexmb import scenes  # noqa: E402
 fm.cpu_defaults()  # flexmb's XLA:CPU settings, before the first JAX computation
 
 ONE_KERNEL = False  # every scene alike (``--one-kernel``): like is compared with like
+#: ``--quick``: a chain asked for again is the same model, and its call the same compiled
+#: program (a smoke run compiles each distinct chain once; its compile times then mean nothing)
+REUSE = False
+_CHAINS: dict = {}
+_CALLS: dict = {}
 
 
 def compiled(scene):
@@ -41,8 +46,13 @@ def compiled(scene):
 
 def timed_call(model):
     """The model's forward dynamics as a zero-argument call (jitted, not yet compiled)."""
+    if REUSE and id(model) in _CALLS:
+        return _CALLS[id(model)]
     s = scenes.random_state(model, 0, scale=0.05)
-    return common.blocking(jax.jit(lambda s: fm.forward_dynamics(model, s).udot), s)
+    call = common.blocking(jax.jit(lambda s: fm.forward_dynamics(model, s).udot), s)
+    if REUSE:
+        _CALLS[id(model)] = call
+    return call
 
 
 def timed(model, repeats):
@@ -56,6 +66,9 @@ def beam(name, n, L=1.0):
 
 
 def chain(n_bodies, flexible, n_modes=2):
+    key = (n_bodies, tuple(sorted(flexible)), n_modes)
+    if REUSE and key in _CHAINS:
+        return _CHAINS[key]
     bodies, joints = [], []
     for i in range(n_bodies):
         name = f"b{i}"
@@ -65,7 +78,10 @@ def chain(n_bodies, flexible, n_modes=2):
             bodies.append(fm.Body(name, 1.0, com=(0.5, 0, 0), inertia=np.diag([1e-3, 0.1, 0.1])))
         joints.append(fm.Revolute(f"j{i}", None if i == 0 else f"b{i - 1}", name, axis=(0, 0, 1),
                                   position=None if i == 0 else (1.0, 0, 0)))
-    return compiled(fm.Scene(bodies, joints))
+    model = compiled(fm.Scene(bodies, joints))
+    if REUSE:
+        _CHAINS[key] = model
+    return model
 
 
 def fit(xs, ts):
@@ -80,8 +96,9 @@ def main():
                          "ones included, so that rigid and flexible scenes run the same way)")
     args = ap.parse_args()
     reps = 2 if args.quick else args.repeats
-    global ONE_KERNEL
+    global ONE_KERNEL, REUSE
     ONE_KERNEL = args.one_kernel
+    REUSE = args.quick
     res = {"machine": common.machine_info(), "one_kernel": ONE_KERNEL}
 
     # A: one clamped beam with n bending modes
@@ -95,7 +112,8 @@ def main():
     res["modes"] = {"rows": modes, "exponent": fit([r["modes"] for r in modes], [r["call_s"] for r in modes])}
 
     # B: padding — a 16-body chain, rigid / 2 flexible (8 modes) / all flexible (8 modes)
-    nb = 4 if args.quick else 16
+    # (quick: 3 bodies; B' and C below reuse the rigid and all-flexible chains)
+    nb = 3 if args.quick else 16
     nm = 2 if args.quick else 8
     pad = {}
     for label, flex in (("rigid", ()), ("mixed", (1, nb - 1)), ("all_flexible", tuple(range(nb)))):
@@ -109,7 +127,7 @@ def main():
     # B': marginal cost of a rigid body, in a rigid chain and in a chain with one flexible body
     # (body 1, nm modes): the slope of the call time in N separates the padding the rigid bodies
     # carry from the flexible body's own (fixed) cost
-    msizes = [4, 8] if args.quick else [16, 32, 64]
+    msizes = [3, 4] if args.quick else [16, 32, 64]
     marg = {"N": msizes, "rigid_s": [], "one_flexible_s": [],
             "timing": "min over interleaved rounds of 10-call means (compiled first)"}
     models = [(kind, n, chain(n, ()) if kind == "rigid_s" else chain(n, (1,), nm))
@@ -134,7 +152,7 @@ def main():
           f"padding x{marg['padding_ratio']:.2f}", flush=True)
 
     # C: flexible chain (every body a 2-mode beam), order-N scaling
-    sizes = [2, 4] if args.quick else [4, 8, 16, 32, 64]
+    sizes = [2, 3] if args.quick else [4, 8, 16, 32, 64]
     rows = []
     for n in sizes:
         t, c = timed(chain(n, tuple(range(n))), reps)
