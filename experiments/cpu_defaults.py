@@ -51,6 +51,8 @@ def child(name: str, quick: bool, repeats: int, out: Path) -> None:
     flags, sync = CONFIGS[name]
     if flags is not None:
         os.environ["XLA_FLAGS"] = flags
+        if quick:  # (the smoke run's cheap compiles in every configuration alike)
+            common.quick_compile()
     common.float64()
     import flexmb as fm
     from flexmb import scenes
@@ -62,7 +64,7 @@ def child(name: str, quick: bool, repeats: int, out: Path) -> None:
     elif flags:  # one option left out: the rest set by hand (cpu_defaults would add it back)
         jax.config.update("jax_cpu_enable_async_dispatch", not sync)
     # "none" sets nothing: what a user gets by importing flexmb
-    n_small, n_big, batch, n_sim = (4, 8, 16, 3) if quick else (32, 256, 1024, 8)
+    n_small, n_big, batch, n_sim = (2, 4, 8, 2) if quick else (32, 256, 1024, 8)
     res = {}
 
     def timed(key, fn):

@@ -54,7 +54,7 @@ def beam_chain(n_bodies, flexible, n_modes):
 
 
 def cases(quick):
-    rigid = {"chain 8": scenes.chain(8)}
+    rigid = {"chain 4": scenes.chain(4)}
     if not quick:
         rigid = {"chain 32": scenes.chain(32), "chain 128": scenes.chain(128),
                  "binary tree 31": scenes.binary_tree(31), "star 16 (free hub)": scenes.star(16),
