@@ -115,8 +115,9 @@ def measure(model, method: str, args, batch: int | None = None, do_batch: bool =
         batch = pick_batch(single["best_s"], args.batch if method == "order_n" else args.dense_batch,
                            args.batch_budget)
     qb, ub = batch_states(model, batch)
-    _, vct = common.compile_timed(jax.jit(jax.vmap(fn)), qb, ub)
-    vcompiled = jax.jit(jax.vmap(fn))
+    vfn = jax.vmap(fn)  # one function for both jits: the second finds the first one's compile
+    _, vct = common.compile_timed(jax.jit(vfn), qb, ub)
+    vcompiled = jax.jit(vfn)
     vcompiled(qb, ub).block_until_ready()
     vt = common.time_calls(common.blocking(vcompiled, qb, ub), args.repeats, args.min_time)
     res["vmap"] = {"batch": batch, **vct, **vt,
