@@ -206,11 +206,14 @@ def study_stiff_axial(args) -> dict:
             row.update(omega_max_model=float(md.omega[i]), zeta_max_model=float(md.zeta[i]))
         freq.append(row)
     out["frequencies"] = freq
+    # (quick: the first run's model compiles, the program every factor's model then runs; a
+    # smoke run compiles it once)
+    first = with_axial_factor(base, factors[0]) if quick else base
     for solver in explicit + implicit:
         name = solver_name(solver)
         for tol in tols:
             kw = dict(solver=solver, rtol=tol, atol=tol, n_save=11, max_steps=max_steps, outputs=False)
-            _, out["compile_s"][f"{name} rtol {tol:g}"] = timed(lambda: fm.simulate(base, s0, 1e-3, **kw))
+            _, out["compile_s"][f"{name} rtol {tol:g}"] = timed(lambda: fm.simulate(first, s0, 1e-3, **kw))
             failed = False
             for k, fr in zip(factors, freq):
                 case = {"solver": name, "rtol": tol, "atol": tol, "factor": k, "EA_N": k * EA0,
