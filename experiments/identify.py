@@ -13,7 +13,7 @@ rtol = atol = 1e-6. Parameters: the two frequencies, the two damping ratios, the
    Levenberg-Marquardt from x0 alone; ``fit(screen=N)`` (N candidates on a grid over the two
    frequencies, residuals only, in one vmap; LM from the best); Adam (learning rate 0.05) and
    L-BFGS from the same best candidate. Each iteration's wall time is recorded
-   (``timing=True``). Whitened RMS against iteration and wall time (compilation included,
+   (``history["time"]``). Whitened RMS against iteration and wall time (compilation included,
    marked). The reverse-mode programs (Adam, L-BFGS) are compiled with ``fid.FAST_COMPILE``
    (their default compile takes minutes here; part 5 measures both settings for LM).
 2. Cost of one Jacobian against the number of parameters p (the first p of the five; with
@@ -111,11 +111,11 @@ def convergence(prob, truth, x0, args, doc, save):
         warnings.simplefilter("ignore", fid.IdentifiabilityWarning)
         # every LM fit here is one start with per-iteration times: one compiled program for all
         t = time.perf_counter()
-        plain = fid.fit(start, max_iter=args.lm_iter, timing=True)
+        plain = fid.fit(start, max_iter=args.lm_iter)
         runs["lm_from_x0"] = record(plain, truth, {"wall_s": time.perf_counter() - t})
         print(f"LM from x0: rms {plain.rms:.3f} after {plain.iterations} iterations", flush=True)
         t = time.perf_counter()
-        screened = fid.fit(start, starts=1, screen=args.screen, max_iter=args.lm_iter, timing=True)
+        screened = fid.fit(start, starts=1, screen=args.screen, max_iter=args.lm_iter)
         runs["lm_screened"] = record(screened, truth, {"wall_s": time.perf_counter() - t, "screen": args.screen})
         sc = screened.starts["screened"]
         best = sc["x"][int(np.nanargmin(sc["rms"]))]
@@ -128,7 +128,7 @@ def convergence(prob, truth, x0, args, doc, save):
         for method, n in (("lbfgs", args.lbfgs_iter), ("adam", args.adam_iter)):
             if n <= 0:
                 continue
-            f = fid.fit(start, method=method, starts=best[None], max_iter=n, timing=True,
+            f = fid.fit(start, method=method, starts=best[None], max_iter=n,
                         compiler_options=fid.FAST_COMPILE)
             runs[f"{method}_from_best"] = record(f, truth)
             print(f"{method} from the best candidate: rms {f.rms:.4f} after {f.iterations} iterations, "
@@ -255,7 +255,7 @@ def main():
         rp = problem(rich, parameters(2), ts)
         with warnings.catch_warnings(record=True):
             warnings.simplefilter("always", fid.IdentifiabilityWarning)
-            mf = fid.fit(prob.with_data(rp.synthetic_data(truth, seed=2)), max_iter=args.lm_iter, timing=True)
+            mf = fid.fit(prob.with_data(rp.synthetic_data(truth, seed=2)), max_iter=args.lm_iter)
         doc["model_form"] = record(mf, truth, {"relative_bias": (mf.x / truth - 1).tolist()})
         print("model form (4-mode data, 2-mode fit): s^2 = %.3f, bias %s %%, in standard errors %s" % (
             mf.s2, np.round(100 * (mf.x / truth - 1), 2).tolist(),

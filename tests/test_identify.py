@@ -202,6 +202,29 @@ def test_lbfgs_with_reverse_mode_reaches_the_least_squares_fit(torsion):
     assert abs(lb.rms - lm.rms) < 1e-4
 
 
+def test_attitude_sensor_follows_the_damped_oscillator_and_ignores_the_mount_offset(torsion):
+    """An attitude sensor on the torsion disc predicts ``Rz(theta(t))`` with ``theta`` the
+    damped oscillator's closed form; the hinge's mount offset moves the disc but does not turn
+    it, so the attitude residual's column for ``joint_offset`` is exactly zero (the data cannot
+    determine it), while the spring's is not."""
+    model, state = torsion
+    I, k, c, th0 = TORSION["inertia"], TORSION["k"], TORSION["c"], TORSION["theta0"]
+    w0, a = np.sqrt(k / I), c / (2 * I)
+    wd = np.sqrt(w0 ** 2 - a ** 2)
+    theta = th0 * np.exp(-a * TT) * (np.cos(wd * TT) + a / wd * np.sin(wd * TT))
+    cz, sz = np.cos(theta), np.sin(theta)
+    Rz = np.zeros((TT.size, 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = cz, -sz, sz, cz, 1.0
+    params = [fid.joint_stiffness("spring", "angle", k), fid.joint_offset("spring", "x", 0.0)]
+    problem = fid.Problem(model, params, [fid.Experiment(state, [fid.attitude("disc", TT, Rz, 1e-3)])],
+                          rtol=1e-10, atol=1e-10)
+    pred = problem.predict([k, 0.0])[0]["disc.attitude"]
+    np.testing.assert_allclose(pred, Rz, atol=1e-7)
+    r, J = fid.jacobian(problem, [k, 0.25])
+    assert np.abs(r).max() < 1e-3   # (1e-7 rad over sigma 1e-3)
+    assert np.all(J[:, 1] == 0.0) and np.abs(J[:, 0]).max() > 1.0
+
+
 def test_experiments_of_one_layout_run_in_one_vmap(torsion):
     """Two runs from different initial angles with the same sensors form one vmapped group; a
     third with other sample times its own. The residual is the concatenation of the three
@@ -271,9 +294,25 @@ def test_bad_input_gets_named_errors(torsion):
     p = fid.Problem(model, [k], [run])
     with pytest.raises(fm.SceneError, match="unknown method 'newton'"):
         fid.fit(p, method="newton")
+    with pytest.raises(fm.SceneError, match="patience must be an integer >= 1"):
+        fid.fit(p, patience=0)
     nan_data = jax_tree_with_nan(p.data)
     with pytest.raises(fm.SceneError, match="'spring.angle'.*NaN"):
         p.with_data(nan_data)
+
+
+def test_a_failed_solve_is_a_nan_residual_not_an_error(appendage):
+    """A trial point whose simulation fails (here: too few steps allowed) gives NaN residuals,
+    which a fit rejects as a worse point: the accelerometer's dynamics at the failed solve's NaN
+    states must not raise a run-time check (it did: the whole fit stopped with an error)."""
+    import jax
+    model, truth, _ = appendage
+    ts = TS[:10]
+    acc = fid.point("tip", ts, np.zeros((ts.size, 3)), 1e-2, quantity="acceleration", axes="hub")
+    p = fid.Problem(model, PARAMS[:1], [fid.Experiment(model.state(), [acc], args=SLEW)],
+                    controls=scenes.slew_torque, max_steps=4)
+    r = np.asarray(jax.jit(lambda x: p.residual_x(x))(truth[:1]))
+    assert r.shape == (3 * ts.size,) and np.isnan(r).all()
 
 
 def jax_tree_with_nan(data):

@@ -27,7 +27,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-import optimistix as optx
 
 from ..scene import FlexmbWarning, SceneError
 from ._problem import Problem
@@ -47,12 +46,12 @@ FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive
 #: iterations in a row (the noise floor: further steps only wander along flat directions)
 STALL_RTOL = 1e-6
 STALL_ITERATIONS = 5
-#: ... or in STALL_TRIALS iterations in a row, rejected LM trials included: each rejection shrinks
-#: the trust region four-fold, so this many in a row find no better point along the Gauss-Newton
-#: direction within a millionth of the region; at the noise floor of the solve's own error the
-#: trials are rejected this way, and before this test a fit could spend two thirds of its
-#: iterations there (the appendage of tests/test_identify.py: 39 iterations, the RMS unchanged
-#: to 1e-6 after the 13th)
+#: ... the optax methods' patience (their only stopping test): Adam's loss does not fall at every
+#: step, and five steps without a new best stopped it early (docs/identification.md §7)
+OPTAX_PATIENCE = 25
+#: ... or in STALL_TRIALS iterations in a row, rejected LM trials included: each rejection raises
+#: the damping (doubling factors), so this many in a row find no better point along ever shorter
+#: steps; at the noise floor of the solve's own error the trials are rejected this way
 STALL_TRIALS = 10
 #: the model-form test: with the right model and sigma, ``(m - p) s^2`` is chi-square with
 #: ``m - p`` degrees of freedom; a residual variance above its upper ``3e-5`` quantile (the normal
@@ -162,25 +161,6 @@ class Fit:
 # ---------------------------------------------------------------------------------------------
 # the Jacobian: forward mode, materialised once per evaluation
 # ---------------------------------------------------------------------------------------------
-def _with_jacobian(res):
-    """``res(z, data)`` whose JVP materialises ``dr/dz`` by ``jax.jacfwd`` (one primal solve and
-    ``p`` tangents in one vmapped program) and applies it: ``jax.linearize`` (Optimistix's
-    Gauss-Newton family) then holds a matrix, which it can transpose, instead of a linearised
-    ODE solve, which it cannot."""
-    @jax.custom_jvp
-    def r(z, data):
-        return res(z, data)
-
-    @r.defjvp
-    def _jvp(primals, tangents):
-        z, data = primals
-        dz = tangents[0]
-        J, val = jax.jacfwd(lambda z_: (res(z_, data),) * 2, has_aux=True)(z)
-        return val, J @ dz
-
-    return r
-
-
 def jacobian(problem: Problem, x, data=None, mode: str = "forward"):
     """``(r, dr/dx)`` at physical ``x``: ``mode`` ``"forward"`` (``jax.jacfwd``, Diffrax
     ``ForwardMode``: one solve with ``p`` tangents) or ``"reverse"`` (``jax.jacrev``, recursive
@@ -205,115 +185,222 @@ def _rms(r):
     return jnp.sqrt(jnp.mean(r * r, axis=-1))
 
 
-class _Clock:
-    """Wall time of each iteration, recorded from inside the compiled loop
-    (``jax.debug.callback``), and an optional tqdm bar."""
+class _Programs(eqx.Module):
+    """A fit's three compiled programs, every start at once (``vmap`` over the starts and, in
+    :func:`fit_many`, the datasets): ``init(Z0, data) -> S0``, one iteration
+    ``step(Z, data, S, active) -> (Z, S, rms, done, accepted, Z_rms)`` (a start that is no longer
+    ``active`` keeps its values) and ``final(Z, data, S) -> (r, dr/dz)``. ``S`` holds the optimiser
+    state's arrays; any other leaf is the same at every step and is closed over. ``Z_rms`` is the point whose RMS ``rms`` is
+    (the point the step started from, where it evaluated the loss)."""
 
-    current = None   # the clock of the fit now running (the compiled loop calls :func:`_tick`)
-
-    def __init__(self, n, progress):
-        self.times, self.bar = {}, None
-        if progress:
-            try:
-                from tqdm.auto import tqdm
-                self.bar = tqdm(total=n, desc="fit", leave=False)
-            except ImportError:  # pragma: no cover
-                pass
-
-    def __call__(self, it, rms):
-        it = int(np.max(it))
-        if it not in self.times and self.bar is not None:
-            self.bar.update(1)
-            self.bar.set_postfix(rms=f"{float(np.nanmin(rms)):.4g}")
-        self.times[it] = time.perf_counter()
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
+    init: object
+    step: object
+    final: object
 
 
-def _tick(it, rms):
-    if _Clock.current is not None:
-        _Clock.current(it, rms)
+def _programs(init, step, final, Z0, data, data_axis, compiler_options):
+    """Lower and compile the :class:`_Programs` of ``init(z, d)``, ``step(z, d, s) -> (z, s,
+    rms, done, accepted)`` and ``final(z, d, s) -> (r, dr/dz)`` for these shapes. The iterations
+    run from the host (:func:`_iterate`), one compiled step per call, not as one ``while_loop``
+    program: a call costs a few milliseconds against the step's solves, the programs hold no
+    host callback (so JAX's persistent cache keeps them), and the stall test and the progress
+    bar are plain Python."""
+    z1 = jax.tree.map(lambda a: a[0], Z0)
+    d1 = data if data_axis is None else jax.tree.map(lambda a: a[0], data)
+    shapes = eqx.filter_eval_shape(init, z1, d1)
+    is_arr = lambda x: eqx.is_array(x) or isinstance(x, jax.ShapeDtypeStruct)  # noqa: E731
+    _, static = eqx.partition(shapes, is_arr)
+
+    def init_one(z, d):
+        return eqx.partition(init(z, d), eqx.is_array)[0]
+
+    def step_one(z, d, s, active):
+        z_new, s_new, rms, done, accepted = step(z, d, eqx.combine(s, static))
+        s_new = eqx.partition(s_new, eqx.is_array)[0]
+        keep = lambda new, old: jnp.where(active, new, old)  # noqa: E731
+        return keep(z_new, z), jax.tree.map(keep, s_new, s), rms, done, accepted, z
+
+    def final_one(z, d, s):
+        return final(z, d, eqx.combine(s, static))
+
+    def compiled(fn, in_axes, *args):
+        lowered = jax.jit(jax.vmap(fn, in_axes=in_axes)).lower(*args)
+        return lowered.compile(compiler_options) if compiler_options else lowered.compile()
+
+    init_c = compiled(init_one, (0, data_axis), Z0, data)
+    S0 = init_c(Z0, data)
+    active = jnp.ones(Z0.shape[0], bool)
+    return _Programs(init_c, compiled(step_one, (0, data_axis, 0, 0), Z0, data, S0, active),
+                     compiled(final_one, (0, data_axis, 0), Z0, data, S0))
 
 
-def _loop(init, step, final, data_axis, max_iter, clocked):
-    """A function ``(Z0, data) -> ...`` running ``max_iter`` iterations of
-    ``step(z, d, s) -> (z, s, rms, done, accepted)`` from ``init(z, d)`` for every start at once (``vmap``;
-    the loop runs until every start is done), then ``final(z, d, s) -> (r, dr/dz)`` at the
-    result, as one program. It returns the final ``z``, the RMS of each iteration
-    ``[max_iter, S]`` (NaN after a start stopped), why each start stopped (:data:`STOPS`), and
-    the residual and ``dr/dz`` at ``z``. ``clocked``: report each iteration to the host (wall times,
-    progress bar; such a program is not kept in JAX's persistent cache)."""
-    def one(z0, d):
-        # the carry holds the state's arrays; its other leaves (Optimistix keeps closure-converted
-        # functions there) are the same at every step, as in Optimistix's own loop
-        s0, static = eqx.partition(init(z0, d), eqx.is_array)
-        hist0 = jnp.full((max_iter,), jnp.nan, z0.dtype)
-
-        def cond(c):
-            return (c[0] < max_iter) & ~c[4] & ~c[5]
-
-        def body(c):
-            it, z, s, hist, _, _, best, stall, idle = c
-            z, s, rms, done, accepted = step(z, d, eqx.combine(s, static))
-            s, new_static = eqx.partition(s, eqx.is_array)
-            assert eqx.tree_equal(static, new_static) is True
-            if clocked:
-                jax.debug.callback(_tick, it, rms)
-            # a stall: accepted steps that no longer lower the RMS (a rejected LM trial is not one)
-            better = rms < best * (1 - STALL_RTOL)
-            stall = jnp.where(better, 0, jnp.where(accepted, stall + 1, stall))
-            idle = jnp.where(better, 0, idle + 1)
-            best = jnp.where(better, rms, best)
-            stalled = (stall >= STALL_ITERATIONS) | (idle >= STALL_TRIALS)
-            return it + 1, z, s, hist.at[it].set(rms), done, stalled, best, stall, idle
-
-        false = jnp.asarray(False)
-        carry = (jnp.asarray(0), z0, s0, hist0, false, false, jnp.asarray(jnp.inf, z0.dtype), jnp.asarray(0),
-                 jnp.asarray(0))
-        _, z, s, hist, done, stalled, _, _, _ = jax.lax.while_loop(cond, body, carry)
-        r, J = final(z, d, eqx.combine(s, static))
-        return z, hist, jnp.where(done, 1, jnp.where(stalled, 2, 0)), r, J
-
-    return jax.jit(jax.vmap(one, in_axes=(0, data_axis)))
-
-
-def _lm(problem, data_axis, max_iter, rtol, atol, clocked):
-    """Optimistix's Levenberg-Marquardt on the whitened residual."""
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
-    res = _with_jacobian(lambda z, d: problem.residual(z, d, "forward"))
-    fn = lambda z, d: (res(z, d), None)  # noqa: E731
-    tags = frozenset()
-
-    def init(z, d):
-        return solver.init(fn, z, d, {}, jax.eval_shape(lambda: res(z, d)), None, tags)
-
-    def step(z, d, s):
-        n = s.num_accepted_steps
-        z, s, _ = solver.step(fn, z, d, {}, s, tags)
-        done, _ = solver.terminate(fn, z, d, {}, s, tags)
-        return z, s, _rms(s.f_info.residual), done, s.num_accepted_steps > n
-
-    def final(z, d, s):
-        # Optimistix keeps the residual and Jacobian of the accepted point: no new evaluation
-        return s.f_info.residual, s.f_info.jac.as_matrix()
-
-    return _loop(init, step, final, data_axis, max_iter, clocked)
+def _iterate(programs: _Programs, Z0, data, max_iter, progress, patience):
+    """Run the iterations from the host: every start at once, until each has converged (the
+    solver's test), stalled (:data:`STALL_RTOL`: no new best RMS in ``patience`` accepted steps,
+    or in :data:`STALL_TRIALS` iterations, rejected LM trials included) or ``max_iter`` is
+    reached. Returns the best point of each start (the lowest RMS it reached; LM's accepted
+    point is its best), its RMS per iteration ``[max_iter, S]`` (NaN after it stopped), why it
+    stopped (:data:`STOPS`), the residual and ``dr/dz`` there, and each iteration's end time."""
+    n = Z0.shape[0]
+    S = programs.init(Z0, data)
+    Z = Z0
+    best_z = np.asarray(Z0).copy()
+    hist = np.full((max_iter, n), np.nan)
+    best = np.full(n, np.inf)
+    stall = np.zeros(n, int)
+    idle = np.zeros(n, int)
+    stop = np.zeros(n, int)
+    active = np.ones(n, bool)
+    times = []
+    bar = None
+    if progress:
+        try:
+            from tqdm.auto import tqdm
+            bar = tqdm(total=max_iter, desc="fit", leave=False)
+        except ImportError:  # pragma: no cover
+            pass
+    try:
+        for it in range(max_iter):
+            if not active.any():
+                break
+            Z, S, rms, done, accepted, Z_rms = programs.step(Z, data, S, jnp.asarray(active))
+            rms, done, accepted = np.asarray(rms), np.asarray(done), np.asarray(accepted)
+            times.append(time.perf_counter())
+            hist[it, active] = rms[active]
+            better = active & (rms < best * (1 - STALL_RTOL))
+            best_z[better] = np.asarray(Z_rms)[better]
+            best = np.where(better, rms, best)
+            stall = np.where(better, 0, np.where(active & accepted, stall + 1, stall))
+            idle = np.where(better, 0, np.where(active, idle + 1, idle))
+            stalled = (stall >= patience) | (idle >= max(patience, STALL_TRIALS))
+            stop = np.where(active & done, 1, np.where(active & stalled, 2, stop))
+            active &= ~(done | stalled)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(rms=f"{float(np.nanmin(best)):.4g}")
+    finally:
+        if bar is not None:
+            bar.close()
+    Z = jnp.asarray(best_z, Z0.dtype)
+    R, J = programs.final(Z, data, S)
+    return np.asarray(Z), hist, stop, np.asarray(R), np.asarray(J), np.asarray(times)
 
 
-def _optax(problem, data_axis, method, max_iter, learning_rate, clocked):
+def _residual_and_jacobian(problem, Z0, data, data_axis, compiler_options):
+    """``(Z, data) -> (r, dr/dz)`` of every start at once, compiled: ``jax.jacfwd`` of the
+    whitened residual (Diffrax ``ForwardMode``: one solve carries the ``p`` tangents), vmapped
+    over the starts (and, in :func:`fit_many`, the datasets)."""
+    def one(z, d):
+        J, r = jax.jacfwd(lambda z_: (problem.residual(z_, d, "forward"),) * 2, has_aux=True)(z)
+        return r, J
+
+    lowered = jax.jit(jax.vmap(one, in_axes=(0, data_axis))).lower(Z0, data)
+    return lowered.compile(compiler_options) if compiler_options else lowered.compile()
+
+
+def _cauchy(rtol, atol, y, dy, f, df):
+    """Optimistix's Cauchy test (max norm): the step and the residual's change are both small."""
+    return (np.max(np.abs(dy) / (atol + rtol * np.abs(y))) < 1) and (np.max(np.abs(df) / (atol + rtol * np.abs(f))) < 1)
+
+
+def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience):
+    """Levenberg-Marquardt from the host, every start at once: each iteration is one call of
+    the compiled residual-and-Jacobian ``program`` at every start's trial point (one solve with
+    ``p`` tangents each); the ``p x p`` algebra is NumPy's.
+
+    The step is Optimistix's ``LevenbergMarquardt`` (a damped Newton descent in a classical
+    trust region), done in NumPy: ``(J^T J + I / s) dz = -J^T r`` with the step size ``s``
+    starting at 1; a trial is accepted when the decrease of ``|r|^2 / 2`` is at least 0.01 of
+    the decrease the linearised residual predicts (the first evaluation always is), ``s`` grows
+    3.5-fold after a trial above 0.99 of it and shrinks four-fold after a rejection. It
+    converges by Optimistix's Cauchy test on the accepted step (``rtol``, ``atol``, max norm)
+    and stops on a stall like the other methods (:func:`_iterate`).
+
+    Why from the host rather than Optimistix's ``LevenbergMarquardt`` compiled as one
+    ``while_loop`` program: the solver's own work is a ``p x p`` solve, XLA compiles a loop whose
+    every step linearises the whole solve more slowly than the residual and Jacobian alone, a
+    call from the host costs milliseconds against a step's solves, and a program without host
+    callbacks is kept by JAX's persistent cache."""
+    n, p = Z0.shape
+    Z = np.asarray(Z0, float).copy()
+    R, J = (np.array(a, float) for a in program(jnp.asarray(Z0), data))
+    times = [time.perf_counter()]
+    hist = np.full((max_iter, n), np.nan)
+
+    def rms_of(r):
+        return np.sqrt(np.mean(np.where(np.isfinite(r), r, np.inf) ** 2, axis=-1))
+
+    rms = rms_of(R)
+    hist[0] = rms
+    size = np.ones(n)   # the trust region's step size (the damping is its inverse)
+    best = rms.copy()
+    stall = np.zeros(n, int)
+    idle = np.zeros(n, int)
+    stop = np.where(np.isfinite(rms), 0, 2)   # a start whose first solve failed stops there
+    active = np.isfinite(rms)
+    bar = None
+    if progress:
+        try:
+            from tqdm.auto import tqdm
+            bar = tqdm(total=max_iter, desc="fit", leave=False)
+            bar.update(1)
+        except ImportError:  # pragma: no cover
+            pass
+    try:
+        for it in range(1, max_iter):
+            if not active.any():
+                break
+            step = np.zeros_like(Z)
+            for s in np.flatnonzero(active):
+                lam = 1.0 / size[s] if size[s] > np.finfo(float).eps else np.finfo(float).max
+                # the damped least-squares problem [J; sqrt(lam) I] dz = [-r; 0], as Optimistix's QR solve
+                A = np.vstack([J[s], np.sqrt(lam) * np.eye(p)])
+                step[s] = np.linalg.lstsq(A, np.concatenate([-R[s], np.zeros(p)]), rcond=None)[0]
+            trial = np.where(active[:, None], Z + step, Z)
+            Rt, Jt = (np.asarray(a, float) for a in program(jnp.asarray(trial, Z0.dtype), data))
+            times.append(time.perf_counter())
+            for s in np.flatnonzero(active):
+                old = 0.5 * float(R[s] @ R[s])
+                new = 0.5 * float(Rt[s] @ Rt[s]) if np.all(np.isfinite(Rt[s])) else np.inf
+                lin = R[s] + J[s] @ step[s]
+                predicted = 0.5 * float(lin @ lin) - old   # negative: the model's decrease
+                accepted = np.isfinite(new) and new - old <= 0.01 * predicted
+                good = accepted and predicted < 0 and new - old < 0.99 * predicted
+                converged = accepted and _cauchy(rtol, atol, trial[s], step[s], Rt[s], Rt[s] - R[s])
+                if accepted:
+                    Z[s], R[s], J[s] = trial[s], Rt[s], Jt[s]
+                size[s] *= 3.5 if good else (1.0 if accepted else 0.25)
+                r_now = float(rms_of(R[s]))
+                hist[it, s] = r_now
+                better = r_now < best[s] * (1 - STALL_RTOL)
+                best[s] = min(best[s], r_now)
+                stall[s] = 0 if better else stall[s] + int(accepted)
+                idle[s] = 0 if better else idle[s] + 1
+                if converged:
+                    stop[s], active[s] = 1, False
+                elif stall[s] >= patience or idle[s] >= STALL_TRIALS:
+                    stop[s], active[s] = 2, False
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(rms=f"{float(np.nanmin(best)):.4g}")
+    finally:
+        if bar is not None:
+            bar.close()
+    return Z, hist, stop, R, J, np.asarray(times)
+
+
+def _optax(problem, method, learning_rate):
     """Adam or L-BFGS (optax) on ``mean(r^2) / 2`` with reverse-mode gradients (recursive
-    checkpointing through the solve); stops when the loss stalls (:data:`STALL_RTOL` over
-    :data:`STALL_ITERATIONS` steps) or after ``max_iter`` steps."""
+    checkpointing through the solve): ``(init, step, final)``. No convergence test of their own:
+    they stop when the loss stalls (:func:`_iterate`) or after ``max_iter`` steps, and return
+    the best iterate (Adam's loss does not fall at every step)."""
     loss = lambda z, d: 0.5 * jnp.mean(problem.residual(z, d, "checkpoint") ** 2)  # noqa: E731
     opt = optax.adam(learning_rate) if method == "adam" else optax.lbfgs()
 
     def init(z, d):
-        return opt.init(z), jnp.asarray(jnp.inf, z.dtype)
+        return opt.init(z)
 
     def step(z, d, s):
-        s, prev = s
         f = lambda z_: loss(z_, d)  # noqa: E731
         if method == "adam":
             v, g = jax.value_and_grad(f)(z)
@@ -321,14 +408,15 @@ def _optax(problem, data_axis, method, max_iter, learning_rate, clocked):
         else:
             v, g = optax.value_and_grad_from_state(f)(z, state=s)
             upd, s = opt.update(g, s, z, value=v, grad=g, value_fn=f)
-        # no test of its own: a line search that makes no progress for a step is not convergence
-        return optax.apply_updates(z, upd), (s, v), jnp.sqrt(2 * v), jnp.asarray(False), jnp.asarray(True)
+        # a line search that makes no progress for a step is not convergence
+        rms = jnp.where(jnp.isfinite(v), jnp.sqrt(2 * v), jnp.inf)
+        return optax.apply_updates(z, upd), s, rms, jnp.asarray(False), jnp.asarray(True)
 
     def final(z, d, s):
         J, r = jax.jacfwd(lambda z_: (problem.residual(z_, d, "forward"),) * 2, has_aux=True)(z)
         return r, J
 
-    return _loop(init, step, final, data_axis, max_iter, clocked)
+    return init, step, final
 
 
 # ---------------------------------------------------------------------------------------------
@@ -401,8 +489,8 @@ def _screen(problem, X, data, compiler_options=None):
 
 def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spread: float = 0.5, seed: int = 0,
         max_iter: int | None = None, rtol: float = 1e-6, atol: float = 1e-8, learning_rate: float = 0.05,
-        data=None, progress: bool = False, timing: bool = False, compiler_options: dict | None = None,
-        rank_rtol: float = RANK_RTOL) -> Fit:
+        data=None, progress: bool = False, compiler_options: dict | None = None,
+        patience: int | None = None, rank_rtol: float = RANK_RTOL) -> Fit:
     """Fit the problem's parameters to its data.
 
     Args:
@@ -421,20 +509,19 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
             iteration, so a few hundred candidates cost a few iterations.
         max_iter: iterations (default 50 for LM, 500 for the optax methods).
         rtol, atol: LM's convergence test (Cauchy, on the parameters and the residual). Any
-            fit also stops when its RMS fell by less than :data:`STALL_RTOL` over
-            :data:`STALL_ITERATIONS` accepted steps (the optax methods' only test) or over
-            :data:`STALL_TRIALS` iterations, rejected LM trials included.
+            fit also stops when its RMS fell by less than :data:`STALL_RTOL` over ``patience``
+            accepted steps (the optax methods' only test) or over :data:`STALL_TRIALS`
+            iterations, rejected LM trials included.
         learning_rate: Adam's step.
         data: another dataset of :attr:`Problem.data`'s layout (default the problem's).
-        progress: a tqdm progress bar over iterations.
-        timing: record each iteration's wall time (``history["time"]``); without it (and
-            without ``progress``) the run time is spread evenly over the iterations (each costs
-            one residual and Jacobian), and the compiled program can be kept in JAX's
-            persistent cache (:func:`flexmb.compile_cache`), which one that reports to the
-            host cannot.
+        progress: a tqdm progress bar over iterations. Each iteration's wall time is in
+            ``history["time"]``; the iterations run from Python, one compiled step each, so
+            every program can be kept in JAX's persistent cache (:func:`flexmb.compile_cache`).
         compiler_options: XLA options for compiling the fit (``jax.stages.Lowered.compile``),
-            e.g. :data:`FAST_COMPILE`: on the appendage, compile 4.6 times faster and run 12.7
-            times slower (docs/identification.md §7: worth it for fits of up to ~75 iterations).
+            e.g. :data:`FAST_COMPILE` (docs/identification.md §7: compile against run time).
+        patience: accepted steps without a new best RMS before a fit stops (default
+            :data:`STALL_ITERATIONS` for LM, :data:`OPTAX_PATIENCE` for Adam and L-BFGS, which
+            return their best iterate).
         rank_rtol: the identifiability threshold (module docstring).
     """
     data = problem.data if data is None else problem.checked_data(data)
@@ -451,7 +538,7 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
             raise SceneError(f"identify: starts = {starts} exceeds the {X.shape[0]} screened candidates")
         starts = X[order[:int(starts)]]
     out = _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_rate, data, None, progress,
-               timing, compiler_options, rank_rtol)[0]
+               compiler_options, patience, rank_rtol)[0]
     if screened is not None:   # the screening's seconds count in the history's times
         out.starts["screened"] = screened
         out.history["screen_s"] = screened["seconds"]
@@ -461,7 +548,8 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
 
 def fit_many(problem: Problem, datasets, *, method: str = "lm", max_iter: int | None = None, rtol: float = 1e-6,
              atol: float = 1e-8, learning_rate: float = 0.05, progress: bool = False,
-             timing: bool = False, compiler_options: dict | None = None, rank_rtol: float = RANK_RTOL) -> list:
+             compiler_options: dict | None = None, patience: int | None = None,
+             rank_rtol: float = RANK_RTOL) -> list:
     """Fit each of ``datasets`` (a list of :attr:`Problem.data`-shaped pytrees, e.g. noise draws
     from :meth:`Problem.synthetic_data`) from the guess, all in one ``vmap``: the estimator's
     own Monte Carlo (bias, spread, interval coverage). Returns one :class:`Fit` each."""
@@ -470,52 +558,44 @@ def fit_many(problem: Problem, datasets, *, method: str = "lm", max_iter: int | 
         raise SceneError("identify: fit_many needs at least one dataset")
     stacked = jax.tree.map(lambda *xs: np.stack(xs), *[problem.checked_data(d) for d in datasets])
     return _fit(problem, method, np.tile(problem.guess, (len(datasets), 1)), 0.0, 0, max_iter, rtol, atol,
-                learning_rate, stacked, 0, progress, timing, compiler_options, rank_rtol)
+                learning_rate, stacked, 0, progress, compiler_options, patience, rank_rtol)
 
 
 def _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_rate, data, data_axis,
-         progress, timing, compiler_options, rank_rtol):
+         progress, compiler_options, patience, rank_rtol):
     if not isinstance(problem, Problem):
         raise SceneError(f"identify: expected a Problem, got {problem!r}")
     methods = ("lm", "adam", "lbfgs")
     if method not in methods:
         raise SceneError(f"identify: unknown method '{method}' (one of {methods})")
+    if patience is not None and (isinstance(patience, bool) or not isinstance(patience, (int, np.integer))
+                                 or patience < 1):
+        raise SceneError(f"identify: patience must be an integer >= 1, got {patience!r}")
+    patience = int(patience or (STALL_ITERATIONS if method == "lm" else OPTAX_PATIENCE))
     X0, Z0 = _starts(problem, starts, spread, seed)
     data = jax.tree.map(lambda a: jnp.asarray(a, problem.dtype), data)
     max_iter = max_iter or (50 if method == "lm" else 500)
-    clocked = bool(progress or timing)
-    key = (method, max_iter, rtol, atol, learning_rate if method == "adam" else None, data_axis, clocked)
-    programs = problem._programs
-    if key not in programs:
-        programs[key] = (_lm(problem, data_axis, max_iter, rtol, atol, clocked) if method == "lm" else
-                         _optax(problem, data_axis, method, max_iter, learning_rate, clocked))
-    program = programs[key]
     Z0 = jnp.asarray(Z0, problem.dtype)
     t_start = time.perf_counter()
     # compile ahead (or load from JAX's caches), then run: the compile time is reported apart
-    shapes = (key, Z0.shape, tuple(np.shape(a) for a in jax.tree.leaves(data)))
-    shapes = shapes + (tuple(sorted((compiler_options or {}).items())),)
-    if shapes not in programs:
-        lowered = program.lower(Z0, data)
-        programs[shapes] = lowered.compile(compiler_options) if compiler_options else lowered.compile()
+    key = (method, learning_rate if method == "adam" else None, data_axis, Z0.shape,
+           tuple(np.shape(a) for a in jax.tree.leaves(data)), tuple(sorted((compiler_options or {}).items())))
+    programs = problem._programs
+    if key not in programs:
+        programs[key] = (_residual_and_jacobian(problem, Z0, data, data_axis, compiler_options) if method == "lm"
+                         else _programs(*_optax(problem, method, learning_rate), Z0, data, data_axis,
+                                        compiler_options))
     t_compiled = time.perf_counter()
-    clock = _Clock(max_iter, progress)
-    _Clock.current = clock
-    try:
-        Z, hist, done, R, Jz = (np.asarray(a) for a in programs[shapes](Z0, data))
-    finally:
-        _Clock.current = None
-        clock.close()
+    if method == "lm":
+        Z, hist, done, R, Jz, ends = _iterate_lm(programs[key], Z0, data, max_iter, rtol, atol, progress, patience)
+    else:
+        Z, hist, done, R, Jz, ends = _iterate(programs[key], Z0, data, max_iter, progress, patience)
     t_run = time.perf_counter() - t_compiled
-    hist = hist.T
     n_it = int(np.sum(np.any(~np.isnan(hist), axis=1)))
     hist = hist[:n_it]
     # best so far, per start (a rejected LM trial does not count)
     rms_hist = np.fmin.accumulate(np.where(np.isfinite(hist), hist, np.nan), axis=0)
-    if clocked:
-        times = np.array([clock.times.get(i, np.nan) - t_start for i in range(n_it)])
-    else:   # every iteration costs the same (one residual and Jacobian)
-        times = (t_compiled - t_start) + t_run * np.arange(1, n_it + 1) / max(n_it, 1)
+    times = ends[:n_it] - t_start
     X = np.asarray(jax.vmap(problem.params.physical)(jnp.asarray(Z)))
     dxdz = np.asarray(jax.vmap(lambda z: jnp.diag(jax.jacfwd(problem.params.physical)(z)))(jnp.asarray(Z)))
     J = Jz / dxdz[:, None, :]   # dr/dx

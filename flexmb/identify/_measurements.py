@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import runtime_checks
 from .._dynamics import forward_dynamics
 from .._outputs import beam_strain, kinematics, points
 from ..core import position_derivative
@@ -214,7 +215,10 @@ def predict(model, m: Measurement, q, u, ts, controls, args):
         def value(state, t):
             if quantity == "acceleration":
                 loads = None if controls is None else controls(t, state, args)
-                udot = forward_dynamics(model, state, t, loads).udot
+                # no run-time check: after a failed solve (a trial point of a fit) the states are
+                # NaN, and the residual is masked as failed (Problem.residual_x), not raised on
+                with runtime_checks(False):
+                    udot = forward_dynamics(model, state, t, loads).udot
                 qdot = position_derivative(model, state)
                 fn = lambda q_, u_, t_: points(model, State(q_, u_), t_)[1][p]  # noqa: E731
                 v = jax.jvp(fn, (state.q, state.u, t), (qdot, udot, jnp.ones_like(t)))[1]
