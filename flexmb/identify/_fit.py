@@ -185,6 +185,29 @@ def _rms(r):
     return jnp.sqrt(jnp.mean(r * r, axis=-1))
 
 
+class _Progress:
+    """A tqdm bar over a fit's iterations with the best RMS so far (nothing when off or
+    without tqdm)."""
+
+    def __init__(self, on: bool, total: int, done: int = 0):
+        self.bar = None
+        if on:
+            try:
+                from tqdm.auto import tqdm
+                self.bar = tqdm(total=total, desc="fit", leave=False, initial=done)
+            except ImportError:  # pragma: no cover
+                pass
+
+    def update(self, best):
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix(rms=f"{float(np.nanmin(best)):.4g}")
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
 class _Programs(eqx.Module):
     """A fit's three compiled programs, every start at once (``vmap`` over the starts and, in
     :func:`fit_many`, the datasets): ``init(Z0, data) -> S0``, one iteration
@@ -252,13 +275,7 @@ def _iterate(programs: _Programs, Z0, data, max_iter, progress, patience):
     stop = np.zeros(n, int)
     active = np.ones(n, bool)
     times = []
-    bar = None
-    if progress:
-        try:
-            from tqdm.auto import tqdm
-            bar = tqdm(total=max_iter, desc="fit", leave=False)
-        except ImportError:  # pragma: no cover
-            pass
+    bar = _Progress(progress, max_iter)
     try:
         for it in range(max_iter):
             if not active.any():
@@ -275,12 +292,9 @@ def _iterate(programs: _Programs, Z0, data, max_iter, progress, patience):
             stalled = (stall >= patience) | (idle >= max(patience, STALL_TRIALS))
             stop = np.where(active & done, 1, np.where(active & stalled, 2, stop))
             active &= ~(done | stalled)
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(rms=f"{float(np.nanmin(best)):.4g}")
+            bar.update(best)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     Z = jnp.asarray(best_z, Z0.dtype)
     R, J = programs.final(Z, data, S)
     return np.asarray(Z), hist, stop, np.asarray(R), np.asarray(J), np.asarray(times)
@@ -338,14 +352,7 @@ def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience):
     idle = np.zeros(n, int)
     stop = np.where(np.isfinite(rms), 0, 2)   # a start whose first solve failed stops there
     active = np.isfinite(rms)
-    bar = None
-    if progress:
-        try:
-            from tqdm.auto import tqdm
-            bar = tqdm(total=max_iter, desc="fit", leave=False)
-            bar.update(1)
-        except ImportError:  # pragma: no cover
-            pass
+    bar = _Progress(progress, max_iter, done=1)
     try:
         for it in range(1, max_iter):
             if not active.any():
@@ -380,12 +387,9 @@ def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience):
                     stop[s], active[s] = 1, False
                 elif stall[s] >= patience or idle[s] >= STALL_TRIALS:
                     stop[s], active[s] = 2, False
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(rms=f"{float(np.nanmin(best)):.4g}")
+            bar.update(best)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     return Z, hist, stop, R, J, np.asarray(times)
 
 
