@@ -498,7 +498,7 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
     """Fit the problem's parameters to its data.
 
     Args:
-        method: ``"lm"`` (Optimistix Levenberg-Marquardt, forward-mode Jacobian: the usual
+        method: ``"lm"`` (Levenberg-Marquardt by Optimistix's rule, forward-mode Jacobian: the usual
             few-parameter case), ``"adam"`` or ``"lbfgs"`` (optax, reverse-mode gradients:
             many parameters).
         starts: the number of starts (the guess, then random ones: within the bounds, else
