@@ -300,15 +300,17 @@ def _iterate(programs: _Programs, Z0, data, max_iter, progress, patience):
     return np.asarray(Z), hist, stop, np.asarray(R), np.asarray(J), np.asarray(times)
 
 
+def _r_and_J(problem, z, d):
+    """The whitened residual and ``dr/dz`` at ``z`` by forward mode (traceable)."""
+    J, r = jax.jacfwd(lambda z_: (problem.residual(z_, d, "forward"),) * 2, has_aux=True)(z)
+    return r, J
+
+
 def _residual_and_jacobian(problem, Z0, data, data_axis, compiler_options):
     """``(Z, data) -> (r, dr/dz)`` of every start at once, compiled: ``jax.jacfwd`` of the
     whitened residual (Diffrax ``ForwardMode``: one solve carries the ``p`` tangents), vmapped
     over the starts (and, in :func:`fit_many`, the datasets)."""
-    def one(z, d):
-        J, r = jax.jacfwd(lambda z_: (problem.residual(z_, d, "forward"),) * 2, has_aux=True)(z)
-        return r, J
-
-    lowered = jax.jit(jax.vmap(one, in_axes=(0, data_axis))).lower(Z0, data)
+    lowered = jax.jit(jax.vmap(lambda z, d: _r_and_J(problem, z, d), in_axes=(0, data_axis))).lower(Z0, data)
     return lowered.compile(compiler_options) if compiler_options else lowered.compile()
 
 
@@ -417,8 +419,7 @@ def _optax(problem, method, learning_rate):
         return optax.apply_updates(z, upd), s, rms, jnp.asarray(False), jnp.asarray(True)
 
     def final(z, d, s):
-        J, r = jax.jacfwd(lambda z_: (problem.residual(z_, d, "forward"),) * 2, has_aux=True)(z)
-        return r, J
+        return _r_and_J(problem, z, d)
 
     return init, step, final
 
