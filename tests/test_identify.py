@@ -196,6 +196,8 @@ def test_lbfgs_with_reverse_mode_reaches_the_least_squares_fit(torsion):
     problem = _torsion_problem(model, state, params)
     problem = problem.with_data(problem.synthetic_data([TORSION["k"], TORSION["c"]], seed=5))
     lm = fid.fit(problem)
+    # LM stopped by its test, a hundredth of a standard error from the linearised minimum
+    assert lm.stop == fid.STOPS[1] and lm.step_se <= fid.SE_TOL, (lm.stop, lm.step_se)
     lb = fid.fit(problem, method="lbfgs", max_iter=200)
     se = np.sqrt(np.diag(lm.covariance))
     assert np.all(np.abs(lb.x - lm.x) < 0.1 * se), (lb.x, lm.x, se)
@@ -296,6 +298,10 @@ def test_bad_input_gets_named_errors(torsion):
         fid.fit(p, method="newton")
     with pytest.raises(fm.SceneError, match="patience must be an integer >= 1"):
         fid.fit(p, patience=0)
+    with pytest.raises(fm.SceneError, match="se_tol must be a number >= 0"):
+        fid.fit(p, se_tol=-1.0)
+    with pytest.raises(fm.SceneError, match="compiler_options must be 'fast', None or a dict"):
+        fid.fit(p, compiler_options="fastest")
     nan_data = jax_tree_with_nan(p.data)
     with pytest.raises(fm.SceneError, match="'spring.angle'.*NaN"):
         p.with_data(nan_data)
@@ -339,3 +345,30 @@ def test_screen_candidates_grid_the_frequencies(appendage):
     for i in range(2):
         assert X[1:, i].min() >= problem.guess[i] / 1.3 and X[1:, i].max() <= problem.guess[i] * 1.3
         assert np.unique(X[1:, i]).size == 7
+
+
+def test_step_in_se_is_the_gauss_newton_step_in_standard_errors():
+    """For a linear residual ``r = A x - y`` the Gauss-Newton step from ``x`` reaches the least-
+    squares solution ``x*`` exactly, so its length in standard errors is ``|A (x - x*)| / s``
+    with ``s^2 = |r(x)|^2 / (m - p)``; at ``x*`` it is 0, and one standard error off along a
+    parameter (the covariance ``s^2 (A^T A)^-1`` at ``x*``) it is close to 1."""
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(200, 3))
+    y = A @ np.array([1.0, -2.0, 0.5]) + rng.normal(size=200)
+    xs = np.linalg.lstsq(A, y, rcond=None)[0]
+    assert fid.step_in_se(A @ xs - y, A) < 1e-10
+    x = xs + np.array([0.3, -0.1, 0.2])
+    r = A @ x - y
+    s = np.sqrt(r @ r / (200 - 3))
+    assert np.isclose(fid.step_in_se(r, A), np.linalg.norm(A @ (x - xs)) / s, rtol=1e-12)
+    s_star = np.sqrt(np.sum((A @ xs - y) ** 2) / 197)
+    se0 = s_star * np.sqrt(np.linalg.inv(A.T @ A)[0, 0])
+    x1 = xs + np.array([se0, 0.0, 0.0])
+    # one standard error along e0: se0 |A e0| / s(x1) = sqrt((A^T A)_00 [(A^T A)^-1]_00) s*/s(x1),
+    # at least 1 (equality for a column orthogonal to the others; these nearly are), and
+    # s(x1) ~ s* (a one-sigma step raises |r|^2 by about 1 of about 200)
+    expected = se0 * np.linalg.norm(A[:, 0]) / np.sqrt(np.sum((A @ x1 - y) ** 2) / 197)
+    assert np.isclose(fid.step_in_se(A @ x1 - y, A), expected, rtol=1e-12)
+    assert 0.99 < fid.step_in_se(A @ x1 - y, A) < 1.1
+    assert fid.step_in_se(np.full(200, np.nan), A) == np.inf
+    assert fid.step_in_se(r[:3], A[:3]) == np.inf   # m <= p: no residual variance

@@ -5,6 +5,7 @@ from types import SimpleNamespace
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import flexmb as fm
 from flexmb import scenes
@@ -84,3 +85,26 @@ def test_batched_dynamics_in_chunks_match_single_calls(monkeypatch):
     g = jax.vmap(jax.grad(lambda m, st: jnp.sum(acc(st, m).udot ** 2)))(masses[:3], jax.tree.map(lambda a: a[:3], S))
     g0 = jax.grad(lambda m: jnp.sum(acc(states[0], m).udot ** 2))(masses[0])
     np.testing.assert_allclose(g[0], g0, rtol=1e-12)
+
+
+def test_vmap_or_call_is_vmap_for_a_batch_of_one():
+    """A batch of one runs the function unbatched and gives ``vmap``'s numbers and shapes (a
+    solve-like ``while_loop`` and a broadcast argument); larger batches are ``vmap``."""
+    def f(x, c):
+        return jax.lax.while_loop(lambda s: s[1] < 5, lambda s: (s[0] * c + jnp.sin(s[0]), s[1] + 1), (x, 0))[0], c
+
+    x = jnp.array([[0.3, -0.2]])
+    c = jnp.float64(1.1) if jax.config.jax_enable_x64 else jnp.float32(1.1)
+    for size, xs in ((1, x), (3, jnp.concatenate([x, 2 * x, 3 * x]))):
+        got = _batching.vmap_or_call(f, (0, None), size)(xs, c)
+        want = jax.vmap(f, in_axes=(0, None))(xs, c)
+        assert jax.tree.structure(got) == jax.tree.structure(want)
+        for g, w in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            assert g.shape == w.shape
+            np.testing.assert_allclose(g, w, rtol=1e-6)
+    # the batch of one has no batching in its program: the while loop's operands are unbatched
+    jaxpr = jax.make_jaxpr(_batching.vmap_or_call(f, (0, None), 1))(x, c)
+    loop = next(e for e in jaxpr.jaxpr.eqns if e.primitive.name == "while")
+    assert loop.invars[-2].aval.shape == (2,)
+    with pytest.raises(ValueError, match="in_axes must be 0 or None"):
+        _batching.vmap_or_call(f, (1, None), 1)

@@ -18,6 +18,7 @@ large share in it are reported (:class:`IdentifiabilityWarning`), and their stan
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import time
 import warnings
@@ -28,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from ..perf import vmap_or_call
 from ..scene import FlexmbWarning, SceneError
 from ._problem import Problem
 
@@ -39,8 +41,21 @@ NULL_SHARE = 0.1
 STOPS = ("iteration limit", "solver's convergence test", "stalled: the RMS stopped falling")
 
 #: XLA options that compile a fit's program faster and run it slower (LLVM's cheaper settings;
-#: the numerics are the same): ``fit(..., compiler_options=FAST_COMPILE)``
+#: the numerics are the same): the default of ``fit(..., compiler_options="fast")``. A fit's
+#: programs run for seconds and, with LLVM's full optimisation of a solve carrying ``p``
+#: tangents, compile for minutes (docs/identification.md §7)
 FAST_COMPILE = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+
+def _compiler_options(options):
+    """``"fast"`` -> :data:`FAST_COMPILE`; ``None`` (XLA's defaults) or a dict as given."""
+    if isinstance(options, str):
+        if options != "fast":
+            raise SceneError(f"identify: compiler_options must be 'fast', None or a dict of XLA options, got {options!r}")
+        return dict(FAST_COMPILE)
+    if options is not None and not isinstance(options, dict):
+        raise SceneError(f"identify: compiler_options must be 'fast', None or a dict of XLA options, got {options!r}")
+    return options
 
 #: a fit also stops when its RMS improved by less than STALL_RTOL (relative) in STALL_ITERATIONS
 #: iterations in a row (the noise floor: further steps only wander along flat directions)
@@ -53,6 +68,16 @@ OPTAX_PATIENCE = 25
 #: the damping (doubling factors), so this many in a row find no better point along ever shorter
 #: steps; at the noise floor of the solve's own error the trials are rejected this way
 STALL_TRIALS = 10
+#: LM has converged when the Gauss-Newton step to the minimum of the linearised residual is
+#: shorter than this many standard errors (in the covariance's metric, module docstring): there
+#: ``|J dz|^2 <= SE_TOL^2 s^2``, and what is left to gain is far below the data's resolution
+SE_TOL = 0.01
+#: ... and it stops when a trial is rejected at a point whose Gauss-Newton step is under this
+#: many standard errors: there the gain left (a few hundredths of the cost) is below the solve's
+#: own error, which jumps as the adaptive step sequence changes with the parameters, so no
+#: trial can show it (the notebook's fit: a 0.23-standard-error step predicted a fall of 0.024
+#: in ``|r|^2 / 2``, and ten trials along it all rose by 0.07 to 0.11); ``Fit.step_se`` reports it
+SE_FLOOR = 0.25
 #: the model-form test: with the right model and sigma, ``(m - p) s^2`` is chi-square with
 #: ``m - p`` degrees of freedom; a residual variance above its upper ``3e-5`` quantile (the normal
 #: quantile MODEL_FORM_Z through the Wilson-Hilferty approximation: a false alarm about once in
@@ -89,6 +114,9 @@ class Fit:
             ``"rms_all"`` ``[iterations, starts]``.
         iterations, converged, stop, method: iterations this start ran; whether it stopped by the
             solver's test or by a stalled RMS (not by the iteration limit); why (:data:`STOPS`).
+        step_se: how far the minimum of the linearised residual lies from ``x``, in standard
+            errors (:func:`step_in_se`): near 0 at a converged fit; a fit that stalled at a few
+            tenths stopped on the solve's own error (tighten the problem's ``rtol`` to go on).
         starts: ``{"x": [S, p], "rms": [S]}`` every start's result (the best is returned).
         singular_values: of the column-scaled Jacobian (relative to the largest).
         identifiable: no rank deficiency; not_identifiable: the parameters named in a null
@@ -111,6 +139,7 @@ class Fit:
     iterations: int
     converged: bool
     stop: str
+    step_se: float
     method: str
     starts: dict
     singular_values: np.ndarray
@@ -143,7 +172,8 @@ class Fit:
         """A table of the fitted values, standard errors and residuals."""
         se = np.sqrt(np.diag(self.covariance))
         w = max(len(n) for n in self.names)
-        lines = [f"{self.method}: {self.iterations} iterations ({self.stop}), "
+        lines = [f"{self.method}: {self.iterations} iterations ({self.stop}; the linearised minimum "
+                 f"{self.step_se:.2g} standard errors away), "
                  f"whitened RMS {self.rms:.4g} (s^2 = {self.s2:.4g}, {self.n_data} data, {self.dof} dof)",
                  f"{'parameter':<{w}}  {'guess':>12}  {'fit':>12}  {'stderr':>10}  {'rel':>8}  units"]
         for n, g, v, s, u in zip(self.names, self.guess, self.x, se, self.units):
@@ -221,6 +251,12 @@ class _Programs(eqx.Module):
     final: object
 
 
+def _over_starts(fn, in_axes, n_starts):
+    """``vmap`` over the starts (and, in :func:`fit_many`, the datasets); a lone start's
+    program is not batched (:func:`flexmb.perf.vmap_or_call`: half the trace)."""
+    return vmap_or_call(fn, in_axes, 2 if in_axes[1] is not None else n_starts)
+
+
 def _programs(init, step, final, Z0, data, data_axis, compiler_options):
     """Lower and compile the :class:`_Programs` of ``init(z, d)``, ``step(z, d, s) -> (z, s,
     rms, done, accepted)`` and ``final(z, d, s) -> (r, dr/dz)`` for these shapes. The iterations
@@ -228,7 +264,7 @@ def _programs(init, step, final, Z0, data, data_axis, compiler_options):
     program: a call costs a few milliseconds against the step's solves, the programs hold no
     host callback (so JAX's persistent cache keeps them), and the stall test and the progress
     bar are plain Python."""
-    z1 = jax.tree.map(lambda a: a[0], Z0)
+    z1 = jax.ShapeDtypeStruct(Z0.shape[1:], Z0.dtype)
     d1 = data if data_axis is None else jax.tree.map(lambda a: a[0], data)
     shapes = eqx.filter_eval_shape(init, z1, d1)
     is_arr = lambda x: eqx.is_array(x) or isinstance(x, jax.ShapeDtypeStruct)  # noqa: E731
@@ -247,12 +283,12 @@ def _programs(init, step, final, Z0, data, data_axis, compiler_options):
         return final(z, d, eqx.combine(s, static))
 
     def compiled(fn, in_axes, *args):
-        lowered = jax.jit(jax.vmap(fn, in_axes=in_axes)).lower(*args)
+        lowered = jax.jit(_over_starts(fn, in_axes, Z0.shape[0])).lower(*args)
         return lowered.compile(compiler_options) if compiler_options else lowered.compile()
 
     init_c = compiled(init_one, (0, data_axis), Z0, data)
-    S0 = init_c(Z0, data)
-    active = jnp.ones(Z0.shape[0], bool)
+    S0 = jax.eval_shape(_over_starts(init_one, (0, data_axis), Z0.shape[0]), Z0, data)
+    active = jax.ShapeDtypeStruct(Z0.shape[:1], bool)
     return _Programs(init_c, compiled(step_one, (0, data_axis, 0, 0), Z0, data, S0, active),
                      compiled(final_one, (0, data_axis, 0), Z0, data, S0))
 
@@ -310,8 +346,22 @@ def _residual_and_jacobian(problem, Z0, data, data_axis, compiler_options):
     """``(Z, data) -> (r, dr/dz)`` of every start at once, compiled: ``jax.jacfwd`` of the
     whitened residual (Diffrax ``ForwardMode``: one solve carries the ``p`` tangents), vmapped
     over the starts (and, in :func:`fit_many`, the datasets)."""
-    lowered = jax.jit(jax.vmap(lambda z, d: _r_and_J(problem, z, d), in_axes=(0, data_axis))).lower(Z0, data)
+    lowered = jax.jit(_over_starts(lambda z, d: _r_and_J(problem, z, d), (0, data_axis), Z0.shape[0])).lower(Z0, data)
     return lowered.compile(compiler_options) if compiler_options else lowered.compile()
+
+
+def step_in_se(r, J) -> float:
+    """The length of the Gauss-Newton step ``dz = argmin |r + J dz|`` in standard errors, in the
+    metric of ``Cov = s^2 (J^T J)^-1``: ``|J dz| / s`` with ``s^2 = |r|^2 / (m - p)`` (``inf``
+    where the residual or the Jacobian is not finite or ``m <= p``). How far the minimum of the
+    linearised residual lies from this point, against the estimate's own uncertainty."""
+    r, J = np.asarray(r, float), np.asarray(J, float)
+    m, p = J.shape
+    if m <= p or not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+        return float("inf")
+    s2 = float(r @ r) / (m - p)
+    gain = float(np.sum((J @ np.linalg.lstsq(J, -r, rcond=None)[0]) ** 2))
+    return float(np.sqrt(gain / s2)) if s2 > 0 else (0.0 if gain == 0 else float("inf"))
 
 
 def _cauchy(rtol, atol, y, dy, f, df):
@@ -319,7 +369,7 @@ def _cauchy(rtol, atol, y, dy, f, df):
     return (np.max(np.abs(dy) / (atol + rtol * np.abs(y))) < 1) and (np.max(np.abs(df) / (atol + rtol * np.abs(f))) < 1)
 
 
-def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience):
+def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience, se_tol=SE_TOL):
     """Levenberg-Marquardt from the host, every start at once: each iteration is one call of
     the compiled residual-and-Jacobian ``program`` at every start's trial point (one solve with
     ``p`` tangents each); the ``p x p`` algebra is NumPy's.
@@ -329,8 +379,11 @@ def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience):
     starting at 1; a trial is accepted when the decrease of ``|r|^2 / 2`` is at least 0.01 of
     the decrease the linearised residual predicts (the first evaluation always is), ``s`` grows
     3.5-fold after a trial above 0.99 of it and shrinks four-fold after a rejection. It
-    converges by Optimistix's Cauchy test on the accepted step (``rtol``, ``atol``, max norm)
-    and stops on a stall like the other methods (:func:`_iterate`).
+    converges by Optimistix's Cauchy test on the accepted step (``rtol``, ``atol``, max norm),
+    or at a point whose Gauss-Newton step ``dz_GN = argmin |r + J dz|`` is shorter than
+    ``se_tol`` standard errors (``|J dz_GN|^2 <= se_tol^2 s^2``, ``s^2 = |r|^2 / (m - p)``:
+    the step's length in the metric of ``Cov = s^2 (J^T J)^-1``; it also needs no trial
+    solve), and stops on a stall like the other methods (:func:`_iterate`).
 
     Why from the host rather than Optimistix's ``LevenbergMarquardt`` compiled as one
     ``while_loop`` program: the solver's own work is a ``p x p`` solve, XLA compiles a loop whose
@@ -346,6 +399,10 @@ def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience):
     def rms_of(r):
         return np.sqrt(np.mean(np.where(np.isfinite(r), r, np.inf) ** 2, axis=-1))
 
+    def short_step(r, jac, tol=se_tol):
+        """The Gauss-Newton step from here is under ``tol`` standard errors."""
+        return step_in_se(r, jac) <= tol
+
     rms = rms_of(R)
     hist[0] = rms
     size = np.ones(n)   # the trust region's step size (the damping is its inverse)
@@ -354,6 +411,9 @@ def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience):
     idle = np.zeros(n, int)
     stop = np.where(np.isfinite(rms), 0, 2)   # a start whose first solve failed stops there
     active = np.isfinite(rms)
+    for s in np.flatnonzero(active):
+        if short_step(R[s], J[s]):
+            stop[s], active[s] = 1, False
     bar = _Progress(progress, max_iter, done=1)
     try:
         for it in range(1, max_iter):
@@ -378,6 +438,7 @@ def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience):
                 converged = accepted and _cauchy(rtol, atol, trial[s], step[s], Rt[s], Rt[s] - R[s])
                 if accepted:
                     Z[s], R[s], J[s] = trial[s], Rt[s], Jt[s]
+                    converged = converged or short_step(R[s], J[s])
                 size[s] *= 3.5 if good else (1.0 if accepted else 0.25)
                 r_now = float(rms_of(R[s]))
                 hist[it, s] = r_now
@@ -387,7 +448,8 @@ def _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience):
                 idle[s] = 0 if better else idle[s] + 1
                 if converged:
                     stop[s], active[s] = 1, False
-                elif stall[s] >= patience or idle[s] >= STALL_TRIALS:
+                elif (stall[s] >= patience or idle[s] >= STALL_TRIALS
+                      or (not accepted and short_step(R[s], J[s], SE_FLOOR))):
                     stop[s], active[s] = 2, False
             bar.update(best)
     finally:
@@ -480,22 +542,31 @@ def screen_candidates(problem: Problem, n: int, spread: float = 0.5, seed: int =
     return X
 
 
-def _screen(problem, X, data, compiler_options=None):
-    """Whitened RMS of each candidate ``X [n, p]`` (primal solves only, one vmapped program)."""
+def _screen_program(problem, X, data, compiler_options, pool):
+    """The compiled screening program ``(X [n, p], data) -> whitened RMS [n]`` (primal solves
+    only, one vmapped program), cached on the problem: a callable returning it. Traced here;
+    XLA's compile runs on ``pool`` (a thread) when given, so that the fit's own program can be
+    traced and compiled beside it (XLA releases the GIL while it compiles)."""
     key = ("screen", X.shape, tuple(np.shape(a) for a in jax.tree.leaves(data)),
            tuple(sorted((compiler_options or {}).items())))
-    X = jnp.asarray(X, problem.dtype)
-    if key not in problem._programs:
-        lowered = jax.jit(jax.vmap(lambda x, d: _rms(problem.residual_x(x, d, "checkpoint")),
-                                   in_axes=(0, None))).lower(X, data)
+    if key in problem._programs:
+        return lambda: problem._programs[key]
+    lowered = jax.jit(jax.vmap(lambda x, d: _rms(problem.residual_x(x, d, "checkpoint")),
+                               in_axes=(0, None))).lower(jnp.asarray(X, problem.dtype), data)
+
+    def compiled():
         problem._programs[key] = lowered.compile(compiler_options) if compiler_options else lowered.compile()
-    return np.asarray(problem._programs[key](X, data))
+        return problem._programs[key]
+
+    if pool is None:
+        return compiled
+    return pool.submit(compiled).result
 
 
 def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spread: float = 0.5, seed: int = 0,
         max_iter: int | None = None, rtol: float = 1e-6, atol: float = 1e-8, learning_rate: float = 0.05,
-        data=None, progress: bool = False, compiler_options: dict | None = None,
-        patience: int | None = None, rank_rtol: float = RANK_RTOL) -> Fit:
+        data=None, progress: bool = False, compiler_options: dict | str | None = "fast",
+        patience: int | None = None, rank_rtol: float = RANK_RTOL, se_tol: float = SE_TOL) -> Fit:
     """Fit the problem's parameters to its data.
 
     Args:
@@ -513,7 +584,9 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
             them (an integer ``starts``). A primal solve costs about ``1 / (p + 1)`` of an LM
             iteration, so a few hundred candidates cost a few iterations.
         max_iter: iterations (default 50 for LM, 500 for the optax methods).
-        rtol, atol: LM's convergence test (Cauchy, on the parameters and the residual). Any
+        rtol, atol: LM's convergence test (Cauchy, on the parameters and the residual).
+        se_tol: LM also converges where the Gauss-Newton step is under ``se_tol`` standard
+            errors (:data:`SE_TOL`: a hundredth). Any
             fit also stops when its RMS fell by less than :data:`STALL_RTOL` over ``patience``
             accepted steps (the optax methods' only test) or over :data:`STALL_TRIALS`
             iterations, rejected LM trials included.
@@ -522,39 +595,52 @@ def fit(problem: Problem, *, method: str = "lm", starts=1, screen: int = 0, spre
         progress: a tqdm progress bar over iterations. Each iteration's wall time is in
             ``history["time"]``; the iterations run from Python, one compiled step each, so
             every program can be kept in JAX's persistent cache (:func:`flexmb.compile_cache`).
-        compiler_options: XLA options for compiling the fit (``jax.stages.Lowered.compile``),
-            e.g. :data:`FAST_COMPILE` (docs/identification.md §7: compile against run time).
+        compiler_options: XLA options for compiling the fit's programs
+            (``jax.stages.Lowered.compile``): ``"fast"`` (the default, :data:`FAST_COMPILE`),
+            ``None`` for XLA's defaults (programs that compile for minutes and then run several
+            times faster: worth it for long fits, :func:`fit_many` over many datasets, or once the
+            persistent cache holds them; docs/identification.md §7), or a dict.
         patience: accepted steps without a new best RMS before a fit stops (default
             :data:`STALL_ITERATIONS` for LM, :data:`OPTAX_PATIENCE` for Adam and L-BFGS, which
             return their best iterate).
         rank_rtol: the identifiability threshold (module docstring).
     """
     data = problem.data if data is None else problem.checked_data(data)
-    screened = None
+    compiler_options = _compiler_options(compiler_options)
     t0 = time.perf_counter()
-    if screen:
-        if not isinstance(starts, (int, np.integer)) or isinstance(starts, bool):
-            raise SceneError("identify: screen needs an integer number of starts (the best candidates)")
-        X = screen_candidates(problem, int(screen), spread, seed)
-        rms = _screen(problem, X, jax.tree.map(lambda a: jnp.asarray(a, problem.dtype), data), compiler_options)
-        order = np.argsort(np.where(np.isfinite(rms), rms, np.inf))
-        screened = {"x": X, "rms": rms, "seconds": time.perf_counter() - t0}
-        if int(starts) > X.shape[0]:
-            raise SceneError(f"identify: starts = {starts} exceeds the {X.shape[0]} screened candidates")
-        starts = X[order[:int(starts)]]
-    out = _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_rate, data, None, progress,
-               compiler_options, patience, rank_rtol)[0]
-    if screened is not None:   # the screening's seconds count in the history's times
-        out.starts["screened"] = screened
-        out.history["screen_s"] = screened["seconds"]
-        out.history["time"] = [t + screened["seconds"] for t in out.history["time"]]
+    if not screen:
+        return _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_rate, data, None,
+                    progress, compiler_options, patience, rank_rtol, se_tol=se_tol)[0]
+    if not isinstance(starts, (int, np.integer)) or isinstance(starts, bool):
+        raise SceneError("identify: screen needs an integer number of starts (the best candidates)")
+    _check_method(method, patience)
+    X = screen_candidates(problem, int(screen), spread, seed)
+    if int(starts) > X.shape[0]:
+        raise SceneError(f"identify: starts = {starts} exceeds the {X.shape[0]} screened candidates")
+    data_j = jax.tree.map(lambda a: jnp.asarray(a, problem.dtype), data)
+    # both programs are needed: XLA compiles the screening's on a thread while the fit's own
+    # program is traced and compiled here (two cores: about the shorter of the two is saved)
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        screen_program = _screen_program(problem, X, data_j, compiler_options, pool)
+        _program(problem, method, learning_rate, jax.ShapeDtypeStruct((int(starts), X.shape[1]), problem.dtype),
+                 data_j, None, compiler_options)
+        screen_program = screen_program()
+    t_compiled = time.perf_counter()
+    rms = np.asarray(screen_program(jnp.asarray(X, problem.dtype), data_j))
+    order = np.argsort(np.where(np.isfinite(rms), rms, np.inf))
+    t_screened = time.perf_counter()
+    out = _fit(problem, method, X[order[:int(starts)]], spread, seed, max_iter, rtol, atol, learning_rate, data,
+               None, progress, compiler_options, patience, rank_rtol, t_start=t0, se_tol=se_tol)[0]
+    out.starts["screened"] = {"x": X, "rms": rms, "seconds": t_screened - t_compiled}
+    out.history["compile_s"] = t_compiled - t0
+    out.history["screen_s"] = t_screened - t_compiled
     return out
 
 
 def fit_many(problem: Problem, datasets, *, method: str = "lm", max_iter: int | None = None, rtol: float = 1e-6,
              atol: float = 1e-8, learning_rate: float = 0.05, progress: bool = False,
-             compiler_options: dict | None = None, patience: int | None = None,
-             rank_rtol: float = RANK_RTOL) -> list:
+             compiler_options: dict | str | None = "fast", patience: int | None = None,
+             rank_rtol: float = RANK_RTOL, se_tol: float = SE_TOL) -> list:
     """Fit each of ``datasets`` (a list of :attr:`Problem.data`-shaped pytrees, e.g. noise draws
     from :meth:`Problem.synthetic_data`) from the guess, all in one ``vmap``: the estimator's
     own Monte Carlo (bias, spread, interval coverage). Returns one :class:`Fit` each."""
@@ -563,38 +649,54 @@ def fit_many(problem: Problem, datasets, *, method: str = "lm", max_iter: int | 
         raise SceneError("identify: fit_many needs at least one dataset")
     stacked = jax.tree.map(lambda *xs: np.stack(xs), *[problem.checked_data(d) for d in datasets])
     return _fit(problem, method, np.tile(problem.guess, (len(datasets), 1)), 0.0, 0, max_iter, rtol, atol,
-                learning_rate, stacked, 0, progress, compiler_options, patience, rank_rtol)
+                learning_rate, stacked, 0, progress, compiler_options, patience, rank_rtol, se_tol=se_tol)
 
 
-def _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_rate, data, data_axis,
-         progress, compiler_options, patience, rank_rtol):
-    if not isinstance(problem, Problem):
-        raise SceneError(f"identify: expected a Problem, got {problem!r}")
+def _check_method(method, patience):
     methods = ("lm", "adam", "lbfgs")
     if method not in methods:
         raise SceneError(f"identify: unknown method '{method}' (one of {methods})")
     if patience is not None and (isinstance(patience, bool) or not isinstance(patience, (int, np.integer))
                                  or patience < 1):
         raise SceneError(f"identify: patience must be an integer >= 1, got {patience!r}")
-    patience = int(patience or (STALL_ITERATIONS if method == "lm" else OPTAX_PATIENCE))
-    X0, Z0 = _starts(problem, starts, spread, seed)
-    data = jax.tree.map(lambda a: jnp.asarray(a, problem.dtype), data)
-    max_iter = max_iter or (50 if method == "lm" else 500)
-    Z0 = jnp.asarray(Z0, problem.dtype)
-    t_start = time.perf_counter()
-    # compile ahead (or load from JAX's caches), then run: the compile time is reported apart
-    key = (method, learning_rate if method == "adam" else None, data_axis, Z0.shape,
+
+
+def _program(problem, method, learning_rate, Z0, data, data_axis, compiler_options):
+    """The compiled program(s) of a fit by ``method`` from starts shaped like ``Z0`` (an array
+    or a ``ShapeDtypeStruct``), cached on the problem: LM's residual and Jacobian, or the optax
+    methods' :class:`_Programs`."""
+    key = (method, learning_rate if method == "adam" else None, data_axis, tuple(Z0.shape),
            tuple(np.shape(a) for a in jax.tree.leaves(data)), tuple(sorted((compiler_options or {}).items())))
     programs = problem._programs
     if key not in programs:
         programs[key] = (_residual_and_jacobian(problem, Z0, data, data_axis, compiler_options) if method == "lm"
                          else _programs(*_optax(problem, method, learning_rate), Z0, data, data_axis,
                                         compiler_options))
+    return programs[key]
+
+
+def _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_rate, data, data_axis,
+         progress, compiler_options, patience, rank_rtol, t_start=None, se_tol=SE_TOL):
+    if not isinstance(problem, Problem):
+        raise SceneError(f"identify: expected a Problem, got {problem!r}")
+    _check_method(method, patience)
+    compiler_options = _compiler_options(compiler_options)
+    if isinstance(se_tol, bool) or not isinstance(se_tol, (int, float, np.floating)) or not se_tol >= 0:
+        raise SceneError(f"identify: se_tol must be a number >= 0 (standard errors), got {se_tol!r}")
+    patience = int(patience or (STALL_ITERATIONS if method == "lm" else OPTAX_PATIENCE))
+    X0, Z0 = _starts(problem, starts, spread, seed)
+    data = jax.tree.map(lambda a: jnp.asarray(a, problem.dtype), data)
+    max_iter = max_iter or (50 if method == "lm" else 500)
+    Z0 = jnp.asarray(Z0, problem.dtype)
+    t_start = time.perf_counter() if t_start is None else t_start
+    # compile ahead (or load from JAX's caches), then run: the compile time is reported apart
+    t_begin = time.perf_counter()
+    program = _program(problem, method, learning_rate, Z0, data, data_axis, compiler_options)
     t_compiled = time.perf_counter()
     if method == "lm":
-        Z, hist, done, R, Jz, ends = _iterate_lm(programs[key], Z0, data, max_iter, rtol, atol, progress, patience)
+        Z, hist, done, R, Jz, ends = _iterate_lm(program, Z0, data, max_iter, rtol, atol, progress, patience, se_tol)
     else:
-        Z, hist, done, R, Jz, ends = _iterate(programs[key], Z0, data, max_iter, progress, patience)
+        Z, hist, done, R, Jz, ends = _iterate(program, Z0, data, max_iter, progress, patience)
     t_run = time.perf_counter() - t_compiled
     n_it = int(np.sum(np.any(~np.isnan(hist), axis=1)))
     hist = hist[:n_it]
@@ -608,9 +710,9 @@ def _fit(problem, method, starts, spread, seed, max_iter, rtol, atol, learning_r
     if data_axis is None:
         b = int(np.argmin(rms_all))
         return [_summary(problem, method, X[b], R[b], J[b], rms_hist[:, b], times, rms_hist, _count(hist[:, b]), int(done[b]),
-                         {"x": X, "rms": rms_all}, rank_rtol, problem.guess, t_compiled - t_start, t_run)]
+                         {"x": X, "rms": rms_all}, rank_rtol, problem.guess, t_compiled - t_begin, t_run)]
     return [_summary(problem, method, X[i], R[i], J[i], rms_hist[:, i], times, rms_hist[:, i:i + 1], _count(hist[:, i]), int(done[i]),
-                     {"x": X[i:i + 1], "rms": rms_all[i:i + 1]}, rank_rtol, problem.guess, t_compiled - t_start, t_run)
+                     {"x": X[i:i + 1], "rms": rms_all[i:i + 1]}, rank_rtol, problem.guess, t_compiled - t_begin, t_run)
             for i in range(X.shape[0])]
 
 
@@ -683,7 +785,8 @@ def _summary(problem, method, x, r, J, rms_hist, times, rms_all, iterations, sto
                rms=float(np.sqrt(np.mean(r ** 2))), s2=s2, n_data=m, dof=dof, residual_rms=rr, normalized_rms=nr,
                history={"rms": rms_hist.tolist(), "time": times.tolist(), "rms_all": rms_all.tolist(),
                         "compile_s": compile_s, "run_s": run_s},
-               iterations=int(iterations), converged=bool(stop > 0 and not failed), stop=STOPS[stop], method=method,
+               iterations=int(iterations), converged=bool(stop > 0 and not failed), stop=STOPS[stop],
+               step_se=step_in_se(r, J) if not failed else float("inf"), method=method,
                starts=starts,
                singular_values=rel, not_identifiable=not_ident, null_directions=null, jacobian=J,
                model=problem.model_at(x), warnings=tuple(msgs), guess=np.asarray(guess, float),

@@ -24,6 +24,7 @@ import numpy as np
 
 from .._simulate import simulate
 from ..model import State, replace_prescribed_args
+from ..perf import vmap_or_call
 from ..scene import SceneError
 from ._measurements import Measurement, check_against, predict, whitened
 from ._parameters import ParameterSet
@@ -210,9 +211,11 @@ class Problem:
         out = []
         for g in self.groups:
             run = lambda *a, g=g: self._run(model, g, adjoint, *a)  # noqa: E731
-            out.append(jax.vmap(run)(*(jnp.asarray(v, self.dtype) if v is not None else None for v in (g.q0, g.u0, g.t0, g.ts)),
-                                     jax.tree.map(lambda v: jnp.asarray(v, self.dtype), g.args),
-                                     jax.tree.map(lambda v: jnp.asarray(v, self.dtype), g.prescribed)))
+            # (a group of one experiment is not batched: flexmb.perf.vmap_or_call)
+            out.append(vmap_or_call(run, (0,) * 6, len(g.members))(
+                *(jnp.asarray(v, self.dtype) if v is not None else None for v in (g.q0, g.u0, g.t0, g.ts)),
+                jax.tree.map(lambda v: jnp.asarray(v, self.dtype), g.args),
+                jax.tree.map(lambda v: jnp.asarray(v, self.dtype), g.prescribed)))
         return out
 
     def residual_x(self, x, data=None, adjoint="forward"):

@@ -79,3 +79,22 @@ def chunked(fun, size: int):
 
         return f(dyn)
     return call
+
+
+def vmap_or_call(fun, in_axes, size: int):
+    """``jax.vmap(fun, in_axes)`` over a batch of ``size`` (``in_axes`` a tuple of 0 or None per
+    argument); for ``size == 1``, ``fun`` itself on the lone element, the batch axis put back on
+    its results. The numbers are the same and the trace is smaller: JAX batches a
+    ``while_loop`` (a solve) by batching its body again until the batched part of its carry
+    stops changing, so a batch of one around a ``jax.jacfwd`` (itself a ``vmap``) of a solve
+    nearly doubled the trace (an identification program: 31 s against 17 s)."""
+    if size != 1:
+        return jax.vmap(fun, in_axes=in_axes)
+    if any(ax not in (0, None) for ax in in_axes):
+        raise ValueError(f"vmap_or_call: in_axes must be 0 or None, got {in_axes}")
+
+    def one(*args):
+        args = [a if ax is None else jax.tree.map(lambda x: x[0], a) for a, ax in zip(args, in_axes)]
+        return jax.tree.map(lambda x: x[None], fun(*args))
+
+    return one
