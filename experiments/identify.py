@@ -29,6 +29,9 @@ rtol = atol = 1e-6. Parameters: the two frequencies, the two damping ratios, the
 4. Model-form error: data from ``appendage(bending=4)`` (seed 2) fitted with the 2-mode model.
 5. Compile or run: LM from the best candidate compiled with XLA's default options and with
    ``fid.FAST_COMPILE`` (``--part compile`` runs this alone, into an existing JSON).
+6. The notebook's fit (``notebooks/fit_modes.ipynb`` at full size: its own cells up to the fit,
+   run in ``--notebook-runs`` fresh processes with the persistent cache off): the whole fit's
+   seconds, compilation included (``--part notebook`` runs this alone, into an existing JSON).
 
     python experiments/identify.py            # full run
     python experiments/identify.py --quick    # smoke run (1 mode, 3 parameters, 1 s)
@@ -38,6 +41,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import subprocess
 import sys
 import time
 import warnings
@@ -196,10 +201,48 @@ def compile_options(prob, doc, args, save):
     save()
 
 
+NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "fit_modes.ipynb"
+#: printed by the child after the notebook's fit cell
+NOTEBOOK_TRAILER = """
+import json as _json
+print("NOTEBOOK_FIT " + _json.dumps({
+    "whole_s": time.perf_counter() - t, "compile_s": result.history["compile_s"],
+    "screen_s": result.history.get("screen_s", 0.0), "run_s": result.history["run_s"],
+    "iterations": result.iterations, "stop": result.stop, "step_se": result.step_se, "rms": result.rms,
+    "x": result.x.tolist(), "truth": true.tolist(),
+    "error_in_stderr": ((result.x - true) / np.sqrt(np.diag(result.covariance))).tolist()}))
+"""
+
+
+def notebook_fit(doc, args, save):
+    """The notebook's own code cells up to its fit (full size), each run in a fresh process
+    with the persistent compilation cache off: what a user waits for the first time."""
+    cells = ["".join(c["source"]) for c in json.loads(NOTEBOOK.read_text())["cells"] if c["cell_type"] == "code"]
+    k = next(i for i, c in enumerate(cells) if "fid.fit(" in c)
+    code = "import matplotlib\nmatplotlib.use('Agg')\n" + "\n".join(cells[:k + 1]) + NOTEBOOK_TRAILER
+    env = {**os.environ, "FLEXMB_COMPILE_CACHE": "off"}
+    env.pop("FLEXMB_NOTEBOOK_SMALL", None)
+    runs = []
+    for _ in range(args.notebook_runs):
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=1800)
+        line = [ln for ln in out.stdout.splitlines() if ln.startswith("NOTEBOOK_FIT ")]
+        if out.returncode or not line:
+            raise RuntimeError(f"the notebook's fit failed:\n{out.stdout[-2000:]}\n{out.stderr[-4000:]}")
+        runs.append(json.loads(line[-1][len("NOTEBOOK_FIT "):]))
+        r = runs[-1]
+        print(f"notebook fit: {r['whole_s']:.1f} s (compile {r['compile_s']:.1f}, screening {r['screen_s']:.1f}, "
+              f"iterations {r['run_s']:.1f}; {r['iterations']} iterations, {r['stop']}, "
+              f"step {r['step_se']:.2f} standard errors)", flush=True)
+    doc["notebook_fit"] = {"runs": runs, "best_whole_s": min(r["whole_s"] for r in runs),
+                           "machine": common.machine_info()}
+    save()
+
+
 def main():
     p = common.parser(__doc__)
-    p.add_argument("--part", choices=("all", "compile"), default="all",
-                   help="compile: only the compile-options comparison, added to an existing identify.json")
+    p.add_argument("--part", choices=("all", "compile", "notebook"), default="all",
+                   help="compile / notebook: only that part, added to an existing identify.json")
+    p.add_argument("--notebook-runs", type=int, default=2, help="fresh processes of the notebook's fit (quick: 0)")
     p.add_argument("--screen", type=int, default=None, help="screened candidates (default 256; quick 16)")
     p.add_argument("--lm-iter", type=int, default=30)
     p.add_argument("--adam-iter", type=int, default=None, help="Adam iterations (default 200; quick 0)")
@@ -232,13 +275,16 @@ def main():
            "parameters": list(base.names), "truth": truth.tolist(), "x0": x0.tolist(), "noise_floor": NOISE_FLOOR,
            "convergence": {}, "jacobian_cost": [], "fit": {}, "model_form": {}}
     save = lambda: common.write_json(args.out / "identify.json", doc)  # noqa: E731
-    if args.part == "compile":
+    if args.part in ("compile", "notebook"):
         old = json.loads((args.out / "identify.json").read_text())
-        doc = {**old, "compile_options_config": common.config(args), "compile_options_machine": common.machine_info()}
+        doc = {**old, f"{args.part}_config": common.config(args), f"{args.part}_machine": common.machine_info()}
         save = lambda: common.write_json(args.out / "identify.json", doc)  # noqa: E731
-        prob = base.with_data(base.synthetic_data(truth, seed=1))
-        compile_options(prob, doc, args, save)
-        draw(doc, args.out)
+        if args.part == "compile":
+            prob = base.with_data(base.synthetic_data(truth, seed=1))
+            compile_options(prob, doc, args, save)
+            draw(doc, args.out)
+        else:
+            notebook_fit(doc, args, save)
         return
     t = time.perf_counter()
     data = base.synthetic_data(truth, seed=1)
@@ -279,6 +325,8 @@ def main():
               f"primal residuals ({doc['primal']['best_s'] * 1e3:.1f} ms; p = {len(truth)})", flush=True)
     if not q:
         compile_options(prob, doc, args, save)
+    if args.notebook_runs and not q:
+        notebook_fit(doc, args, save)
     common.finish(doc, t_start, save, lambda: draw(doc, args.out), summary,
                   [args.out / "identify.json", args.out / "identify.png"])
 
@@ -288,6 +336,9 @@ def summary(doc):
     for k, r in doc["convergence"].items():
         lines.append(f"{k:<22} {r['iterations']:10d}  {str(r['iterations_to_floor']):>8}  "
                      f"{str(None if r['seconds_to_floor'] is None else round(r['seconds_to_floor'], 1)):>32}  {r['rms']:.4f}")
+    for r in doc.get("notebook_fit", {}).get("runs", []):
+        lines.append(f"notebook fit: {r['whole_s']:.1f} s (compile {r['compile_s']:.1f} s, screening "
+                     f"{r['screen_s']:.1f} s, iterations {r['run_s']:.1f} s; {r['iterations']} iterations)")
     for r in doc["jacobian_cost"]:
         lines.append(f"p={r['p']}: forward {r['jac_forward']['best_s'] * 1e3:.1f} ms, reverse "
                      f"{r['jac_reverse']['best_s'] * 1e3:.1f} ms, gradient {r['gradient']['best_s'] * 1e3:.1f} ms, "
