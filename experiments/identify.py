@@ -105,7 +105,8 @@ def record(fit, truth, extra=None):
     it, t = first_at_floor(fit.history)
     return {"method": fit.method, "x": fit.x.tolist(), "stderr": se.tolist(), "truth": truth.tolist(),
             "error_in_stderr": ((fit.x - truth) / se).tolist(), "rms": fit.rms, "s2": fit.s2,
-            "iterations": fit.iterations, "converged": fit.converged, "history": fit.history,
+            "iterations": fit.iterations, "converged": fit.converged, "stop": fit.stop, "step_se": fit.step_se,
+            "history": fit.history,
             "iterations_to_floor": it, "seconds_to_floor": t, "compile_s": fit.history["compile_s"],
             "run_s": fit.history["run_s"], "normalized_rms": fit.normalized_rms, "warnings": list(fit.warnings),
             **(extra or {})}
