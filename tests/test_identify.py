@@ -11,6 +11,7 @@ ratio cannot be separated.
 import dataclasses
 import warnings
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -372,3 +373,45 @@ def test_step_in_se_is_the_gauss_newton_step_in_standard_errors():
     assert 0.99 < fid.step_in_se(A @ x1 - y, A) < 1.1
     assert fid.step_in_se(np.full(200, np.nan), A) == np.inf
     assert fid.step_in_se(r[:3], A[:3]) == np.inf   # m <= p: no residual variance
+
+
+def _base_drive(t, a):
+    """A base slewed from rest: ``amp (1 - cos(w t))``."""
+    return a["amp"] * (1.0 - jnp.cos(a["w"] * t))
+
+
+def test_experiments_with_their_own_prescribed_motion_fit_together():
+    """Two experiments differ only in the prescribed slew of the base that carries the torsion
+    disc (``Experiment(prescribed_args=...)``). The disc's relative angle obeys
+    ``I (phi'' + theta_b'') = -k phi - c phi'``, a forced damped oscillator, so each
+    experiment's prediction must follow its own slew (against SciPy's solution of that scalar
+    equation); they run in one vmap, and a fit of ``k`` and ``c`` to both recovers them."""
+    from scipy.integrate import solve_ivp
+
+    base = fm.Body("base", 1.0, inertia=np.diag([0.3, 0.3, 0.3]))
+    disc = fm.Body("disc", 1.0, inertia=np.diag([0.15, 0.15, TORSION["inertia"]]))
+    joints = [fm.Revolute("drive", None, "base", (0.0, 0.0, 1.0), prescribed={"angle": _base_drive},
+                          prescribed_args={"amp": 0.1, "w": 3.0}),
+              fm.Revolute("spring", "base", "disc", (0.0, 0.0, 1.0), stiffness={"angle": TORSION["k"]},
+                          damping={"angle": TORSION["c"]})]
+    model = fm.compile_scene(fm.Scene([base, disc], joints, fm.NoGravity()))
+    slews = [{"amp": 0.1, "w": 3.0}, {"amp": 0.25, "w": 5.0}]
+    runs = [fid.Experiment(model.state(), [fid.coordinate("spring", "angle", TT, np.zeros(TT.size), 1e-3)],
+                           prescribed_args={"drive": a}) for a in slews]
+    params = [fid.joint_stiffness("spring", "angle", 9.0), fid.joint_damping("spring", "angle", 0.12)]
+    problem = fid.Problem(model, params, runs, rtol=1e-8, atol=1e-9)
+    assert len(problem.groups) == 1   # one layout: one vmap over both experiments
+    truth = np.array([TORSION["k"], TORSION["c"]])
+    pred = problem.predict(truth)
+    inertia = TORSION["inertia"]
+    for a, p in zip(slews, pred):
+        def rhs(t, y, a=a):
+            forcing = -a["amp"] * a["w"] ** 2 * np.cos(a["w"] * t)   # -theta_b''
+            return [y[1], forcing - (TORSION["k"] * y[0] + TORSION["c"] * y[1]) / inertia]
+
+        ref = solve_ivp(rhs, (0.0, TT[-1]), [0.0, 0.0], t_eval=TT, rtol=1e-11, atol=1e-13).y[0]
+        np.testing.assert_allclose(p["spring.angle"], ref, atol=1e-6)
+    assert np.max(np.abs(pred[1]["spring.angle"])) > 2 * np.max(np.abs(pred[0]["spring.angle"]))
+    result = fid.fit(problem.with_data(problem.synthetic_data(truth, seed=4)))
+    se = np.sqrt(np.diag(result.covariance))
+    assert result.identifiable and np.all(np.abs(result.x - truth) < 3 * se), (result.x, truth, se)
