@@ -17,8 +17,7 @@ rtol = atol = 1e-6. Parameters: the two frequencies, the two damping ratios, the
    marked). The LM fits here are compiled with XLA's defaults (``compiler_options=None``: the
    unscreened fit's 30 iterations would run about 12 times longer with the cheap settings that
    are ``fid.fit``'s default); the reverse-mode programs (Adam, L-BFGS) with ``fid.FAST_COMPILE``
-   (their default compile takes minutes here; part 5 measures both settings for LM). L-BFGS
-   runs at most 25 iterations (about 24 s each: its line search solves several times).
+   (their default compile takes minutes here; part 5 measures both settings for LM).
 2. Cost of one Jacobian against the number of parameters p (the first p of the five; with
    ``--p 7`` also the hub inertia and the root's x offset): warm calls of ``fid.jacobian`` by forward mode (p tangents)
    and reverse mode (one cotangent per residual, on a 30-sample gauge-only problem so that it
@@ -247,7 +246,7 @@ def main():
     p.add_argument("--screen", type=int, default=None, help="screened candidates (default 256; quick 16)")
     p.add_argument("--lm-iter", type=int, default=30)
     p.add_argument("--adam-iter", type=int, default=None, help="Adam iterations (default 200; quick 0)")
-    p.add_argument("--lbfgs-iter", type=int, default=None, help="L-BFGS iterations (default 25; quick 0)")
+    p.add_argument("--lbfgs-iter", type=int, default=None, help="L-BFGS iterations (default 100; quick 0)")
     p.add_argument("--p", type=int, nargs="*", default=None,
                    help="parameter counts of the Jacobian costs (default 1 5; quick 1; none: skip)")
     p.add_argument("--repeats", type=int, default=5)
@@ -257,7 +256,7 @@ def main():
     args.bending = 1 if q else 2
     args.screen = args.screen or (8 if q else 256)
     args.adam_iter = (0 if q else 200) if args.adam_iter is None else args.adam_iter
-    args.lbfgs_iter = (0 if q else 25) if args.lbfgs_iter is None else args.lbfgs_iter
+    args.lbfgs_iter = (0 if q else 100) if args.lbfgs_iter is None else args.lbfgs_iter
     args.p = ([1] if q else [1, 5]) if args.p is None else args.p
     if q:
         args.lm_iter, args.repeats, args.no_model_form = 8, 1, True
