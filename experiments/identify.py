@@ -246,7 +246,7 @@ def main():
     p.add_argument("--screen", type=int, default=None, help="screened candidates (default 256; quick 16)")
     p.add_argument("--lm-iter", type=int, default=30)
     p.add_argument("--adam-iter", type=int, default=None, help="Adam iterations (default 200; quick 0)")
-    p.add_argument("--lbfgs-iter", type=int, default=None, help="L-BFGS iterations (default 100; quick 0)")
+    p.add_argument("--lbfgs-iter", type=int, default=None, help="L-BFGS iterations (default 25; quick 0)")
     p.add_argument("--p", type=int, nargs="*", default=None,
                    help="parameter counts of the Jacobian costs (default 1 5; quick 1; none: skip)")
     p.add_argument("--repeats", type=int, default=5)
@@ -256,7 +256,7 @@ def main():
     args.bending = 1 if q else 2
     args.screen = args.screen or (8 if q else 256)
     args.adam_iter = (0 if q else 200) if args.adam_iter is None else args.adam_iter
-    args.lbfgs_iter = (0 if q else 100) if args.lbfgs_iter is None else args.lbfgs_iter
+    args.lbfgs_iter = (0 if q else 25) if args.lbfgs_iter is None else args.lbfgs_iter
     args.p = ([1] if q else [1, 5]) if args.p is None else args.p
     if q:
         args.lm_iter, args.repeats, args.no_model_form = 8, 1, True

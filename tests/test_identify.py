@@ -11,6 +11,7 @@ ratio cannot be separated.
 import dataclasses
 import warnings
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -415,3 +416,32 @@ def test_experiments_with_their_own_prescribed_motion_fit_together():
     result = fid.fit(problem.with_data(problem.synthetic_data(truth, seed=4)))
     se = np.sqrt(np.diag(result.covariance))
     assert result.identifiable and np.all(np.abs(result.x - truth) < 3 * se), (result.x, truth, se)
+
+
+@pytest.mark.filterwarnings("ignore::flexmb.identify.IdentifiabilityWarning")   # s^2 is large too
+def test_a_fit_stopped_far_from_its_minimum_warns(torsion):
+    """One LM step from 25 % off leaves the fit many standard errors from its minimum: the
+    result says so (``step_se``) and warns, naming what to change."""
+    model, state = torsion
+    params = [fid.joint_stiffness("spring", "angle", 6.0), fid.joint_damping("spring", "angle", 0.15)]
+    problem = _torsion_problem(model, state, params)
+    problem = problem.with_data(problem.synthetic_data([TORSION["k"], TORSION["c"]], seed=5))
+    with pytest.warns(fid.ConvergenceWarning, match="standard errors from the minimum"):
+        result = fid.fit(problem, max_iter=2)
+    assert result.stop == fid.STOPS[0] and result.step_se > fid.STEP_WARN, (result.stop, result.step_se)
+    assert any("standard errors from the minimum" in w for w in result.warnings)
+
+
+def test_a_non_physical_trial_point_is_a_nan_residual_not_an_error(torsion):
+    """An optimiser's long step can leave the physical set (here a moment of inertia that breaks
+    the triangle inequality, 0.5 > 0.15 + 0.15). Inside a fit that trial's residual is NaN (a
+    rejected step), not a run-time error that ends the fit (L-BFGS met one: an overflowing
+    frequency made the modal stiffness non-finite)."""
+    model, state = torsion
+    problem = _torsion_problem(model, state, [fid.inertia("disc", "zz", 0.2)])
+    residual = jax.jit(problem.residual_x)
+    assert np.all(np.isfinite(np.asarray(residual(jnp.array([0.2])))))
+    assert np.all(np.isnan(np.asarray(residual(jnp.array([0.5])))))
+    assert np.all(np.isnan(np.asarray(residual(jnp.array([np.inf])))))
+    with pytest.raises(fm.SceneError, match="inertia"):   # outside a fit, the value is refused by name
+        problem.model_at([0.5])

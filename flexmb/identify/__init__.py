@@ -20,14 +20,15 @@ from ._parameters import (Parameter, KINDS, frequency, damping_ratio, mass, iner
                           joint_offset, frequencies, ParameterSet)
 from ._measurements import Measurement, point, coordinate, angular_velocity, attitude, strain
 from ._problem import Experiment, Problem
-from ._fit import (FAST_COMPILE, SE_FLOOR, SE_TOL, STOPS, Fit, IdentifiabilityWarning, fit, fit_many, jacobian, model_form_threshold,
-                   screen_candidates, step_in_se)
+from ._fit import (FAST_COMPILE, SE_FLOOR, SE_TOL, STEP_WARN, STOPS, ConvergenceWarning, Fit,
+                   IdentifiabilityWarning, fit, fit_many, jacobian, model_form_threshold, screen_candidates,
+                   step_in_se)
 
 __all__ = [
     "Parameter", "KINDS", "frequency", "damping_ratio", "mass", "inertia", "joint_stiffness", "joint_damping",
     "joint_offset", "frequencies", "ParameterSet",
     "Measurement", "point", "coordinate", "angular_velocity", "attitude", "strain",
     "Experiment", "Problem",
-    "FAST_COMPILE", "SE_FLOOR", "SE_TOL", "STOPS", "Fit", "IdentifiabilityWarning", "fit", "fit_many", "jacobian", "model_form_threshold",
-    "screen_candidates", "step_in_se",
+    "FAST_COMPILE", "SE_FLOOR", "SE_TOL", "STEP_WARN", "STOPS", "ConvergenceWarning", "Fit",
+    "IdentifiabilityWarning", "fit", "fit_many", "jacobian", "model_form_threshold", "screen_candidates", "step_in_se",
 ]

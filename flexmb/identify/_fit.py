@@ -78,6 +78,9 @@ SE_TOL = 0.01
 #: trial can show it (the notebook's fit: a 0.23-standard-error step predicted a fall of 0.024
 #: in ``|r|^2 / 2``, and ten trials along it all rose by 0.07 to 0.11); ``Fit.step_se`` reports it
 SE_FLOOR = 0.25
+#: a fit that stops with its Gauss-Newton step longer than this many standard errors warns
+#: (:class:`ConvergenceWarning`)
+STEP_WARN = 1.0
 #: the model-form test: with the right model and sigma, ``(m - p) s^2`` is chi-square with
 #: ``m - p`` degrees of freedom; a residual variance above its upper ``3e-5`` quantile (the normal
 #: quantile MODEL_FORM_Z through the Wilson-Hilferty approximation: a false alarm about once in
@@ -95,6 +98,12 @@ def model_form_threshold(dof: int) -> float:
 class IdentifiabilityWarning(FlexmbWarning):
     """The measurements do not determine some parameters (a rank-deficient Jacobian) or the
     model does not fit the data to the stated noise; the message names the parameters."""
+
+
+class ConvergenceWarning(FlexmbWarning):
+    """A fit stopped more than :data:`STEP_WARN` standard errors from the minimum of its
+    linearised residual (``Fit.step_se``): it is not an optimum to the precision of its own
+    error bars."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -122,7 +131,8 @@ class Fit:
         identifiable: no rank deficiency; not_identifiable: the parameters named in a null
             direction; null_directions: ``[(relative singular value, {name: component})]``.
         jacobian: ``dr/dx [m, p]`` at the fit; model: the fitted :class:`flexmb.Model`.
-        warnings: the warnings issued (also raised as :class:`IdentifiabilityWarning`).
+        warnings: the warnings issued (also raised, as :class:`IdentifiabilityWarning` or
+            :class:`ConvergenceWarning`).
     """
 
     names: tuple
@@ -771,6 +781,13 @@ def _summary(problem, method, x, r, J, rms_hist, times, rms_all, iterations, sto
                     "s^2, do not include the bias of a wrong model")
     for msg in msgs:
         warnings.warn(msg, IdentifiabilityWarning, stacklevel=4)
+    step_se = step_in_se(r, J) if not failed else float("inf")
+    if not failed and not null and step_se > STEP_WARN:
+        msg = (f"the fit stopped ({STOPS[stop]}) {step_se:.2g} standard errors from the minimum of its "
+               "linearised residual: more iterations (max_iter) or, when the solve's own error hides the gain "
+               "left (the residual jumps as the adaptive steps change), a tighter rtol / atol of the Problem")
+        msgs.append(msg)
+        warnings.warn(msg, ConvergenceWarning, stacklevel=4)
     # residual RMS per measurement (data units)
     rr, nr, count = {}, {}, {}
     for label, i, sl in problem.blocks():
@@ -786,7 +803,7 @@ def _summary(problem, method, x, r, J, rms_hist, times, rms_all, iterations, sto
                history={"rms": rms_hist.tolist(), "time": times.tolist(), "rms_all": rms_all.tolist(),
                         "compile_s": compile_s, "run_s": run_s},
                iterations=int(iterations), converged=bool(stop > 0 and not failed), stop=STOPS[stop],
-               step_se=step_in_se(r, J) if not failed else float("inf"), method=method,
+               step_se=step_se, method=method,
                starts=starts,
                singular_values=rel, not_identifiable=not_ident, null_directions=null, jacobian=J,
                model=problem.model_at(x), warnings=tuple(msgs), guess=np.asarray(guess, float),

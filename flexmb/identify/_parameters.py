@@ -31,7 +31,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..model import body_param, replace_body_param
+from ..model import body_param
+from ..model import replace_body_param as _replace_body_param
+from ..model._params import physical
 from ..scene import SceneError
 
 #: kinds of parameter: (what it targets, whether it is positive, units)
@@ -347,7 +349,28 @@ class ParameterSet:
         return jnp.stack([p.physical(z[i]) for i, p in enumerate(self.parameters)])
 
     def model(self, x):
-        """The base model with the parameters set to ``x`` (physical units; traceable)."""
+        """The base model with the parameters set to ``x`` (physical units; traceable: a
+        non-physical value is then a run-time error)."""
+        return self._model(x, True)[0]
+
+    def model_and_ok(self, x):
+        """``(model, ok)``: the model at ``x`` without run-time checks, and whether every value
+        set is physical (a boolean scalar): a fit masks a trial at a non-physical point (an
+        optimiser's long step can overflow a frequency) instead of raising from inside it."""
+        return self._model(x, False)
+
+    def _model(self, x, checked):
+        oks = []
+
+        def replace_body_param(model, field, body, value):
+            if not checked:
+                oks.append(physical(field, value))
+            return _replace_body_param(model, field, body, value, traced_check=checked)
+
+        model = self._fill(x, replace_body_param)
+        return model, (jnp.all(jnp.stack(oks)) if oks else jnp.asarray(True))
+
+    def _fill(self, x, replace_body_param):
         model = self.base
         x = jnp.asarray(x)
         flex = {}
@@ -355,7 +378,7 @@ class ParameterSet:
             if p.kind in ("frequency", "damping_ratio"):
                 flex.setdefault(p.target, []).append((p.kind, p.index, x[i]))
         for body, entries in flex.items():
-            model = self._set_modes(model, body, entries, x.dtype)
+            model = self._set_modes(model, body, entries, x.dtype, replace_body_param)
         for i, p in enumerate(self.parameters):   # masses first: an inertia given too wins
             if p.kind == "mass":
                 m0 = body_param(model, "mass", p.target)
@@ -378,7 +401,7 @@ class ParameterSet:
                 model = replace_body_param(model, field, child, body_param(model, field, child).at[k].set(x[i]))
         return model
 
-    def _set_modes(self, model, body, entries, dtype):
+    def _set_modes(self, model, body, entries, dtype, replace_body_param):
         m = self.modes[body]
         w = jnp.asarray(m.w0, dtype)
         zeta = jnp.asarray(m.zeta0, dtype)

@@ -207,7 +207,9 @@ class Problem:
         return preds, traj.ok
 
     def _outputs(self, x, adjoint):
-        model = self.model_at(x)
+        # no run-time check of the values set: a non-physical trial point (an optimiser's long
+        # step) is masked as failed like a failed solve, not raised from inside the fit
+        model, physical = self.params.model_and_ok(jnp.asarray(x, self.dtype))
         out = []
         for g in self.groups:
             run = lambda *a, g=g: self._run(model, g, adjoint, *a)  # noqa: E731
@@ -216,7 +218,7 @@ class Problem:
                 *(jnp.asarray(v, self.dtype) if v is not None else None for v in (g.q0, g.u0, g.t0, g.ts)),
                 jax.tree.map(lambda v: jnp.asarray(v, self.dtype), g.args),
                 jax.tree.map(lambda v: jnp.asarray(v, self.dtype), g.prescribed)))
-        return out
+        return [(preds, ok & physical) for preds, ok in out]
 
     def residual_x(self, x, data=None, adjoint="forward"):
         """The whitened residual ``r [n_data]`` at physical values ``x`` (traceable)."""
@@ -256,7 +258,8 @@ class Problem:
         for g, (preds, ok) in zip(self.groups, outs):
             for j, i in enumerate(g.members):
                 if not bool(ok[j]):
-                    raise SceneError(f"identify: the simulation of experiment {i} failed at these parameter values")
+                    raise SceneError(f"identify: the simulation of experiment {i} failed at these parameter values "
+                                     "(or they are not physical)")
                 for k, p in enumerate(preds):
                     res[i][self.experiments[i].measurements[k].label] = np.asarray(p[j])
         return res

@@ -71,6 +71,13 @@ def _violation(kind: str, v: np.ndarray) -> str | None:
     return None
 
 
+def physical(field: str, value):
+    """Whether ``value`` meets the condition of ``field`` (:data:`BODY_FIELDS`), as a boolean
+    scalar (traceable): finite, and non-negative, symmetric positive semi-definite or a
+    physical inertia as the field asks."""
+    return _traced_ok(BODY_FIELDS[field], value)
+
+
 def _traced_ok(kind: str, v):
     """The condition of ``kind`` on a traced value, as a boolean scalar."""
     ok = jnp.all(jnp.isfinite(v))
@@ -86,7 +93,7 @@ def _traced_ok(kind: str, v):
     return ok
 
 
-def replace_body_param(model: Model, field: str, body: str, value) -> Model:
+def replace_body_param(model: Model, field: str, body: str, value, *, traced_check: bool = True) -> Model:
     """``model`` with one body's (or its joint's) parameter replaced, e.g.
     ``replace_body_param(model, "mass", "link2", 2.0)``; differentiable in ``value``.
 
@@ -96,7 +103,9 @@ def replace_body_param(model: Model, field: str, body: str, value) -> Model:
     ``rest``, and a flexible body's ``modal_stiffness`` / ``modal_damping`` (its ``k x k``
     block, symmetric positive semi-definite). A non-physical value raises a
     :class:`SceneError` naming the body and field; inside traced code it is a run-time error
-    (the module docstring says how to keep an optimiser physical)."""
+    (the module docstring says how to keep an optimiser physical), unless ``traced_check=False``:
+    then a caller that masks non-physical values itself (identification: a NaN residual, a
+    rejected trial) tests them with :func:`physical`."""
     if field not in BODY_FIELDS:
         raise SceneError(f"replace_body_param: unknown field '{field}' (one of {sorted(BODY_FIELDS)})")
     s = _slot(model, body)
@@ -123,7 +132,7 @@ def replace_body_param(model: Model, field: str, body: str, value) -> Model:
         value = jnp.asarray(value, old.dtype)
     if value.shape != shape:
         raise SceneError(f"{where} must have shape {shape}, got {value.shape}")
-    if isinstance(value, jax.core.Tracer):
+    if isinstance(value, jax.core.Tracer) and traced_check:
         value = eqx.error_if(value, ~_traced_ok(BODY_FIELDS[field], value),
                              f"{where}: the value is not physical ({BODY_FIELDS[field]}); optimise an "
                              "unconstrained variable mapped into the physical set (flexmb.model._params)")
